@@ -1,0 +1,141 @@
+"""The FR-PTCA self-sensing model (paper Sec. III) — pure maths, no I/O.
+
+Inductance model (paper Eq. 2–3)::
+
+    L(F, P) = λ1(P) · F^λ2(P) · exp(λ3(P) · F^λ4(P)) + λ5(P),     λi(P) = p[2i-2]·P + p[2i-1]
+
+with F in newtons, P in MPa and L in µH; ``p`` holds the 10 parameters in the paper's order
+(p1 … p10 → ``p[0]`` … ``p[9]``).  The curve is non-monotonic in F (a peak where ∂L/∂F = 0), which
+is why force cannot be read off by a static inverse (see :mod:`actuator.observer`).
+
+Dynamic (control-oriented) model (paper Eq. 1)::
+
+    F = k · (x − x0) + c · P
+
+with k in N/m, x and x0 in mm, c in N/MPa (paper, 100 mm sample: k = 38.6 N/m, c = 1.631 N/MPa).
+
+Both are safe everywhere: F is floored at 0 (and at :data:`FORCE_FLOOR_N` where a power of F with
+a negative exponent would appear), the exponent is clipped so ``exp`` cannot overflow, so no input
+gives NaN or inf unless the input itself is NaN.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = [
+    "FORCE_FLOOR_N",
+    "N_PARAMS",
+    "InductanceModel",
+    "DynamicModel",
+    "lambdas",
+    "inductance_uh",
+    "dinductance_dforce",
+]
+
+N_PARAMS = 10
+#: Smallest force used inside powers of F, so F^(λ−1) stays finite at F = 0.
+FORCE_FLOOR_N = 1e-9
+#: exp() argument clip: exp(700) ≈ 1e304 is still finite in float64.
+_EXP_CLIP = 700.0
+
+
+def lambdas(p: np.ndarray, pressure_mpa: float | np.ndarray) -> np.ndarray:
+    """λ1..λ5 at pressure P: array of shape (5,) + shape(P)."""
+    p = np.asarray(p, dtype=float)
+    pres = np.asarray(pressure_mpa, dtype=float)
+    return np.stack([p[2 * i] * pres + p[2 * i + 1] for i in range(5)])
+
+
+def inductance_uh(p: np.ndarray, force_n, pressure_mpa) -> np.ndarray:
+    """L(F, P) in µH, vectorised over broadcastable ``force_n`` and ``pressure_mpa``."""
+    l1, l2, l3, l4, l5 = lambdas(p, pressure_mpa)
+    f = np.maximum(np.asarray(force_n, dtype=float), FORCE_FLOOR_N)
+    logf = np.log(f)
+    # F^λ2 · exp(λ3 F^λ4) = exp(λ2 ln F + λ3 exp(λ4 ln F)); one clipped exp keeps it finite.
+    inner = np.clip(l4 * logf, -_EXP_CLIP, _EXP_CLIP)
+    arg = np.clip(l2 * logf + l3 * np.exp(inner), -_EXP_CLIP, _EXP_CLIP)
+    return l1 * np.exp(arg) + l5
+
+
+def dinductance_dforce(p: np.ndarray, force_n, pressure_mpa) -> np.ndarray:
+    """∂L/∂F in µH/N (analytic), same broadcasting as :func:`inductance_uh`.
+
+    ∂L/∂F = λ1 F^λ2 e^(λ3 F^λ4) · (λ2/F + λ3 λ4 F^(λ4−1)).
+    """
+    l1, l2, l3, l4, _ = lambdas(p, pressure_mpa)
+    f = np.maximum(np.asarray(force_n, dtype=float), FORCE_FLOOR_N)
+    logf = np.log(f)
+    f_l4 = np.exp(np.clip(l4 * logf, -_EXP_CLIP, _EXP_CLIP))
+    arg = np.clip(l2 * logf + l3 * f_l4, -_EXP_CLIP, _EXP_CLIP)
+    d = l1 * np.exp(arg) * (l2 + l3 * l4 * f_l4) / f
+    # The product can still overflow to inf near F=0 for exotic exponents: clip to a huge finite.
+    return np.clip(d, -1e300, 1e300)
+
+
+@dataclass(frozen=True)
+class InductanceModel:
+    """The 10-parameter inductance model L(F, P); ``p`` in the paper's order p1..p10."""
+
+    p: tuple[float, ...]
+
+    def __post_init__(self) -> None:
+        if len(self.p) != N_PARAMS:
+            raise ValueError(f"inductance model needs {N_PARAMS} parameters, got {len(self.p)}")
+        if not all(math.isfinite(v) for v in self.p):
+            raise ValueError("inductance model parameters must be finite")
+        object.__setattr__(self, "p", tuple(float(v) for v in self.p))
+
+    @property
+    def array(self) -> np.ndarray:
+        return np.asarray(self.p, dtype=float)
+
+    def inductance_uh(self, force_n, pressure_mpa) -> np.ndarray:
+        """L(F, P) in µH."""
+        return inductance_uh(self.array, force_n, pressure_mpa)
+
+    def dinductance_dforce(self, force_n, pressure_mpa) -> np.ndarray:
+        """∂L/∂F in µH/N."""
+        return dinductance_dforce(self.array, force_n, pressure_mpa)
+
+    def lambdas(self, pressure_mpa) -> np.ndarray:
+        """λ1..λ5 at pressure P, shape (5,) + shape(P)."""
+        return lambdas(self.array, pressure_mpa)
+
+
+@dataclass(frozen=True)
+class DynamicModel:
+    """F = k (x − x0) + c P, with k in N/m, x0 in mm, c in N/MPa."""
+
+    k_n_per_m: float = 38.6
+    x0_mm: float = 100.0
+    c_n_per_mpa: float = 1.631
+
+    def __post_init__(self) -> None:
+        for name in ("k_n_per_m", "x0_mm", "c_n_per_mpa"):
+            v = getattr(self, name)
+            if not math.isfinite(v):
+                raise ValueError(f"dynamic model {name} must be finite, got {v}")
+        if self.k_n_per_m <= 0:
+            raise ValueError(f"dynamic model stiffness must be > 0 N/m, got {self.k_n_per_m}")
+
+    def force_n(self, length_mm, pressure_mpa):
+        """Force from length and pressure (N)."""
+        return self.k_n_per_m * (np.asarray(length_mm) - self.x0_mm) * 1e-3 + self.c_n_per_mpa * (
+            np.asarray(pressure_mpa)
+        )
+
+    def length_mm(self, force_n, pressure_mpa):
+        """Length from force and pressure (mm): x = x0 + (F − cP)/k."""
+        return self.x0_mm + (np.asarray(force_n) - self.c_n_per_mpa * np.asarray(pressure_mpa)) / (
+            self.k_n_per_m * 1e-3
+        )
+
+    def pressure_mpa(self, force_n, length_mm):
+        """Pressure that gives force F at length x (MPa) — the controller's feedforward."""
+        return (np.asarray(force_n) - self.k_n_per_m * (np.asarray(length_mm) - self.x0_mm) * 1e-3) / (
+            self.c_n_per_mpa
+        )

@@ -1,0 +1,192 @@
+"""The actuator parameter file written by ``ptca calibrate`` and read by everything else.
+
+A versioned JSON document (``"format": "ptca-params"``, ``"version": 1``)::
+
+    {
+      "format": "ptca-params", "version": 1,
+      "units": {...},                                   # documentation for humans
+      "inductance_model": {"p": [p1, ..., p10]},       # L(F,P), see actuator.model
+      "dynamic_model": {"k_n_per_m": .., "x0_mm": .., "c_n_per_mpa": ..},
+      "noise": {"inductance_uh": .., "pressure_mpa": .., "force_process_n_per_s2": ..},
+      "ranges": {"force_n": [lo, hi], "pressure_mpa": [lo, hi], "length_mm": [lo, hi]},
+      "hysteresis": null | {...},                       # optional length estimator, see actuator.hysteresis
+      "fit": {...},                                     # statistics of the fit (R², RMSE, per level)
+      "provenance": {...}                               # source files, dates, tool version
+    }
+
+Loading validates every field and raises :class:`actuator.errors.InputError` naming the file and the
+key; a file of another format version is refused with a clear message.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+from actuator.errors import InputError
+from actuator.model import N_PARAMS, DynamicModel, InductanceModel
+
+__all__ = ["PARAMS_FORMAT", "PARAMS_VERSION", "NoiseLevels", "Ranges", "ActuatorParams"]
+
+PARAMS_FORMAT = "ptca-params"
+PARAMS_VERSION = 1
+
+UNITS = {
+    "force": "N",
+    "pressure": "MPa",
+    "inductance": "uH",
+    "length": "mm",
+    "time": "s",
+    "k_n_per_m": "N/m",
+    "c_n_per_mpa": "N/MPa",
+}
+
+
+@dataclass(frozen=True)
+class NoiseLevels:
+    """Noise levels the observer uses (derived from the calibration statistics).
+
+    inductance_uh: std of the inductance measurement about the model (µH), e.g. the robust fit RMSE.
+    pressure_mpa: std of the pressure reading (MPa).
+    force_process_n_per_s2: std of the white force-acceleration driving the constant-velocity EKF.
+    """
+
+    inductance_uh: float = 0.03
+    pressure_mpa: float = 0.002
+    force_process_n_per_s2: float = 20.0
+
+    def __post_init__(self) -> None:
+        for k, v in asdict(self).items():
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"noise level {k} must be finite and > 0, got {v}")
+
+
+@dataclass(frozen=True)
+class Ranges:
+    """Valid (calibrated) ranges: the observer's Ω_F is ``force_n``."""
+
+    force_n: tuple[float, float] = (0.0, 4.6)
+    pressure_mpa: tuple[float, float] = (0.0, 0.65)
+    length_mm: tuple[float, float] = (100.0, 170.0)
+
+    def __post_init__(self) -> None:
+        for k, (lo, hi) in asdict(self).items():
+            if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
+                raise ValueError(f"range {k} must be finite with low < high, got [{lo}, {hi}]")
+        if self.force_n[0] < 0:
+            raise ValueError(f"range force_n must start at >= 0 N, got {self.force_n[0]}")
+
+
+@dataclass(frozen=True)
+class ActuatorParams:
+    """Everything calibrated about one actuator."""
+
+    inductance: InductanceModel
+    dynamic: DynamicModel = DynamicModel()
+    noise: NoiseLevels = NoiseLevels()
+    ranges: Ranges = Ranges()
+    hysteresis: dict[str, Any] | None = None
+    fit: dict[str, Any] = field(default_factory=dict)
+    provenance: dict[str, Any] = field(default_factory=dict)
+
+    # ------------------------------------------------------------------ JSON
+    def to_json_dict(self) -> dict[str, Any]:
+        return {
+            "format": PARAMS_FORMAT,
+            "version": PARAMS_VERSION,
+            "units": UNITS,
+            "inductance_model": {
+                "form": "L = l1*F^l2*exp(l3*F^l4) + l5, li = p(2i-1)*P + p(2i)",
+                "p": list(self.inductance.p),
+            },
+            "dynamic_model": asdict(self.dynamic),
+            "noise": asdict(self.noise),
+            "ranges": {k: list(v) for k, v in asdict(self.ranges).items()},
+            "hysteresis": self.hysteresis,
+            "fit": self.fit,
+            "provenance": self.provenance,
+        }
+
+    def save(self, path: str | Path) -> None:
+        """Write atomically (temp file + rename) so a crash never leaves half a file."""
+        path = Path(path)
+        tmp = path.with_name(path.name + ".tmp")
+        try:
+            tmp.write_text(json.dumps(self.to_json_dict(), indent=2, allow_nan=False) + "\n")
+            tmp.replace(path)
+        except OSError as exc:
+            raise InputError(f"cannot write parameter file: {exc.strerror or exc}", path=str(path)) from None
+
+    @classmethod
+    def from_json_dict(cls, doc: Any, *, path: str = "<params>") -> ActuatorParams:
+        def bad(msg: str, key: str | None = None) -> InputError:
+            return InputError(msg if key is None else f"key '{key}': {msg}", path=path)
+
+        if not isinstance(doc, dict):
+            raise bad("not a ptca parameter file (top level is not an object)")
+        if doc.get("format") != PARAMS_FORMAT:
+            raise bad(f"not a ptca parameter file (format is {doc.get('format')!r}, expected '{PARAMS_FORMAT}')")
+        if doc.get("version") != PARAMS_VERSION:
+            raise bad(
+                f"parameter file version {doc.get('version')!r} is not supported by this ptca "
+                f"(expects version {PARAMS_VERSION}); re-run 'ptca calibrate'"
+            )
+
+        def section(key: str) -> dict[str, Any]:
+            sec = doc.get(key)
+            if not isinstance(sec, dict):
+                raise bad("missing or not an object", key)
+            return sec
+
+        def num(sec: dict[str, Any], key: str, where: str) -> float:
+            v = sec.get(key)
+            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+                raise bad(f"must be a finite number, got {v!r}", f"{where}.{key}")
+            return float(v)
+
+        im = section("inductance_model")
+        p = im.get("p")
+        if not isinstance(p, list) or len(p) != N_PARAMS:
+            raise bad(f"must be a list of {N_PARAMS} numbers", "inductance_model.p")
+        pvals = [num({"v": v}, "v", f"inductance_model.p[{i}]") for i, v in enumerate(p)]
+        try:
+            dm = section("dynamic_model")
+            dynamic = DynamicModel(**{k: num(dm, k, "dynamic_model") for k in ("k_n_per_m", "x0_mm", "c_n_per_mpa")})
+            nz = section("noise")
+            noise = NoiseLevels(**{k: num(nz, k, "noise") for k in NoiseLevels.__dataclass_fields__})
+            rg = section("ranges")
+            rkw = {}
+            for k in Ranges.__dataclass_fields__:
+                v = rg.get(k)
+                if not isinstance(v, list) or len(v) != 2:
+                    raise bad("must be [low, high]", f"ranges.{k}")
+                rkw[k] = (num({"v": v[0]}, "v", f"ranges.{k}[0]"), num({"v": v[1]}, "v", f"ranges.{k}[1]"))
+            ranges = Ranges(**rkw)
+            return cls(
+                inductance=InductanceModel(tuple(pvals)),
+                dynamic=dynamic,
+                noise=noise,
+                ranges=ranges,
+                hysteresis=doc.get("hysteresis"),
+                fit=doc.get("fit") or {},
+                provenance=doc.get("provenance") or {},
+            )
+        except ValueError as exc:
+            raise bad(str(exc)) from None
+
+    @classmethod
+    def load(cls, path: str | Path) -> ActuatorParams:
+        path = Path(path)
+        try:
+            text = path.read_text()
+        except OSError as exc:
+            raise InputError(f"cannot read parameter file: {exc.strerror or exc}", path=str(path)) from None
+        try:
+            doc = json.loads(text)
+        except json.JSONDecodeError as exc:
+            raise InputError(f"not valid JSON: {exc.msg} (column {exc.colno})", path=str(path),
+                             line=exc.lineno) from None
+        return cls.from_json_dict(doc, path=str(path))

@@ -1,0 +1,3 @@
+from ptca.cli import main
+
+raise SystemExit(main())
