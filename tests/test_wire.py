@@ -93,3 +93,13 @@ def test_keys():
         Keys("bad/name")
     with pytest.raises(wire.PtcaError):
         k.actuator("a*")
+
+
+def test_docs_list_every_field():
+    from pathlib import Path
+
+    doc = (Path(__file__).parent.parent / "docs" / "zenoh.md").read_text()
+    for cls, layout in wire._LAYOUTS.items():
+        assert f"### {cls.__name__}" in doc
+        for name, _ in layout:
+            assert f"`{name}`" in doc, name
