@@ -1,0 +1,169 @@
+"""A small process supervisor: start child processes, restart them with back-off, stop them cleanly.
+
+Used by ``ptca up``.  Each child gets one log file (stdout and stderr).  A child that exits is
+restarted after a back-off that doubles from ``backoff_initial_s`` to ``backoff_max_s`` and resets
+once the child has run for ``healthy_after_s``.  On shutdown children are sent SIGTERM in the reverse
+order of start (so actuators vent their valves before their rigs go away), then SIGKILL after
+``stop_timeout_s``.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+__all__ = ["ChildSpec", "Child", "Supervisor"]
+
+
+@dataclass(frozen=True)
+class ChildSpec:
+    """One supervised process."""
+
+    name: str
+    argv: tuple[str, ...]
+    restart: bool = True
+    env: dict[str, str] = field(default_factory=dict)
+    #: Called with each line the child prints (from the log tailer); e.g. to catch a device path.
+    on_line: Callable[[str], None] | None = field(default=None, compare=False)
+
+
+@dataclass
+class Child:
+    spec: ChildSpec
+    log_path: Path
+    proc: subprocess.Popen | None = None
+    started_at: float = 0.0
+    restarts: int = 0
+    backoff_s: float = 0.0
+    next_start: float = 0.0
+    exits: list[int] = field(default_factory=list)
+
+    @property
+    def pid(self) -> int | None:
+        return None if self.proc is None else self.proc.pid
+
+    @property
+    def running(self) -> bool:
+        return self.proc is not None and self.proc.poll() is None
+
+
+class Supervisor:
+    """Runs :class:`ChildSpec` processes; thread-safe ``stop()``."""
+
+    def __init__(self, log_dir: Path, *, backoff_initial_s: float = 0.5, backoff_max_s: float = 10.0,
+                 healthy_after_s: float = 30.0, stop_timeout_s: float = 5.0,
+                 echo: Callable[[str], None] | None = None) -> None:
+        self.log_dir = Path(log_dir)
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        self.backoff_initial_s = backoff_initial_s
+        self.backoff_max_s = backoff_max_s
+        self.healthy_after_s = healthy_after_s
+        self.stop_timeout_s = stop_timeout_s
+        self.children: dict[str, Child] = {}
+        self.order: list[str] = []
+        self._stop = threading.Event()
+        self._lock = threading.Lock()
+        self.echo = echo or (lambda msg: print(msg, flush=True))
+
+    # -------------------------------------------------------------------------------- lifecycle
+    def add(self, spec: ChildSpec, *, start: bool = True) -> Child:
+        with self._lock:
+            if spec.name in self.children:
+                raise ValueError(f"duplicate child name {spec.name!r}")
+            child = Child(spec, self.log_dir / f"{spec.name}.log", backoff_s=self.backoff_initial_s)
+            self.children[spec.name] = child
+            self.order.append(spec.name)
+        if start:
+            self._start(child)
+        return child
+
+    def _start(self, child: Child) -> None:
+        env = dict(os.environ)
+        env.update(child.spec.env)
+        env.setdefault("PYTHONUNBUFFERED", "1")
+        child.proc = subprocess.Popen(child.spec.argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                      stdin=subprocess.DEVNULL, env=env, start_new_session=True)
+        child.started_at = time.monotonic()
+        threading.Thread(target=self._pump, args=(child, child.proc), daemon=True,
+                         name=f"log-{child.spec.name}").start()
+
+    def _pump(self, child: Child, proc: subprocess.Popen) -> None:
+        """Copy the child's output to its log file, line by line, and hand lines to ``on_line``."""
+        with open(child.log_path, "ab", buffering=0) as log:
+            stamp = time.strftime("%Y-%m-%d %H:%M:%S")
+            log.write(f"--- start {stamp}: {' '.join(child.spec.argv)}\n".encode())
+            for raw in iter(proc.stdout.readline, b""):
+                log.write(raw)
+                if child.spec.on_line is not None:
+                    try:
+                        child.spec.on_line(raw.decode(errors="replace").rstrip("\n"))
+                    except Exception as exc:  # noqa: BLE001 — a bad callback must not stop the log
+                        log.write(f"--- on_line error: {exc}\n".encode())
+        proc.stdout.close()
+
+    def poll(self) -> list[str]:
+        """Reap exited children and restart those due; returns event messages."""
+        events = []
+        now = time.monotonic()
+        for name in list(self.order):
+            child = self.children[name]
+            if child.proc is not None and child.proc.poll() is not None:
+                code = child.proc.returncode
+                child.exits.append(code)
+                child.proc = None
+                ran = now - child.started_at
+                if ran >= self.healthy_after_s:
+                    child.backoff_s = self.backoff_initial_s
+                if child.spec.restart and not self._stop.is_set():
+                    child.next_start = now + child.backoff_s
+                    events.append(f"{name} exited with status {code} after {ran:.1f} s; "
+                                  f"restarting in {child.backoff_s:.1f} s (log: {child.log_path})")
+                    child.backoff_s = min(child.backoff_s * 2, self.backoff_max_s)
+                else:
+                    events.append(f"{name} exited with status {code} (log: {child.log_path})")
+            if (child.proc is None and child.spec.restart and not self._stop.is_set()
+                    and child.next_start and now >= child.next_start):
+                child.next_start = 0.0
+                child.restarts += 1
+                self._start(child)
+                events.append(f"{name} restarted (pid {child.pid}, restart #{child.restarts})")
+        return events
+
+    def run(self, *, period_s: float = 0.1, until: Callable[[], bool] | None = None) -> None:
+        """Supervise until :meth:`stop` (or ``until()`` is true), then stop every child."""
+        try:
+            while not self._stop.is_set() and not (until is not None and until()):
+                for msg in self.poll():
+                    self.echo(msg)
+                self._stop.wait(period_s)
+        finally:
+            self.shutdown()
+
+    def stop(self) -> None:
+        self._stop.set()
+
+    def shutdown(self, names: Sequence[str] | None = None) -> None:
+        """SIGTERM children in reverse start order, wait, then SIGKILL the stragglers."""
+        self._stop.set()
+        for name in reversed(list(names or self.order)):
+            child = self.children[name]
+            if child.running:
+                try:
+                    os.killpg(child.proc.pid, signal.SIGTERM)
+                except ProcessLookupError:
+                    pass
+                try:
+                    child.proc.wait(self.stop_timeout_s)
+                except subprocess.TimeoutExpired:
+                    try:
+                        os.killpg(child.proc.pid, signal.SIGKILL)
+                    except ProcessLookupError:
+                        pass
+                    child.proc.wait(5)
+                    self.echo(f"{name} did not stop within {self.stop_timeout_s:g} s: killed")
