@@ -1,1 +1,48 @@
-"""robot package."""
+"""The robot package: the TDCR's description, MuJoCo model, forward statics and inverse.
+
+Runtime API (the coordinator uses these):
+
+* :func:`load_robot` (robot file → :class:`RobotDescription`),
+* :class:`RobotModel` with ``forward(tensions_n, tip_force_n=None, *, gravity=False,
+  jacobian=False)`` → :class:`Shape`, and ``tendon_jacobian(q)``,
+* :class:`InverseSolver` with ``solve(target_position_m, target_direction=None)`` →
+  :class:`InverseResult`.
+
+``robot.cosserat`` (the Cosserat-rod reference) is for tests and benchmarks only and is not
+exported here.  Names are imported lazily: ``import robot`` (done by ``ptca --help`` through
+``robot.cli``) must not pull in MuJoCo.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+_EXPORTS = {
+    "ActuatorSpec": "robot.description",
+    "Backbone": "robot.description",
+    "RobotDescription": "robot.description",
+    "Segment": "robot.description",
+    "Tendon": "robot.description",
+    "load_robot": "robot.description",
+    "parse_robot": "robot.description",
+    "build_mjcf": "robot.mjcf",
+    "build_model": "robot.mjcf",
+    "RobotModel": "robot.statics",
+    "Shape": "robot.statics",
+    "StaticsError": "robot.statics",
+    "InverseSolver": "robot.inverse",
+    "InverseResult": "robot.inverse",
+}
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str) -> Any:
+    if name not in _EXPORTS:
+        raise AttributeError(f"module 'robot' has no attribute {name!r}")
+    return getattr(importlib.import_module(_EXPORTS[name]), name)
+
+
+def __dir__() -> list[str]:
+    return __all__

@@ -1,0 +1,306 @@
+"""Forward statics: tendon tensions (+ tip force, + gravity) → static equilibrium shape.
+
+The equilibrium is solved directly, by Newton's method on the joint angles q (never by stepping the
+dynamics to rest).  With MuJoCo's generalized forces the residual is
+
+    R(q) = -K q - ten_J(q)ᵀ τ + J_tip(q)ᵀ F_tip + Q_gravity(q)        (N·m, shape (nv,))
+
+(a tension τ ≥ 0 pulls the tendon shorter, hence the minus sign) and its Jacobian is
+-A(q) with the symmetric stiffness
+
+    A = K + Σ_i τ_i ∇²ℓ_i(q) - ∇(J_tipᵀ F_tip) - ∇Q_gravity.
+
+MuJoCo gives ``ten_J``, ``ten_length``, the site Jacobian and the gravity torque; the second
+derivatives are analytic (see :func:`_chord_hessians` and :func:`_point_force_hessian`) because
+finite differences of ``mj_tendon`` would cost one call per joint and ``mj_tendon`` dominates the
+run time.  Every solve is warm-started from the previous solution.
+
+The same factorisation gives the sensitivity of the shape to the tensions, dq/dτ = -A⁻¹ ten_Jᵀ,
+which the inverse solver uses.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.linalg.lapack import dposv
+
+from robot.description import RobotDescription
+from robot.mjcf import build_model
+
+__all__ = ["RobotModel", "Shape", "StaticsError"]
+
+F64 = NDArray[np.float64]
+
+
+def _cross(a: F64, b: F64) -> F64:
+    """a × b over the last axis (np.cross is slow for many small vectors)."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack((a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0), axis=-1)
+
+
+def _solve_spd(a: F64, b: F64) -> F64:
+    """Solve a x = b for symmetric a: Cholesky when positive definite (near a stable equilibrium)."""
+    _, x, info = dposv(a, b)
+    return x if info == 0 else np.linalg.solve(a, b)
+
+
+@dataclass(frozen=True)
+class _ChordGroup:
+    site_a: NDArray[np.int_]
+    site_b: NDArray[np.int_]
+    tendon: NDArray[np.int_]
+    dofs: NDArray[np.int_]  # (c, D)
+    flat: NDArray[np.int_]  # (c·D·D,) indices into the flattened (nv, nv) matrix
+    upper: NDArray[np.bool_]  # (D, D): m ≤ M
+
+
+class StaticsError(RuntimeError):
+    """The equilibrium iteration did not converge (e.g. loads far beyond the robot's range)."""
+
+
+@dataclass(frozen=True)
+class Shape:
+    """A static equilibrium.  Positions in metres in the base frame (z along the straight robot)."""
+
+    tensions_n: F64  # (n_tendons,)
+    joint_angles_rad: F64  # (nq,), in the model's joint order
+    points_m: F64  # (n_links + 1, 3): disc centres, base (disc 0) to tip
+    tip_position_m: F64  # (3,)
+    tip_rotation: F64  # (3, 3): columns are the tip frame's axes; column 2 = backbone tangent
+    tip_quaternion: F64  # (4,) w, x, y, z
+    tendon_lengths_m: F64  # (n_tendons,): path length from base plate to end disc
+    iterations: int
+    residual_nm: float  # max |R| at the solution
+    tip_position_jacobian: F64 | None = None  # (3, n_tendons): d tip / d tensions (m/N)
+    tip_direction_jacobian: F64 | None = None  # (3, n_tendons): d (tip z axis) / d tensions (1/N)
+
+    @property
+    def tip_direction(self) -> F64:
+        """Unit tangent of the backbone at the tip (3,)."""
+        return self.tip_rotation[:, 2]
+
+
+class RobotModel:
+    """The MuJoCo model of one robot and its equilibrium solver (not thread-safe: one per thread)."""
+
+    def __init__(self, description: RobotDescription, *, tol_nm: float = 1e-10, max_iter: int = 60) -> None:
+        self.description = description
+        self.model, self.layout = build_model(description)
+        self.data = mujoco.MjData(self.model)
+        self.tol_nm = tol_nm
+        self.max_iter = max_iter
+        m = self.model
+        self.nv = m.nv
+        self.n_tendons = m.ntendon
+        self.stiffness = np.array(m.jnt_stiffness, dtype=float)  # one dof per hinge: K is diagonal
+        self._tip_site = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, self.layout.tip_site)
+        self._tip_body = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "tip")
+        self._point_bodies = np.array([mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, b)
+                                       for b in self.layout.point_bodies])
+        self._dof_body = np.array(m.dof_bodyid)
+        self._body_mass = np.array(m.body_mass)
+        self._build_chords()
+        self._ten_J = np.zeros((m.ntendon, m.nv))
+        self._jacp = np.zeros((3, m.nv))
+        self._jacr = np.zeros((3, m.nv))
+        self._qfrc = np.zeros(m.nv)
+        self._q = np.zeros(m.nq)  # warm start
+        mujoco.mj_kinematics(m, self.data)
+        mujoco.mj_comPos(m, self.data)
+        mujoco.mj_tendon(m, self.data)
+        self.rest_tendon_lengths_m = np.array(self.data.ten_length)
+
+    # ------------------------------------------------------------------------------------------
+    def _build_chords(self) -> None:
+        """Index the straight pieces ('chords') of every tendon between consecutive routing holes.
+
+        A chord's length depends only on the dofs between the bodies of its two ends (the joint at
+        one disc, or joints 0 and 1 for the chord leaving the base plate), which keeps its Hessian
+        a small dense block.
+        """
+        m = self.model
+        site_a, site_b, tendon, dofs = [], [], [], []
+        for t in range(m.ntendon):
+            adr, num = m.tendon_adr[t], m.tendon_num[t]
+            sites = [m.wrap_objid[adr + w] for w in range(num)]
+            for a, b in zip(sites[:-1], sites[1:], strict=True):
+                ba, bb = m.site_bodyid[a], m.site_bodyid[b]
+                # The chain is serial with body ids increasing from base to tip.
+                between = [d for d in range(m.nv) if ba < m.dof_bodyid[d] <= bb]
+                site_a.append(a)
+                site_b.append(b)
+                tendon.append(t)
+                dofs.append(between)
+        # Group the chords by how many dofs they span (3 or 6 per joint pair) so that no block is
+        # padded: the blocks are computed with batched matrix products, one batch per group.
+        self._groups = []
+        for width in sorted({len(d) for d in dofs}):
+            idx = [i for i, d in enumerate(dofs) if len(d) == width]
+            gd = np.array([dofs[i] for i in idx])
+            self._groups.append(_ChordGroup(
+                site_a=np.array([site_a[i] for i in idx]), site_b=np.array([site_b[i] for i in idx]),
+                tendon=np.array([tendon[i] for i in idx]), dofs=gd,
+                flat=(gd[:, :, None] * self.nv + gd[:, None, :]).reshape(-1),
+                upper=np.triu(np.ones((width, width), dtype=bool))))
+
+    def _kinematics(self, q: F64) -> None:
+        d = self.data
+        d.qpos[:] = q
+        mujoco.mj_kinematics(self.model, d)
+        mujoco.mj_comPos(self.model, d)
+        mujoco.mj_tendon(self.model, d)
+        m = self.model
+        mujoco.mju_sparse2dense(self._ten_J, d.ten_J, m.ten_J_rownnz, m.ten_J_rowadr, m.ten_J_colind)
+
+    def _dof_frames(self) -> tuple[F64, F64]:
+        """World axis and anchor of every dof (one hinge per dof), shapes (nv, 3)."""
+        return np.asarray(self.data.xaxis), np.asarray(self.data.xanchor)
+
+    def _chord_hessians(self, tensions: F64) -> F64:
+        """Σ_i τ_i ∇²ℓ_i (nv, nv) from the chords: ∇²|p_b - p_a| = (JᵀJ - (Jᵀu)(uᵀJ))/d + u·∇²p_b."""
+        d = self.data
+        axis, anchor = self._dof_frames()
+        out = np.zeros(self.nv * self.nv)
+        for g in self._groups:
+            pa = d.site_xpos[g.site_a]
+            pb = d.site_xpos[g.site_b]
+            diff = pb - pa
+            length = np.sqrt(np.einsum("ck,ck->c", diff, diff))
+            u = diff / length[:, None]
+            z = axis[g.dofs]  # (c, D, 3)
+            jac = _cross(z, pb[:, None, :] - anchor[g.dofs])  # dp_b/dq, (c, D, 3)
+            gu = jac @ u[:, :, None]  # (c, D, 1)
+            first = (jac @ jac.transpose(0, 2, 1) - gu @ gu.transpose(0, 2, 1)) / length[:, None, None]
+            # ∂²p_b/∂q_m∂q_M = z_m × (z_M × (p_b - o_M)) for m ≤ M; dotted with u: z_m · (jac_M × u).
+            second = z @ _cross(jac, u[:, None, :]).transpose(0, 2, 1)
+            second = np.where(g.upper, second, second.transpose(0, 2, 1))
+            blocks = (first + second) * tensions[g.tendon][:, None, None]
+            out += np.bincount(g.flat, blocks.reshape(-1), minlength=self.nv * self.nv)
+        return out.reshape(self.nv, self.nv)
+
+    def _point_force_hessian(self, forces: F64, points: F64, bodies: NDArray[np.int_]) -> F64:
+        """∇(Σ_s J_sᵀ F_s) (nv, nv) for constant point forces F_s (k,3) at points p_s on bodies.
+
+        For m ≤ M: Σ_s F_s·(z_m × (z_M × (p_s - o_M))) over the points distal of dof M, which reduces
+        to sums per body: S = Σ F, P = Σ p Fᵀ; H = z_mᵀ P z_M - (z_m·o_M)(z_M·S) - (z_m·z_M)(tr P - o_M·S).
+        """
+        nb = self.model.nbody
+        s_body = np.zeros((nb, 3))
+        p_body = np.zeros((nb, 3, 3))
+        np.add.at(s_body, bodies, forces)
+        np.add.at(p_body, bodies, points[:, :, None] * forces[:, None, :])
+        # Distal sums: the chain is serial and body ids increase toward the tip.
+        s_cum = np.cumsum(s_body[::-1], axis=0)[::-1][self._dof_body]
+        p_cum = np.cumsum(p_body[::-1], axis=0)[::-1][self._dof_body]
+        z, o = self._dof_frames()
+        pz = (p_cum @ z[:, :, None])[:, :, 0]
+        h = (z @ pz.T - (z @ o.T) * np.einsum("Mk,Mk->M", z, s_cum)[None, :]
+             - (z @ z.T) * (np.trace(p_cum, axis1=1, axis2=2) - np.einsum("Mk,Mk->M", o, s_cum))[None, :])
+        return np.triu(h) + np.triu(h, 1).T
+
+    def _residual(self, q: F64, tensions: F64, tip_force: F64 | None, gravity: bool) -> F64:
+        m, d = self.model, self.data
+        self._kinematics(q)
+        r = -self.stiffness * q - self._ten_J.T @ tensions
+        if tip_force is not None:
+            mujoco.mj_jacSite(m, d, self._jacp, self._jacr, self._tip_site)
+            r += self._jacp.T @ tip_force
+        if gravity:
+            mujoco.mj_rne(m, d, 0, self._qfrc)  # at qvel = 0 this is minus the gravity torque
+            r -= self._qfrc
+        return r
+
+    def _stiffness_matrix(self, tensions: F64, tip_force: F64 | None, gravity: bool) -> F64:
+        a = self._chord_hessians(tensions)
+        a[np.diag_indices(self.nv)] += self.stiffness
+        forces, points, bodies = [], [], []
+        if tip_force is not None:
+            forces.append(tip_force[None, :])
+            points.append(self.data.site_xpos[self._tip_site][None, :])
+            bodies.append(np.array([self._tip_body]))
+        if gravity:
+            forces.append(self._body_mass[:, None] * np.asarray(self.model.opt.gravity)[None, :])
+            points.append(np.asarray(self.data.xipos))
+            bodies.append(np.arange(self.model.nbody))
+        if forces:
+            a -= self._point_force_hessian(np.concatenate(forces), np.concatenate(points),
+                                           np.concatenate(bodies))
+        return a
+
+    # ------------------------------------------------------------------------------------------
+    def forward(self, tensions_n: ArrayLike, tip_force_n: ArrayLike | None = None, *,
+                gravity: bool = False, jacobian: bool = False, q0: ArrayLike | None = None) -> Shape:
+        """Static equilibrium under tendon tensions (N, shape (n_tendons,), each ≥ 0).
+
+        ``tip_force_n``: optional force (3,) on the tip disc, base frame.  ``gravity``: include the
+        weight of rod and discs (direction from the robot file).  ``jacobian``: also return
+        d tip / d tensions.  ``q0``: start from these joint angles instead of the last solution.
+        Raises ValueError for bad input and StaticsError if Newton fails to converge.
+        """
+        tau = np.asarray(tensions_n, dtype=float).reshape(-1)
+        if tau.shape != (self.n_tendons,) or not np.all(np.isfinite(tau)):
+            raise ValueError(f"tensions_n must be {self.n_tendons} finite numbers")
+        if np.any(tau < 0):
+            raise ValueError("tendons can only pull: tensions_n must be >= 0")
+        f_tip = None
+        if tip_force_n is not None:
+            f_tip = np.asarray(tip_force_n, dtype=float).reshape(3)
+        q = (np.array(q0, dtype=float) if q0 is not None else self._q.copy())
+        best = None
+        step = np.zeros_like(q)
+        it = 0
+        while True:
+            it += 1
+            r = self._residual(q, tau, f_tip, gravity)
+            err = float(np.max(np.abs(r)))
+            if err <= self.tol_nm:
+                break
+            if it >= self.max_iter:
+                self._q = np.zeros_like(q)  # do not warm-start the next solve from garbage
+                raise StaticsError(f"equilibrium not found in {it} iterations (|R| = {err:.3g} N·m)")
+            if best is not None and err > best:
+                # Overshoot (large warm-start jump): halve the last step instead of taking it.
+                step *= 0.5
+                q -= step
+                continue
+            best = err
+            step = _solve_spd(self._stiffness_matrix(tau, f_tip, gravity), r)
+            # Keep each step within ~0.3 rad per hinge: Newton's model is only local.
+            step *= min(1.0, 0.3 / max(float(np.max(np.abs(step))), 1e-300))
+            q = q + step
+        self._q = q
+        return self._shape(q, tau, f_tip, gravity, it, err, jacobian)
+
+    def _shape(self, q: F64, tau: F64, f_tip: F64 | None, gravity: bool, it: int, err: float,
+               jacobian: bool) -> Shape:
+        d = self.data
+        jp = jd = None
+        rot = np.array(d.xmat[self._tip_body]).reshape(3, 3)
+        if jacobian:
+            a = self._stiffness_matrix(tau, f_tip, gravity)
+            dq = -_solve_spd(a, self._ten_J.T)  # (nv, n_tendons)
+            mujoco.mj_jacSite(self.model, d, self._jacp, self._jacr, self._tip_site)
+            jp = self._jacp @ dq
+            jd = _cross((self._jacr @ dq).T, rot[:, 2]).T  # d z = ω × z
+        return Shape(
+            tensions_n=tau.copy(), joint_angles_rad=q.copy(),
+            points_m=np.array(d.xpos[self._point_bodies]),
+            tip_position_m=np.array(d.site_xpos[self._tip_site]), tip_rotation=rot,
+            tip_quaternion=np.array(d.xquat[self._tip_body]),
+            tendon_lengths_m=np.array(d.ten_length), iterations=it, residual_nm=err,
+            tip_position_jacobian=jp, tip_direction_jacobian=jd,
+        )
+
+    def tendon_jacobian(self, q: ArrayLike | None = None) -> F64:
+        """d (tendon lengths) / d q (n_tendons, nv) at joint angles q (default: last solution)."""
+        self._kinematics(self._q if q is None else np.asarray(q, dtype=float))
+        return self._ten_J.copy()
+
+    def reset(self) -> None:
+        """Forget the warm start (next solve starts from the straight robot)."""
+        self._q = np.zeros(self.model.nq)
