@@ -34,7 +34,7 @@ __all__ = [
     "HelloReply", "Info", "Sample", "RigHeartbeat", "Ack", "Error",
     "LAYOUTS", "HOST_TO_RIG", "RIG_TO_HOST",
     "crc16", "cobs_encode", "cobs_decode", "encode", "decode_payload", "FrameEncoder",
-    "FrameDecoder", "DecoderStats", "Unwrapper", "inductance_uh_from_code",
+    "FrameDecoder", "DecoderStats", "decode_chunk", "Unwrapper", "inductance_uh_from_code",
 ]
 
 PROTOCOL_VERSION = 1
@@ -459,13 +459,13 @@ class FrameDecoder:
 
     def _one(self, enc: bytes) -> Frame | None:
         st = self.stats
-        frame, reason = _check(enc)
+        frame, reason = decode_chunk(enc)
         if frame is None:
             # Garbage glued in front of a frame (no delimiter between them) would cost that frame:
             # every type has a fixed encoded length, so try the few suffixes of those lengths.
             for n in _ENCODED_LENGTHS:
                 if n < len(enc):
-                    frame, _ = _check(enc[-n:])
+                    frame, _ = decode_chunk(enc[-n:])
                     if frame is not None:
                         st.resynced += 1
                         st.garbage_bytes += len(enc) - n
@@ -492,7 +492,7 @@ class FrameDecoder:
 _ENCODED_LENGTHS = sorted({lay.struct.size + _CRC.size + 1 for lay in LAYOUTS.values()}, reverse=True)
 
 
-def _check(enc: bytes) -> tuple[Frame | None, str]:
+def decode_chunk(enc: bytes) -> tuple[Frame | None, str]:
     """Decode one delimiter-free chunk: (frame, "") or (None, name of the failing check)."""
     if len(enc) > MAX_ENCODED:
         return None, "overlong"
