@@ -24,6 +24,7 @@ REGISTRARS = (
     "robot.cli",  # coordinator, robot ...
     "gateway.cli",  # gateway
     "ptca.system",  # up, demo
+    "ptca.router",  # router
 )
 
 

@@ -1,0 +1,178 @@
+"""Deployment with a Zenoh router on loopback: ``ptca router`` with deploy/router.json5 (user/password
+authentication, access control) and client processes using deploy/actuator-host.json5 and
+deploy/operator-host.json5, each pointed at a test port with ``--set`` overrides.
+
+Every process is real (the ``ptca router`` command; wire-level stand-ins from test_deploy_tools.py
+for the clients), every wait polls with a deadline.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import time
+from pathlib import Path
+
+import pytest
+
+from tests.test_deploy_tools import PTCA, REPO, Proc, client_sets, got_payloads, router, sent_times, tool
+from tests.zenoh_util import free_port
+
+DEPLOY = REPO / "deploy"
+ROUTER = DEPLOY / "router.json5"
+ACT = DEPLOY / "actuator-host.json5"
+OPS = DEPLOY / "operator-host.json5"
+CMD = "ptca/t/act/a1/cmd"
+STATE = "ptca/t/act/a1/state"
+
+
+def _ready(line: str) -> bool:
+    return line == "ptca router: ready"
+
+
+@pytest.fixture
+def credentials(tmp_path: Path) -> Path:
+    """The example credentials file, as a deployment would install it."""
+    return Path(shutil.copy(DEPLOY / "credentials.example.txt", tmp_path / "credentials.txt"))
+
+
+def _router_args(endpoint: str, credentials: Path) -> list[str]:
+    dictionary = f"transport/auth/usrpwd/dictionary_file:{json.dumps(str(credentials))}"
+    return ["--listen", endpoint, "--cfg", dictionary]
+
+
+def test_router_default_config_is_loopback_only():
+    from ptca.router import DEFAULT_LISTEN, build_config
+
+    conf = build_config(None)
+    assert json.loads(conf.get_json("mode")) == "router"
+    assert json.loads(conf.get_json("listen/endpoints")) == [DEFAULT_LISTEN] == ["tcp/127.0.0.1:7447"]
+    assert json.loads(conf.get_json("scouting/multicast/enabled")) is False
+
+
+def test_router_bad_cfg_is_one_line_error():
+    p = Proc([PTCA, "router", "--cfg", "nonsense"], name="bad")
+    assert p.wait_exit(20) == 2
+    p.wait_line(lambda line: "expected KEY:VALUE" in line, 5)
+
+
+def test_access_control_on_loopback(credentials: Path):
+    """Authorised commands arrive; an authenticated user without the right (viewer) is filtered by the
+    router's access control; no credentials or a wrong password: the session is *refused at open*
+    (usrpwd), so such a process cannot even send.  All in the same run as the authorised ones, so
+    the test fails if the router lets nothing (or everything) through."""
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    r = router(ROUTER, *_router_args(ep, credentials))
+    procs = [r]
+    try:
+        r.wait_line(_ready, 15)
+        assert f"ptca router: listening on {ep}" in r.lines
+        assert any(line.startswith("ptca router: zenoh id ") for line in r.lines)
+
+        # Refused at open: no credentials, wrong password, unknown user.
+        refused = [
+            tool("pub", OPS, CMD, *client_sets(ep, anonymous=True, timeout_ms=1500), tag="anon"),
+            tool("pub", OPS, CMD, *client_sets(ep, user="operator", password="wrong", timeout_ms=1500),
+                 tag="badpw"),
+            tool("pub", OPS, CMD, *client_sets(ep, user="mallory", password="x", timeout_ms=1500), tag="who"),
+        ]
+        procs += refused
+
+        # The actuator side: subscribes to its commands. A viewer dashboard: subscribes to state.
+        act_sub = tool("sub", ACT, CMD, *client_sets(ep), name="actuator-sub")
+        view_sub = tool("sub", OPS, STATE, *client_sets(ep, user="viewer", password="change-me-viewer"),
+                        name="viewer-sub")
+        procs += [act_sub, view_sub]
+        act_sub.wait_line(lambda line: line == "ready", 15)
+        view_sub.wait_line(lambda line: line == "ready", 15)
+
+        # Publishers: the operator's commands (allowed), the viewer's commands (denied), the actuator's
+        # state (allowed), a forged state from the operator (denied: only 'actuator' publishes state).
+        op_pub = tool("pub", OPS, CMD, *client_sets(ep), tag="operator")
+        viewer_pub = tool("pub", OPS, CMD, *client_sets(ep, user="viewer", password="change-me-viewer"),
+                          tag="viewer")
+        state_pub = tool("pub", ACT, STATE, *client_sets(ep), tag="state")
+        forged_pub = tool("pub", OPS, STATE, *client_sets(ep), tag="forged")
+        procs += [op_pub, viewer_pub, state_pub, forged_pub]
+
+        for p in refused:
+            assert p.wait_exit(20) == 3, p.lines
+            assert p.lines and p.lines[0].startswith("open-failed"), p.lines
+        for p in (viewer_pub, forged_pub):
+            p.wait_line(lambda line: line.startswith("opened"), 15)  # authenticated: the session opens
+            p.wait_line(lambda line: line.startswith("sent 30 "), 15)
+
+        # Wait for authorised messages sent well after the 30th denied one of each kind.
+        t_viewer = sent_times(viewer_pub)[30] + 200_000_000
+        t_forged = sent_times(forged_pub)[30] + 200_000_000
+        deadline = time.monotonic() + 15
+        while time.monotonic() < deadline:
+            ok_cmd = any(t > t_viewer for _, t in got_payloads(act_sub, CMD, "operator"))
+            ok_state = any(t > t_forged for _, t in got_payloads(view_sub, STATE, "state"))
+            if ok_cmd and ok_state:
+                break
+            time.sleep(0.02)
+        else:
+            raise AssertionError("authorised messages did not arrive:\n"
+                                 f"{act_sub.lines[-5:]}\n{view_sub.lines[-5:]}")
+
+        assert got_payloads(act_sub, CMD, "operator"), "the operator's commands must arrive"
+        assert got_payloads(view_sub, STATE, "state"), "the viewer may subscribe to state"
+        assert got_payloads(act_sub, CMD, "viewer") == [], "the viewer may not command"
+        assert got_payloads(view_sub, STATE, "forged") == [], "only 'actuator' may publish state"
+        for tag in ("anon", "badpw", "who"):
+            assert got_payloads(act_sub, CMD, tag) == []
+        print(f"\nACL: {len(got_payloads(act_sub, CMD, 'operator'))} operator commands arrived, "
+              f"{len(sent_times(viewer_pub))} viewer commands and {len(sent_times(forged_pub))} forged "
+              "states were dropped by the router; 3 sessions without valid credentials were refused at open")
+    finally:
+        for p in reversed(procs):
+            p.stop()
+
+
+def test_router_restart_clients_resume(credentials: Path):
+    """kill -9 the router, start it again on the same port: the clients (deploy/*-host.json5 with their
+    connect/retry settings) reconnect by themselves and messages flow again within a bound."""
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    args = _router_args(ep, credentials)
+    r = router(ROUTER, *args)
+    procs = [r]
+    try:
+        r.wait_line(_ready, 15)
+        sub = tool("sub", OPS, STATE, *client_sets(ep), name="operator-sub")
+        pub = tool("pub", ACT, STATE, *client_sets(ep), tag="state", every_s=0.01)
+        procs += [sub, pub]
+        deadline = time.monotonic() + 15
+        while not got_payloads(sub, STATE, "state"):
+            assert time.monotonic() < deadline, sub.lines[-5:]
+            time.sleep(0.01)
+
+        r.kill9()
+        t_kill = time.time_ns()
+        t_restart = time.time_ns()  # restarted at once: the figure is the reconnection, not our delay
+        r2 = router(ROUTER, *args, name="router-2")
+        procs.append(r2)
+        r2.wait_line(_ready, 15)
+        t_ready = time.time_ns()
+        deadline = time.monotonic() + 15
+        while True:
+            after = [t for _, t in got_payloads(sub, STATE, "state") if t > t_ready]
+            if after:
+                break
+            assert time.monotonic() < deadline, \
+                f"no message after the restart:\n{sub.lines[-5:]}\n{pub.lines[-3:]}"
+            time.sleep(0.005)
+        # Payloads carry their send time: the first one sent after the kill that arrived tells when
+        # the path client → new router → client worked again.
+        before = [t for _, t in got_payloads(sub, STATE, "state") if t < t_kill]
+        t_first = min(t for _, t in got_payloads(sub, STATE, "state") if t > t_kill)
+        resume_s = (t_first - t_restart) / 1e9
+        outage_s = (t_first - max(before)) / 1e9
+        print(f"\nrouter restart: 'ptca router' ready {(t_ready - t_restart) / 1e9:.3f} s after its start; "
+              f"first message through the new router sent {resume_s:.3f} s after the restart "
+              f"({(t_first - t_ready) / 1e6:+.0f} ms from 'ready'); subscriber saw a gap of {outage_s:.3f} s")
+        assert resume_s < 10.0
+        assert pub.p.poll() is None and sub.p.poll() is None, "the clients survive the router's death"
+    finally:
+        for p in reversed(procs):
+            p.stop()
