@@ -185,3 +185,31 @@ def test_inductance_from_code():
     assert info.inductance_uh(code) == pytest.approx(l_uh, rel=1e-6)
     assert math.isnan(p.inductance_uh_from_code(0, fref, c_pf))
     assert math.isnan(p.inductance_uh_from_code(code, 0, c_pf))
+
+
+def test_docs_protocol_tables_match_layouts():
+    """docs/protocol.md documents every frame byte by byte: keep its tables in step with LAYOUTS."""
+    import re
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parent.parent / "docs" / "protocol.md").read_text()
+    sections = re.split(r"^#### ", text, flags=re.M)[1:]
+    seen = set()
+    for sec in sections:
+        m = re.match(r"(\w+) \(0x([0-9A-F]{2})\)", sec)
+        assert m, sec[:40]
+        ftype = p.FrameType(int(m.group(2), 16))
+        assert ftype.name == m.group(1)
+        rows = re.findall(r"^\| (\d+) \| (\d+) \| (\w+(?:\[\d+\])?) \| `(\w+)` \|", sec, flags=re.M)
+        lay = p.LAYOUTS[ftype]
+        off = p.HEADER.size
+        want = []
+        for name, code in zip(lay.names, lay.codes, strict=True):
+            size = struct.calcsize("<" + code)
+            kind = {"I": "u32", "H": "u16", "B": "u8", "f": "f32"}.get(code, f"char[{size}]")
+            want.append((str(off), str(size), kind, name))
+            off += size
+        assert rows == want, ftype.name
+        assert f"{lay.body_size} B" in sec.splitlines()[0]
+        seen.add(ftype)
+    assert seen == set(p.FrameType)
