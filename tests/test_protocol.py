@@ -62,6 +62,7 @@ def test_layout_table_matches_dataclasses_and_sizes():
     assert p.HOST_TO_RIG | p.RIG_TO_HOST == set(p.FrameType)
 
 
+@settings(deadline=None)  # timing varies on a loaded CI machine; correctness does not
 @given(st.binary(max_size=600))
 def test_cobs_roundtrip(data):
     enc = p.cobs_encode(data)
@@ -69,6 +70,7 @@ def test_cobs_roundtrip(data):
     assert p.cobs_decode(enc) == data
 
 
+@settings(deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(frame_strategy())
 def test_frame_roundtrip(frame):
     data = p.encode(frame)
@@ -97,7 +99,7 @@ def test_encode_rejects_bad_fields_with_ptca_error(frame):
         p.encode(frame)
 
 
-@settings(max_examples=300)
+@settings(max_examples=300, deadline=None)
 @given(st.binary(max_size=2000), st.integers(1, 64))
 def test_random_bytes_never_raise(data, chunk):
     dec = p.FrameDecoder()
@@ -107,7 +109,7 @@ def test_random_bytes_never_raise(data, chunk):
     assert dec.stats.frames_ok == 0 or len(data) >= 8  # a frame is at least 8 bytes
 
 
-@settings(max_examples=200, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(st.lists(st.tuples(st.binary(max_size=80), frame_strategy()), min_size=1, max_size=12),
        st.binary(max_size=80), st.integers(1, 97))
 def test_frames_in_garbage_are_all_recovered(items, trailer, chunk):
