@@ -1,0 +1,435 @@
+"""The viser dashboard: Zenoh in (latest value per key), a fixed-rate GUI loop out, commands back.
+
+Threads:
+
+* Zenoh callbacks decode one payload and :meth:`LatestStore.put` it — nothing else (no publishing,
+  no GUI calls; decode errors are counted).
+* The GUI loop (:meth:`Gateway.run`) wakes at ``rate_hz``, takes what changed and pushes it to viser.
+* viser's own threads run the GUI callbacks (buttons, gizmo): they publish on Zenoh.
+
+The gateway talks only Zenoh (``actuator.wire`` + ``actuator.session``): it works identically with
+``gateway.fake_stream`` and with the real actuator processes and coordinator.
+"""
+
+from __future__ import annotations
+
+import html
+import itertools
+import math
+import signal
+import threading
+import time
+from typing import Any
+
+import numpy as np
+import viser
+import zenoh
+
+from actuator.session import open_session
+from actuator.wire import (
+    ActuatorCommand,
+    ActuatorState,
+    CommandKind,
+    CommandReply,
+    Feedback,
+    Keys,
+    Mode,
+    ReplyCode,
+    RobotShape,
+    Stop,
+    TipTarget,
+    WireError,
+    decode,
+    encode,
+)
+from gateway.config import GatewayConfig
+from gateway.crosstalk import NO_DATA_HTML, CrosstalkError, heatmap_html, parse_crosstalk, residuals_html
+from gateway.plots import ActuatorPlots
+from gateway.state import LatestStore, RateMeter, actuator_ids, actuator_status, health_names, mode_name
+
+__all__ = ["Gateway", "main"]
+
+COMMAND_MODES = ("FORCE", "PRESSURE", "LENGTH", "IDLE")
+FEEDBACKS = ("SELF_SENSING", "SENSOR", "OPEN_LOOP")
+EST_COLOUR = (31, 119, 180)
+TRUE_COLOUR = (255, 127, 14)
+
+
+def _fmt(v: float, spec: str = ".3f") -> str:
+    return "–" if not math.isfinite(v) else format(v, spec)
+
+
+class _ActuatorPanel:
+    """One actuator's folder: status line, plots, mode/setpoint controls and the last reply."""
+
+    def __init__(self, gw: Gateway, act_id: str, order: float) -> None:
+        gui = gw.server.gui
+        self.act_id = act_id
+        self.last_seq: int | None = None
+        with gw.actuator_tab:
+            self.folder = gui.add_folder(f"Actuator {act_id}", order=order)
+        with self.folder:
+            self.status = gui.add_html(f'<div data-ptca-status="{act_id}">waiting…</div>')
+            self.plots = ActuatorPlots(gui, gw.config.history_s, gw.config.rate_hz)
+            self.mode = gui.add_dropdown(f"{act_id} mode", COMMAND_MODES, initial_value="FORCE")
+            self.feedback = gui.add_dropdown(f"{act_id} feedback", FEEDBACKS, initial_value="SELF_SENSING")
+            self.setpoint = gui.add_number(f"{act_id} setpoint", 1.0, step=0.01,
+                                           hint="N (FORCE), MPa (PRESSURE) or mm (LENGTH)")
+            send = gui.add_button(f"Send {act_id}", hint="publish an ActuatorCommand (SETPOINT)")
+            buttons = gui.add_button_group(f"{act_id} stop/resume", ("Stop", "Resume"))
+            self.reply = gui.add_html(f'<div data-ptca-reply="{act_id}">no reply yet</div>')
+
+        @send.on_click
+        def _(_: Any) -> None:
+            mode = Mode[self.mode.value]
+            sp = math.nan if mode == Mode.IDLE else float(self.setpoint.value)
+            gw.send_command(act_id, CommandKind.SETPOINT, mode=mode, feedback=Feedback[self.feedback.value],
+                            setpoint=sp)
+
+        @buttons.on_click
+        def _(event: Any) -> None:
+            kind = CommandKind.STOP if event.target.value == "Stop" else CommandKind.RESUME
+            gw.send_command(act_id, kind)
+
+
+class Gateway:
+    """The dashboard of one robot, on an open Zenoh session and a running viser server."""
+
+    def __init__(self, config: GatewayConfig, session: zenoh.Session, server: viser.ViserServer) -> None:
+        self.config = config
+        self.session = session
+        self.server = server
+        self.keys = Keys(config.robot)
+        self.store = LatestStore()
+        self.rates = RateMeter()
+        self.t0 = time.monotonic()
+        self.ticks = 0
+        self._next_plot = 0.0
+        self._plot_due = False
+        self.panels: dict[str, _ActuatorPanel] = {}
+        self._latest: dict[Any, Any] = {}
+        self._version = 0
+        self._seq_lock = threading.Lock()
+        self._cmd_seq = itertools.count(1)
+        self._target_seq = itertools.count(1)
+        self._subs: list[Any] = []
+        self._pub_lock = threading.Lock()
+        self._target_pub = session.declare_publisher(self.keys.target)
+        self._stop_pub = session.declare_publisher(self.keys.stop)
+        self._build_gui()
+        self._subscribe()
+
+    # ------------------------------------------------------------------ Zenoh side (callbacks)
+    def _subscribe(self) -> None:
+        s, k = self.session, self.keys
+        self._subs += [
+            s.declare_subscriber(k.state("*"), self._cb(ActuatorState, "state")),
+            s.declare_subscriber(k.reply("*"), self._cb(CommandReply, "reply")),
+            s.declare_subscriber(k.shape, self._cb(RobotShape, "shape")),
+            s.declare_subscriber(k.target, self._cb(TipTarget, "target")),
+            s.declare_subscriber(k.stop, self._cb(Stop, "stop")),
+            s.declare_subscriber(k.crosstalk, self._on_crosstalk),
+            s.declare_subscriber(k.coordinator_status, self._on_status),
+            s.liveliness().declare_subscriber(k.all_actuators, self._on_liveliness, history=True),
+        ]
+
+    def _cb(self, cls: type, kind: str):
+        store = self.store
+        per_actuator = kind in ("state", "reply")
+
+        def callback(sample: zenoh.Sample) -> None:
+            try:
+                msg = decode(sample.payload.to_bytes(), cls)
+                key = (kind, Keys.actuator_id(str(sample.key_expr))) if per_actuator else kind
+                store.put(key, (msg, time.monotonic()))
+            except WireError:
+                store.error(kind)
+            except Exception:  # never let a callback raise into Zenoh
+                store.error("callback")
+
+        return callback
+
+    def _on_liveliness(self, sample: zenoh.Sample) -> None:
+        try:
+            act = Keys.actuator_id(str(sample.key_expr))
+            if act is not None:
+                self.store.put(("alive", act), sample.kind == zenoh.SampleKind.PUT)
+        except Exception:
+            self.store.error("callback")
+
+    def _on_crosstalk(self, sample: zenoh.Sample) -> None:
+        try:
+            self.store.put("crosstalk", parse_crosstalk(sample.payload.to_bytes()))
+        except CrosstalkError:
+            self.store.error("crosstalk")
+        except Exception:
+            self.store.error("callback")
+
+    def _on_status(self, sample: zenoh.Sample) -> None:
+        try:
+            self.store.put("status", sample.payload.to_bytes().decode("utf-8", errors="replace")[:2000])
+        except Exception:
+            self.store.error("callback")
+
+    # ------------------------------------------------------------------ commands (GUI threads)
+    def known_actuators(self) -> list[str]:
+        return actuator_ids(self.store.snapshot().keys(), self.config.hints.actuator_ids)
+
+    def send_command(self, act_id: str, kind: int, *, mode: int = Mode.IDLE,
+                     feedback: int = Feedback.SELF_SENSING, setpoint: float = math.nan) -> ActuatorCommand:
+        with self._seq_lock:
+            seq = next(self._cmd_seq)
+        cmd = ActuatorCommand(seq, int(kind), int(mode), int(feedback), float(setpoint),
+                              sender=self.config.sender)
+        with self._pub_lock:
+            self.session.put(self.keys.cmd(act_id), encode(cmd))
+        return cmd
+
+    def send_target(self, xyz: tuple[float, float, float]) -> TipTarget:
+        with self._seq_lock:
+            seq = next(self._target_seq)
+        tgt = TipTarget(float(xyz[0]), float(xyz[1]), float(xyz[2]), seq, self.config.sender)
+        with self._pub_lock:
+            self._target_pub.put(encode(tgt))
+        return tgt
+
+    def stop_all(self, reason: str = "gateway STOP button") -> list[str]:
+        """The global Stop, then a STOP command to each known actuator (belt and braces)."""
+        with self._pub_lock:
+            self._stop_pub.put(encode(Stop(reason, self.config.sender)))
+        ids = self.known_actuators()
+        for act in ids:
+            self.send_command(act, CommandKind.STOP)
+        return ids
+
+    def resume_all(self) -> list[str]:
+        ids = self.known_actuators()
+        for act in ids:
+            self.send_command(act, CommandKind.RESUME)
+        return ids
+
+    # ------------------------------------------------------------------ GUI construction
+    def _build_gui(self) -> None:
+        gui, scene, cfg = self.server.gui, self.server.scene, self.config
+        length = cfg.hints.backbone_length_m
+        scene.set_up_direction("+z")
+        # Lines and spheres need no image-based lighting; skipping it and shadows keeps the page light
+        # on machines without a GPU (SwiftShader spends many seconds on the default environment map).
+        scene.configure_environment_map(hdri=None)
+        scene.configure_default_lights(True, cast_shadow=False)
+        self.server.initial_camera.position = (1.6 * length, -1.6 * length, 1.3 * length)
+        self.server.initial_camera.look_at = (0.0, 0.0, 0.45 * length)
+
+        self.header = gui.add_html(f"<b>ptca gateway</b> · robot <code>{html.escape(cfg.robot)}</code>")
+        stop = gui.add_button("STOP ALL", color="red", hint="global Stop + STOP to every actuator")
+        resume = gui.add_button("Resume all", color="gray")
+        stop.on_click(lambda _: self.stop_all())
+        resume.on_click(lambda _: self.resume_all())
+        self.stop_info = gui.add_html('<div data-ptca="stop-info"></div>')
+        tabs = gui.add_tab_group()
+        self.actuator_tab = tabs.add_tab("Actuators")
+        target_tab = tabs.add_tab("Target")
+        xt_tab = tabs.add_tab("Crosstalk")
+        with self.actuator_tab:
+            self.table = gui.add_html('<div data-ptca="actuators">no actuators yet</div>', order=0)
+        with target_tab:
+            self.target_in = gui.add_vector3("Target (m)", (0.0, 0.0, length), step=0.001)
+            send = gui.add_button("Send target")
+            self.live_drag = gui.add_checkbox("Publish while dragging", True)
+            self.target_info = gui.add_html('<div data-ptca="target">no target commanded yet</div>')
+        with xt_tab:
+            self.xt_map = gui.add_html(NO_DATA_HTML)
+            self.xt_res = gui.add_html("")
+
+        scene.add_grid("/grid", width=2 * length, height=2 * length, cell_size=length / 10,
+                       section_size=length / 2, shadow_opacity=0.0)
+        scene.add_frame("/base", axes_length=0.15 * length, axes_radius=0.01 * length)
+        straight = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, length / 2], [0.0, 0.0, length]])
+        self.spline_est = scene.add_spline_catmull_rom("/shape/estimate", straight, color=EST_COLOUR,
+                                                       thickness=0.025 * length)
+        self.spline_true = scene.add_spline_catmull_rom("/shape/true", straight, color=TRUE_COLOUR,
+                                                        thickness=0.012 * length, visible=False)
+        self.tip = scene.add_frame("/shape/tip", axes_length=0.15 * length, axes_radius=0.008 * length,
+                                   position=(0.0, 0.0, length))
+        self.tip_std = scene.add_icosphere("/shape/tip_std", radius=1.0, color=EST_COLOUR, opacity=0.25,
+                                           scale=0.01, cast_shadow=False, receive_shadow=False,
+                                           position=(0.0, 0.0, length), visible=False)
+        self.gizmo = scene.add_transform_controls("/target_gizmo", scale=0.5 * length, disable_rotations=True,
+                                                  position=(0.0, 0.0, length), depth_test=False)
+        self.commanded = scene.add_icosphere("/commanded_target", radius=0.03 * length, color=(214, 39, 40),
+                                             position=(0.0, 0.0, length), visible=False, cast_shadow=False)
+
+        @send.on_click
+        def _(_: Any) -> None:
+            xyz = tuple(self.target_in.value)
+            self.gizmo.position = xyz
+            self.send_target(xyz)
+
+        @self.gizmo.on_update
+        def _(event: Any) -> None:
+            xyz = tuple(float(v) for v in self.gizmo.position)
+            self.target_in.value = xyz
+            if self.live_drag.value or getattr(event, "phase", "end") == "end":
+                self.send_target(xyz)
+
+    # ------------------------------------------------------------------ GUI loop
+    def tick(self) -> None:
+        """One GUI update: take what changed in the store and push it to viser."""
+        now = time.monotonic()
+        self._version, changed = self.store.changes(self._version)
+        self._latest.update(changed)
+        self.ticks += 1
+        self.rates.update(now, self.store.counts())
+        ids = actuator_ids(self._latest.keys(), self.config.hints.actuator_ids)
+        for act in ids:
+            if act not in self.panels:
+                self.panels[act] = _ActuatorPanel(self, act, order=10 + len(self.panels))
+        t = now - self.t0
+        self._plot_due = now >= self._next_plot
+        if self._plot_due:
+            self._next_plot = max(self._next_plot + 1.0 / self.config.plot_hz, now)
+        with self.server.atomic():
+            rows = [self._update_actuator(act, now, t, changed) for act in ids]
+            self.table.content = self._table_html(rows)
+            if "shape" in changed:
+                self._update_shape(changed["shape"][0])
+            if "target" in changed:
+                tgt = changed["target"][0]
+                self.commanded.position = (tgt.x_m, tgt.y_m, tgt.z_m)
+                self.commanded.visible = True
+                who = html.escape(tgt.sender) or "?"
+                self.target_info.content = (f'<div data-ptca="target">commanded target #{tgt.seq} from '
+                                            f"{who}: ({tgt.x_m:.4f}, {tgt.y_m:.4f}, {tgt.z_m:.4f}) m</div>")
+            if "stop" in changed:
+                s = changed["stop"][0]
+                self.stop_info.content = (f'<div data-ptca="stop-info" style="color:#d62728">STOP from '
+                                          f"{html.escape(s.sender) or '?'}: {html.escape(s.reason)}</div>")
+            if "crosstalk" in changed:
+                xt = changed["crosstalk"]
+                self.xt_map.content = heatmap_html(xt)
+                self.xt_res.content = residuals_html(xt)
+            self.header.content = self._header_html(len(ids))
+
+    def _update_actuator(self, act: str, now: float, t: float, changed: dict) -> tuple:
+        panel = self.panels[act]
+        item = self._latest.get(("state", act))
+        state, t_rx = item if item else (None, math.inf)
+        st = actuator_status(act, self._latest.get(("alive", act)), state, now - t_rx, self.config.stale_s)
+        rate = self.rates.rates.get(("state", act), 0.0)
+        if state is not None and ("state", act) in changed:
+            panel.plots.append(t, state)
+        if self._plot_due:
+            panel.plots.push(t)
+        health = ", ".join(health_names(state.health)) if state else ""
+        line = f'<div data-ptca-status="{act}" data-ptca-live="{st.liveness}"><b>{html.escape(st.label)}</b>'
+        if state is not None:
+            line += (f" · {mode_name(state.mode)} · seq {state.seq} · {rate:.0f} Hz · conf "
+                     f"{_fmt(state.confidence, '.2f')} · lost {state.lost_frames} · rejected "
+                     f"{state.rejected_cmds} · health {html.escape(health) or 'OK'}")
+        panel.status.content = line + "</div>"
+        if ("reply", act) in changed:
+            r: CommandReply = changed[("reply", act)][0]
+            try:
+                code = ReplyCode(r.code).name
+            except ValueError:
+                code = f"code {r.code}"
+            colour = "#2ca02c" if r.code == ReplyCode.OK else "#d62728"
+            panel.reply.content = (f'<div data-ptca-reply="{act}" style="color:{colour}">reply to command '
+                                   f"#{r.cmd_seq}: {code} {html.escape(r.message)}</div>")
+        return st, rate, health
+
+    @staticmethod
+    def _table_html(rows: list[tuple]) -> str:
+        if not rows:
+            return '<div data-ptca="actuators">no actuators yet</div>'
+        colours = {"alive": "#2ca02c", "lost": "#d62728"}
+        out = ['<table data-ptca="actuators" style="font-size:12px;border-collapse:collapse;width:100%">'
+               "<tr><th>id</th><th>live</th><th>mode</th><th>F (N)</th><th>L (µH)</th><th>P (MPa)</th>"
+               "<th>Hz</th><th>health</th></tr>"]
+        for st, rate, health in rows:
+            s = st.state
+            col = colours.get(st.liveness, "#888")
+            if s is None:
+                cells = ["–"] * 4
+            else:
+                cells = [mode_name(s.mode), _fmt(s.force_est_n), _fmt(s.inductance_uh, ".2f"),
+                         _fmt(s.pressure_mpa, ".3f")]
+            cells += [f"{rate:.0f}", html.escape(health) or ("OK" if s else "–")]
+            seq = s.seq if s else ""
+            mode = mode_name(s.mode) if s else ""
+            attrs = (f'data-ptca-act="{st.act_id}" data-ptca-live="{st.liveness}" data-ptca-seq="{seq}" '
+                     f'data-ptca-mode="{mode}"')
+            out.append(f"<tr {attrs}>"
+                       f'<td>{st.act_id}</td><td style="color:{col}">{html.escape(st.label)}</td>'
+                       + "".join(f"<td>{c}</td>" for c in cells) + "</tr>")
+        return "".join(out) + "</table>"
+
+    def _update_shape(self, shape: RobotShape) -> None:
+        pts = np.asarray(shape.points_m, float)
+        if pts.shape[0] >= 2:
+            self.spline_est.points = pts
+        if len(pts):
+            self.tip.position = pts[-1]
+            self.tip.wxyz = shape.tip_quat_wxyz
+            self.tip_std.position = pts[-1]
+            self.tip_std.scale = max(float(shape.tip_std_m), 1e-4)
+            self.tip_std.visible = math.isfinite(shape.tip_std_m) and shape.tip_std_m > 0
+        if shape.true_points_m is not None and len(shape.true_points_m) >= 2:
+            self.spline_true.points = np.asarray(shape.true_points_m, float)
+            self.spline_true.visible = True
+
+    def _header_html(self, n: int) -> str:
+        errors = self.store.errors()
+        shape_hz = self.rates.rates.get("shape", 0.0)
+        err = sum(errors.values())
+        held = ""
+        item = self._latest.get("shape")
+        if item is not None and item[0].held:
+            held = ' · <b style="color:#d62728">coordinator HOLD</b>'
+        return (f'<div data-ptca="header"><b>ptca gateway</b> · robot <code>{html.escape(self.config.robot)}'
+                f'</code> · <span data-ptca="n-actuators">{n}</span> actuators · shape {shape_hz:.0f} Hz · '
+                f'<span style="color:{"#d62728" if err else "#888"}">{err} decode errors</span>{held}</div>')
+
+    def run(self, stop: threading.Event) -> None:
+        """The GUI loop at ``rate_hz`` until ``stop`` is set (ticks are skipped, never queued)."""
+        period = 1.0 / self.config.rate_hz
+        next_t = time.monotonic()
+        while not stop.is_set():
+            try:
+                self.tick()
+            except Exception as exc:  # a GUI glitch must not kill the gateway
+                self.store.error("gui")
+                print(f"gateway: GUI update failed: {type(exc).__name__}: {exc}", flush=True)
+            next_t += period
+            delay = next_t - time.monotonic()
+            if delay < 0:
+                next_t = time.monotonic()
+                delay = 0.0
+            stop.wait(delay)
+
+    def close(self) -> None:
+        for sub in self._subs:
+            try:
+                sub.undeclare()
+            except Exception:
+                pass
+        self._subs.clear()
+
+
+def main(config: GatewayConfig, stop: threading.Event | None = None) -> None:
+    """Serve the dashboard until SIGINT/SIGTERM (or ``stop``)."""
+    stop = stop or threading.Event()
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, lambda *_: stop.set())
+        signal.signal(signal.SIGINT, lambda *_: stop.set())
+    session = open_session(config.zenoh_config)
+    with session:
+        server = viser.ViserServer(host=config.host, port=config.port, label=f"ptca {config.robot}",
+                                   verbose=False)
+        gw = Gateway(config, session, server)
+        print(f"ptca gateway: http://{config.host}:{server.get_port()} (robot {config.robot})", flush=True)
+        try:
+            gw.run(stop)
+        finally:
+            gw.close()
+            server.stop()

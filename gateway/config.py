@@ -1,0 +1,65 @@
+"""The gateway's configuration: one frozen dataclass, built by ``gateway.cli`` (or by tests)."""
+
+from __future__ import annotations
+
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from actuator.errors import InputError
+
+__all__ = ["GatewayConfig", "RobotHints", "read_robot_hints"]
+
+
+@dataclass(frozen=True)
+class RobotHints:
+    """What the gateway takes from an optional robot file: only names and sizes, for drawing."""
+
+    name: str | None = None
+    actuator_ids: tuple[str, ...] = ()
+    backbone_length_m: float = 0.2
+
+
+@dataclass(frozen=True)
+class GatewayConfig:
+    robot: str = "demo"
+    zenoh_config: Path | None = None  # Zenoh JSON5 file; None: the loopback default
+    host: str = "127.0.0.1"
+    port: int = 8080
+    rate_hz: float = 25.0  # GUI update loop (≥ 20 Hz): tables, status, 3D
+    plot_hz: float = 10.0  # plot pushes (each sends the whole window of every chart)
+    history_s: float = 10.0  # width of the live plots
+    stale_s: float = 1.0  # a state older than this is shown as stale
+    sender: str = "gateway"
+    hints: RobotHints = field(default_factory=RobotHints)
+
+    def __post_init__(self) -> None:
+        if not (self.rate_hz > 0 and self.plot_hz > 0):
+            raise ValueError("rate_hz and plot_hz must be positive")
+        if not 0 < self.port < 65536:
+            raise ValueError("port must be 1..65535")
+
+
+def read_robot_hints(path: str | Path) -> RobotHints:
+    """Read the robot name, the actuator ids and the backbone length from a robot TOML file.
+
+    The gateway does not interpret the rest of the file (the coordinator does); this keeps it free of
+    the robot package.
+    """
+    p = Path(path)
+    try:
+        doc = tomllib.loads(p.read_text())
+    except FileNotFoundError:
+        raise InputError("robot file not found", path=str(p)) from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise InputError(f"invalid TOML: {exc}", path=str(p)) from None
+    name = doc.get("name")
+    acts = doc.get("actuators", {})
+    length = doc.get("backbone", {}).get("length_m", 0.2)
+    if name is not None and not isinstance(name, str):
+        raise InputError("'name' must be a string", path=str(p))
+    if not isinstance(acts, dict):
+        raise InputError("[actuators] must be a table", path=str(p))
+    if not isinstance(length, int | float) or not length > 0:
+        raise InputError("backbone.length_m must be a positive number", path=str(p))
+    return RobotHints(name=name, actuator_ids=tuple(sorted(acts)), backbone_length_m=float(length))

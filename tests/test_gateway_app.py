@@ -1,0 +1,174 @@
+"""The gateway app in-process (no browser): real Zenoh sessions on loopback and a real viser server."""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+
+import numpy as np
+import pytest
+import zenoh
+
+from actuator.session import loopback_config
+from actuator.wire import (
+    ActuatorCommand,
+    ActuatorState,
+    CommandKind,
+    CommandReply,
+    Keys,
+    Mode,
+    RobotShape,
+    Stop,
+    TipTarget,
+    decode,
+    encode,
+)
+from gateway.fake_stream import FakeActuator, shape_points
+from tests.zenoh_util import free_port
+
+ROBOT = "gwapp"
+
+
+def _poll(fn, deadline_s: float = 10.0):
+    end = time.monotonic() + deadline_s
+    while True:
+        got = fn()
+        if got:
+            return got
+        assert time.monotonic() < end, "timed out"
+        time.sleep(0.02)
+
+
+@pytest.fixture
+def rig():
+    import viser
+
+    from gateway.app import Gateway
+    from gateway.config import GatewayConfig
+
+    port = free_port()
+    a = zenoh.open(loopback_config(listen=[f"tcp/127.0.0.1:{port}"]))
+    b = zenoh.open(loopback_config(listen=["tcp/127.0.0.1:0"], connect=[f"tcp/127.0.0.1:{port}"]))
+    server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
+    gw = Gateway(GatewayConfig(robot=ROBOT, port=server.get_port()), b, server)
+    try:
+        yield gw, a
+    finally:
+        gw.close()
+        server.stop()
+        b.close()
+        a.close()
+
+
+def _publish_states(session, ids, rng):
+    keys = Keys(ROBOT)
+    for k, act_id in enumerate(ids):
+        fa = FakeActuator(act_id, 2 * math.pi * k / len(ids))
+        fa.seq = 10
+        session.put(keys.state(act_id), encode(fa.state(0.0, rng)))
+
+
+def test_actuators_appear_from_liveliness_and_state(rig):
+    gw, peer = rig
+    keys = Keys(ROBOT)
+    token = peer.liveliness().declare_token(keys.actuator("a1"))
+    rng = np.random.default_rng(0)
+
+    def seen():
+        _publish_states(peer, ["a2"], rng)
+        gw.tick()
+        return set(gw.panels) == {"a1", "a2"}
+
+    _poll(seen)
+    assert 'data-ptca-act="a1" data-ptca-live="alive"' in gw.table.content
+    assert 'data-ptca-act="a2" data-ptca-live="no token"' in gw.table.content
+    token.undeclare()
+
+    def lost():
+        gw.tick()
+        return 'data-ptca-act="a1" data-ptca-live="lost"' in gw.table.content
+
+    _poll(lost)
+
+
+def test_shape_target_and_crosstalk_reach_the_scene(rig):
+    gw, peer = rig
+    keys = Keys(ROBOT)
+    pts, quat = shape_points(np.array([2.0, 0.0, 0.0]), np.array([0.0, 2.1, 4.2]))
+    peer.put(keys.shape, encode(RobotShape(1, 0, pts, quat, 0.003, False, pts * 1.01)))
+    peer.put(keys.target, encode(TipTarget(0.01, 0.02, 0.15, 4, "cli")))
+    peer.put(keys.crosstalk, json.dumps({"ids": ["a1"], "matrix": [[1.0]], "residual_uh": {"a1": 0.0}}))
+
+    def done():
+        gw.tick()
+        return gw.spline_true.visible and gw.commanded.visible and "crosstalk-heatmap" in gw.xt_map.content
+
+    _poll(done)
+    np.testing.assert_allclose(gw.tip.position, pts[-1], atol=1e-6)
+    np.testing.assert_allclose(gw.commanded.position, (0.01, 0.02, 0.15))
+    assert "from cli" in gw.target_info.content
+
+
+def test_decode_errors_are_counted_not_raised(rig):
+    gw, peer = rig
+    keys = Keys(ROBOT)
+    peer.put(keys.state("a1"), b"\x01\x01garbage")
+    peer.put(keys.shape, b"\x09")
+    peer.put(keys.crosstalk, b"not json")
+    _poll(lambda: gw.store.total_errors >= 3)
+    gw.tick()
+    assert "3 decode errors" in gw.header.content
+
+
+def test_commands_target_and_stop_are_published(rig):
+    gw, peer = rig
+    keys = Keys(ROBOT)
+    got = peer.declare_subscriber(f"ptca/{ROBOT}/**", zenoh.handlers.FifoChannel(256))
+    peer.liveliness().declare_token(keys.actuator("a1"))
+    peer.put(keys.reply("a1"), encode(CommandReply(1, 0, "ok")))
+    _poll(lambda: "a1" in gw.known_actuators())
+
+    def route_up():  # the new subscriber's interest must reach the gateway's session first
+        gw.send_command("a1", CommandKind.KEEPALIVE)
+        return got.try_recv() is not None
+
+    _poll(route_up)
+    while got.try_recv() is not None:
+        pass
+    gw.send_command("a1", CommandKind.SETPOINT, mode=Mode.FORCE, setpoint=2.5)
+    gw.send_target((0.0, 0.01, 0.19))
+    gw.stop_all()
+    msgs: dict[str, list] = {}
+
+    def arrived():
+        while (s := got.try_recv()) is not None:
+            key = str(s.key_expr)
+            if key.endswith(("/cmd", "/target", "/stop")):
+                msg = decode(s.payload.to_bytes())
+                if getattr(msg, "kind", None) != CommandKind.KEEPALIVE:
+                    msgs.setdefault(key, []).append(msg)
+        return len(msgs.get(keys.cmd("a1"), [])) >= 2 and keys.stop in msgs and keys.target in msgs
+
+    _poll(arrived)
+    sp, stop_cmd = msgs[keys.cmd("a1")][:2]
+    assert isinstance(sp, ActuatorCommand) and sp.kind == CommandKind.SETPOINT and sp.setpoint == 2.5
+    assert stop_cmd.kind == CommandKind.STOP and stop_cmd.cmd_seq > sp.cmd_seq
+    assert isinstance(msgs[keys.stop][0], Stop) and msgs[keys.stop][0].sender == "gateway"
+    assert msgs[keys.target][0].z_m == 0.19
+
+
+def test_cli_rejects_bad_arguments(capsys):
+    from ptca.cli import main
+
+    assert main(["gateway", "--port", "0"]) == 2
+    assert "--port" in capsys.readouterr().err
+    assert main(["gateway", "--robot", "bad/name"]) == 2
+
+
+def test_state_type_is_checked(rig):
+    gw, peer = rig
+    peer.put(Keys(ROBOT).state("a1"), encode(Stop("x")))  # right bytes, wrong message type
+    _poll(lambda: gw.store.errors().get("state", 0) >= 1)
+    assert gw.store.get(("state", "a1")) is None
+    assert isinstance(FakeActuator("a9", 0.0).state(0.0, np.random.default_rng(0)), ActuatorState)
