@@ -99,7 +99,8 @@ def test_mutual_tls_requires_client_certificate(tmp_path: Path):
     try:
         r.wait_line(lambda line: line == "ptca router: ready", 15)
         trust = _tls("root_ca_certificate", certs / "ca.pem")
-        mine = [trust, "transport/link/tls/enable_mtls:true", _tls("connect_certificate", certs / "client.pem"),
+        mine = [trust, "transport/link/tls/enable_mtls:true",
+                _tls("connect_certificate", certs / "client.pem"),
                 _tls("connect_private_key", certs / "client.key")]
         sub = tool("sub", DEPLOY / "operator-host-tls.json5", STATE, *client_sets(ep), *mine, name="mtls-sub")
         pub = tool("pub", DEPLOY / "actuator-host-tls.json5", STATE, *client_sets(ep), *mine, tag="mtls")
