@@ -132,13 +132,39 @@ def test_access_control_on_loopback(credentials: Path):
 
 def test_router_restart_clients_resume(credentials: Path):
     """kill -9 the router, start it again on the same port: the clients (deploy/*-host.json5 with their
-    connect/retry settings) reconnect by themselves and messages flow again within a bound."""
+    connect/retry settings) reconnect by themselves, messages flow again within a bound, and an
+    actuator's liveliness token is seen gone and then back (in-process client sessions)."""
+    import zenoh
+
     ep = f"tcp/127.0.0.1:{free_port()}"
     args = _router_args(ep, credentials)
     r = router(ROUTER, *args)
     procs = [r]
+    sessions = []
     try:
         r.wait_line(_ready, 15)
+
+        def client(path: Path):
+            conf = zenoh.Config.from_file(str(path))
+            conf.insert_json5("connect/endpoints", json.dumps([ep]))
+            conf.insert_json5("connect/timeout_ms", "5000")
+            sessions.append(zenoh.open(conf))
+            return sessions[-1]
+
+        token = client(ACT).liveliness().declare_token("ptca/t/act/a1")  # noqa: F841 (kept alive)
+        alive = client(OPS).liveliness().declare_subscriber("ptca/t/act/*", history=True)
+
+        def next_alive(kind, timeout: float) -> float:
+            deadline = time.monotonic() + timeout
+            while time.monotonic() < deadline:
+                ev = alive.try_recv()
+                if ev is not None and ev.kind == kind and str(ev.key_expr) == "ptca/t/act/a1":
+                    return time.time_ns()
+                if ev is None:
+                    time.sleep(0.005)
+            raise AssertionError(f"no liveliness {kind} within {timeout} s")
+
+        next_alive(zenoh.SampleKind.PUT, 10)
         sub = tool("sub", OPS, STATE, *client_sets(ep), name="operator-sub")
         pub = tool("pub", ACT, STATE, *client_sets(ep), tag="state", every_s=0.01)
         procs += [sub, pub]
@@ -154,6 +180,7 @@ def test_router_restart_clients_resume(credentials: Path):
         procs.append(r2)
         r2.wait_line(_ready, 15)
         t_ready = time.time_ns()
+        next_alive(zenoh.SampleKind.DELETE, 10)  # the router's death was seen (queued in the channel)
         deadline = time.monotonic() + 15
         while True:
             after = [t for _, t in got_payloads(sub, STATE, "state") if t > t_ready]
@@ -171,8 +198,12 @@ def test_router_restart_clients_resume(credentials: Path):
         print(f"\nrouter restart: 'ptca router' ready {(t_ready - t_restart) / 1e9:.3f} s after its start; "
               f"first message through the new router sent {resume_s:.3f} s after the restart "
               f"({(t_first - t_ready) / 1e6:+.0f} ms from 'ready'); subscriber saw a gap of {outage_s:.3f} s")
+        t_alive = next_alive(zenoh.SampleKind.PUT, 10)
+        print(f"liveliness token seen back at most {(t_alive - t_restart) / 1e9:.3f} s after the restart")
         assert resume_s < 10.0
         assert pub.p.poll() is None and sub.p.poll() is None, "the clients survive the router's death"
     finally:
+        for ses in sessions:
+            ses.close()
         for p in reversed(procs):
             p.stop()
