@@ -15,6 +15,10 @@ Layout (n = backbone.discs, l = disc spacing, disc k at arc length s_k = k·l, d
   sit at its base, just distal of joint k-1, so the tendon's lever arm about each joint is
   r·cos θ (error second order in the joint angle θ), not r + l·θ/4 as with mid-interval joints;
 * body ``tip`` (distal of joint n) carries the last disc, the tendon ends and the ``tip`` site;
+* where a segment ends before the tip, the internal moment jumps (its tendons end there), so the
+  joint at that disc is split into two halves of twice the stiffness, ``j{k}`` before and
+  ``j{k}b`` after a zero-length body ``disc{k}`` that carries the disc and the tendon ends; joint
+  ``j{k}`` then sees the ending tendons' pull over its half interval only;
 * each tendon is a spatial tendon through its hole in every disc from the base plate (fixed to the
   world) to the last disc of the segment it ends in.
 
@@ -61,7 +65,10 @@ def joint_axes(k: int, torsion: bool) -> tuple[str, ...]:
 
 def _layout(desc: RobotDescription) -> ModelLayout:
     n = desc.backbone.discs
-    joints = tuple(f"j{k}_{a}" for k in range(n + 1) for a in joint_axes(k, desc.torsion))
+    boundaries = {seg.end_disc for seg in desc.segments[:-1]}
+    joints = tuple(f"j{k}{suffix}_{a}" for k in range(n + 1)
+                   for suffix in (("", "b") if k in boundaries else ("",))
+                   for a in joint_axes(k, desc.torsion))
     bodies = tuple(f"link{k}" for k in range(1, n + 1)) + ("tip",)
     return ModelLayout(joints, bodies, tuple(t.name for t in desc.tendons),
                        dofs_per_joint=3 if desc.torsion else 2)
@@ -87,12 +94,16 @@ def build_mjcf(desc: RobotDescription, *, damping_s: float = 0.01) -> str:
     # The last disc of every tendon, for routing.
     end_disc = [desc.segments[t.segment].end_disc for t in desc.tendons]
 
-    def joints(k: int, indent: str) -> list[str]:
-        scale = 2.0 if k in (0, n) else 1.0  # end joints stand for half an interval
+    # Discs where some tendons end before the tip: the moment jumps there.
+    boundaries = {seg.end_disc for seg in desc.segments[:-1]}
+
+    def joints(k: int, indent: str, suffix: str = "") -> list[str]:
+        # End joints, and the two halves of a split joint, stand for half an interval each.
+        scale = 2.0 if k in (0, n) or k in boundaries else 1.0
         out = []
         for a in joint_axes(k, desc.torsion):
             stiff = scale * (k_twist if a == "z" else k_bend)
-            out.append(f'{indent}<joint name="j{k}_{a}" type="hinge" axis="{axes[a]}" '
+            out.append(f'{indent}<joint name="j{k}{suffix}_{a}" type="hinge" axis="{axes[a]}" '
                        f'stiffness="{_f(stiff)}" damping="{_f(stiff * damping_s)}"/>')
         return out
 
@@ -117,20 +128,33 @@ def build_mjcf(desc: RobotDescription, *, damping_s: float = 0.01) -> str:
     # Disc 0 is the base plate, fixed to the world: tendons pass through it to the actuators.
     lines += disc(0, "    ")
     indent = "    "
+    depth = 0
     for k in range(1, n + 1):
-        lines.append(f'{indent}<body name="link{k}" pos="0 0 {_f(0.0 if k == 1 else l)}">')
+        pos = _f(0.0 if k == 1 else l)
+        if k - 1 in boundaries:
+            # Split joint: half before the disc (it sees the ending tendons), half after.
+            lines.append(f'{indent}<body name="disc{k - 1}" pos="0 0 {pos}">')
+            lines += joints(k - 1, indent + "  ")
+            lines += disc(k - 1, indent + "  ")
+            indent += "  "
+            depth += 1
+            lines.append(f'{indent}<body name="link{k}">')
+            lines += joints(k - 1, indent + "  ", "b")
+        else:
+            lines.append(f'{indent}<body name="link{k}" pos="0 0 {pos}">')
+            lines += joints(k - 1, indent + "  ")
+            if k >= 2:
+                lines += disc(k - 1, indent + "  ")
         indent += "  "
-        lines += joints(k - 1, indent)
+        depth += 1
         lines.append(f'{indent}<geom name="rod{k}" type="capsule" fromto="0 0 0 0 0 {_f(l)}" '
                      f'size="{_f(rod_r)}" mass="{_f(rod_mass)}" rgba="0.3 0.3 0.35 1"/>')
-        if k >= 2:
-            lines += disc(k - 1, indent)
     lines.append(f'{indent}<body name="tip" pos="0 0 {_f(l)}">')
     lines += joints(n, indent + "  ")
     lines += disc(n, indent + "  ")
     lines.append(f'{indent}  <site name="tip" size="0.001"/>')
     lines.append(f"{indent}</body>")
-    for _ in range(n):
+    for _ in range(depth):
         indent = indent[:-2]
         lines.append(f"{indent}</body>")
     lines.append("  </worldbody>")

@@ -32,7 +32,8 @@ def rm2() -> RobotModel:
 def test_mjcf_structure():
     m, layout = build_model(TDCR2)
     n = TDCR2.backbone.discs
-    assert m.nq == m.nv == 3 * (n + 1) == len(layout.joint_names)
+    # a joint at every disc, the one where segment 1 ends split in two halves
+    assert m.nq == m.nv == 3 * (n + 2) == len(layout.joint_names)
     assert m.ntendon == 6 and m.nu == 6
     l = TDCR2.backbone.disc_spacing_m
     ei = TDCR2.backbone.bending_stiffness_nm2
@@ -43,6 +44,8 @@ def test_mjcf_structure():
     assert m.jnt_stiffness[jid("j5_y")] == pytest.approx(ei / l)
     assert m.jnt_stiffness[jid("j5_z")] == pytest.approx(gj / l)
     assert m.jnt_stiffness[jid(f"j{n}_x")] == pytest.approx(2 * ei / l)
+    assert m.jnt_stiffness[jid("j12_x")] == pytest.approx(2 * ei / l)
+    assert m.jnt_stiffness[jid("j12b_z")] == pytest.approx(2 * gj / l)
     # a segment-1 tendon has a hole in discs 0..12, a segment-2 tendon in discs 0..24
     assert list(m.tendon_num) == [13, 13, 13, 25, 25, 25]
     d = mujoco.MjData(m)
