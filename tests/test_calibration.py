@@ -1,0 +1,219 @@
+"""Calibration: the robust multi-start fit recovers the synthetic actuator (P_DEMO, DYN_DEMO)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from actuator.calibration import (
+    CalibrationOptions,
+    assign_levels,
+    calibrate,
+    fit_dynamic_model,
+    inductance_jacobian,
+    initial_guess,
+    pressure_levels,
+    robust_std,
+)
+from actuator.errors import InputError
+from actuator.model import inductance_uh
+from actuator.params import ActuatorParams
+from actuator.recording import read_recording, write_recording
+from tests.synthetic import DYN_DEMO, P_DEMO, fig7_trace
+
+NOISE = 0.02
+
+
+def to_csv(tmp_path, tr, name="cal.csv", *, force=True, length=True):
+    p = tmp_path / name
+    n = tr.t_s.size
+    write_recording(p, {"t_s": tr.t_s, "inductance_uH": tr.inductance_uh, "pressure_MPa": tr.pressure_mpa,
+                        "force_N": tr.force_n if force else np.full(n, np.nan),
+                        "length_mm": tr.length_mm if length else np.full(n, np.nan)})
+    return read_recording(p)
+
+
+@pytest.fixture(scope="module")
+def trace():
+    return fig7_trace(rate_hz=50.0, noise_uh=NOISE, spike_prob=0.01, spike_uh=0.3, seed=3)
+
+
+@pytest.fixture(scope="module")
+def result(trace, tmp_path_factory):
+    rec = to_csv(tmp_path_factory.mktemp("cal"), trace)
+    return calibrate([rec])
+
+
+def surface_error(p, tr):
+    """Prediction error of the fitted L against the true L over the calibrated workspace Ω."""
+    return inductance_uh(p, tr.force_n, tr.pressure_mpa) - inductance_uh(P_DEMO, tr.force_n, tr.pressure_mpa)
+
+
+def test_fit_recovers_the_inductance_surface_despite_noise_and_spikes(result, trace):
+    fit = result.inductance
+    err = surface_error(result.params.inductance.array, trace)
+    assert np.abs(err).max() < NOISE / 3  # far below the noise: only the spikes' robust handling allows it
+    assert np.sqrt(np.mean(err**2)) < NOISE / 10
+    assert fit.robust_std_uh == pytest.approx(NOISE, rel=0.1)
+    assert 0.005 < fit.outlier_fraction < 0.02  # ~1 % spikes
+    assert fit.r2_inliers > 0.95
+    assert fit.r2 < fit.r2_inliers  # spikes cost plain R²
+    assert len(fit.levels) == 14
+    for lv in fit.levels:
+        assert abs(lv.mean_residual_uh) < 0.01 and lv.robust_std_uh == pytest.approx(NOISE, rel=0.25)
+    # λ5 at P = 0 is L at zero force: identifiable.
+    assert result.params.inductance.p[9] == pytest.approx(P_DEMO[9], abs=0.005)
+
+
+def test_dynamic_model_noise_levels_and_ranges(result, trace):
+    dyn = result.params.dynamic
+    assert result.dynamic.fitted
+    assert dyn.k_n_per_m == pytest.approx(DYN_DEMO.k_n_per_m, rel=1e-6)
+    assert dyn.x0_mm == pytest.approx(DYN_DEMO.x0_mm, abs=1e-6)
+    assert dyn.c_n_per_mpa == pytest.approx(DYN_DEMO.c_n_per_mpa, rel=1e-6)
+    nz = result.params.noise
+    assert nz.inductance_uh == pytest.approx(NOISE, rel=0.1)
+    assert nz.pressure_mpa == pytest.approx(1e-4)  # stepped, noise-free pressure: the floor
+    assert 0 < nz.force_process_n_per_s2 < 100
+    rg = result.params.ranges
+    assert rg.force_n[0] == 0.0 and trace.force_n.max() < rg.force_n[1] < 1.1 * trace.force_n.max()
+    assert rg.pressure_mpa[0] == 0.0 and 0.65 < rg.pressure_mpa[1] < 0.7
+    assert rg.length_mm == pytest.approx((100.0, 170.0), abs=1e-6)
+
+
+def test_result_does_not_depend_on_the_seed_of_the_starts(trace, result):
+    rec_arrays = trace
+    from actuator.recording import Recording
+
+    rec = Recording("mem", rec_arrays.t_s, rec_arrays.inductance_uh, rec_arrays.pressure_mpa,
+                    rec_arrays.force_n, rec_arrays.length_mm, rec_arrays.t_s.size)
+    base = inductance_uh(result.params.inductance.array, trace.force_n, trace.pressure_mpa)
+    for seed in (1, 7):
+        other = calibrate([rec], CalibrationOptions(seed=seed, n_starts=4))
+        diff = inductance_uh(other.params.inductance.array, trace.force_n, trace.pressure_mpa) - base
+        assert np.abs(diff).max() < NOISE / 5
+        assert other.inductance.robust_std_uh == pytest.approx(result.inductance.robust_std_uh, rel=0.01)
+
+
+def test_every_start_alone_reaches_the_same_surface(trace):
+    """No start is special: a single seeded start (no data-driven one would be best) fits as well."""
+    f, p, l = trace.force_n, trace.pressure_mpa, trace.inductance_uh
+    from actuator.calibration import fit_inductance_model
+
+    a = fit_inductance_model(f, p, l, CalibrationOptions(n_starts=1))
+    b = fit_inductance_model(f, p, l, CalibrationOptions(n_starts=3, seed=11))
+    da = surface_error(a.model.array, trace)
+    db = surface_error(b.model.array, trace)
+    assert np.abs(da).max() < NOISE / 3 and np.abs(db).max() < NOISE / 3
+
+
+def test_robust_loss_beats_plain_least_squares_with_spikes(trace):
+    from actuator.calibration import fit_inductance_model
+
+    spiky = fig7_trace(rate_hz=50.0, noise_uh=NOISE, spike_prob=0.05, spike_uh=0.5, seed=5)
+    args = (spiky.force_n, spiky.pressure_mpa, spiky.inductance_uh)
+    robust = fit_inductance_model(*args, CalibrationOptions(n_starts=2))
+    plain = fit_inductance_model(*args, CalibrationOptions(n_starts=2, loss="linear"))
+    e_r = np.sqrt(np.mean(surface_error(robust.model.array, spiky) ** 2))
+    e_p = np.sqrt(np.mean(surface_error(plain.model.array, spiky) ** 2))
+    assert e_r < 0.5 * e_p
+
+
+def test_initial_guess_is_near_the_data():
+    tr = fig7_trace(rate_hz=20.0, noise_uh=0.01, seed=0)
+    p0 = initial_guess(tr.force_n, tr.pressure_mpa, tr.inductance_uh)
+    assert np.sqrt(np.mean(surface_error(p0, tr) ** 2)) < 0.05  # 10 % of the 0.5 µH swing
+
+
+def test_analytic_jacobian_matches_finite_differences():
+    rng = np.random.default_rng(0)
+    p = P_DEMO + rng.normal(0, 0.02, 10)
+    p[[2, 3, 6, 7]] = [0.2, 1.1, -0.1, 0.9]  # λ2, λ4 away from 1 so every term is exercised
+    f = rng.uniform(0.05, 4.0, 50)
+    pr = rng.uniform(0, 0.65, 50)
+    jac = inductance_jacobian(p, f, pr)
+    h = 1e-6
+    num = np.empty_like(jac)
+    for i in range(10):
+        dp = np.zeros(10)
+        dp[i] = h
+        num[:, i] = (inductance_uh(p + dp, f, pr) - inductance_uh(p - dp, f, pr)) / (2 * h)
+    np.testing.assert_allclose(jac, num, rtol=1e-5, atol=1e-7)
+
+
+def test_pressure_levels_cluster_and_bin():
+    rng = np.random.default_rng(0)
+    p = np.repeat(np.arange(0, 0.651, 0.05), 100) + rng.normal(0, 0.001, 1400)
+    lv = pressure_levels(p)
+    np.testing.assert_allclose(lv, np.arange(0, 0.651, 0.05), atol=0.001)
+    idx = assign_levels(p, lv)
+    assert np.bincount(idx).tolist() == [100] * 14
+    sweep = np.linspace(0, 0.66, 5000)  # continuous ramp: binned, not 5000 levels
+    assert len(pressure_levels(sweep, max_levels=40)) <= 40
+    assert len(pressure_levels(np.full(10, 0.3))) == 1
+
+
+def test_dynamic_fit_single_level_keeps_c_and_rejects_bad_stiffness():
+    x = np.linspace(100, 170, 200)
+    p = np.full(200, 0.3)
+    fit = fit_dynamic_model(DYN_DEMO.force_n(x, p), x, p)
+    assert fit.fitted and fit.model.c_n_per_mpa == DYN_DEMO.c_n_per_mpa
+    assert fit.model.k_n_per_m == pytest.approx(38.6) and "one pressure level" in fit.note
+    bad = fit_dynamic_model(5 - 0.01 * x, x, p)  # force falling with length: not a spring
+    assert not bad.fitted and "not positive" in bad.note
+    none = fit_dynamic_model(np.full(5, np.nan), x[:5], p[:5])
+    assert not none.fitted
+
+
+def test_without_length_defaults_are_kept_and_said(tmp_path):
+    tr = fig7_trace(rate_hz=20.0, noise_uh=0.01, seed=1)
+    res = calibrate([to_csv(tmp_path, tr, length=False)], CalibrationOptions(n_starts=2))
+    assert not res.dynamic.fitted
+    assert any("defaults kept" in w for w in res.warnings)
+    assert "defaults kept" in res.report()
+
+
+def test_without_force_is_an_input_error(tmp_path):
+    tr = fig7_trace(rate_hz=5.0, noise_uh=0.01, seed=1)
+    rec = to_csv(tmp_path, tr, force=False)
+    with pytest.raises(InputError) as e:
+        calibrate([rec])
+    assert str(e.value).startswith(f"{rec.path}: column 'force_N': ")
+
+
+def test_several_recordings_and_the_parameter_file(tmp_path):
+    a = to_csv(tmp_path, fig7_trace(rate_hz=20.0, noise_uh=0.01, seed=1, levels_mpa=[0, 0.2, 0.4]), "a.csv")
+    b = to_csv(tmp_path, fig7_trace(rate_hz=20.0, noise_uh=0.01, seed=2, levels_mpa=[0.1, 0.3, 0.5, 0.65]),
+               "b.csv")
+    res = calibrate([a, b], CalibrationOptions(n_starts=3))
+    assert len(res.inductance.levels) == 7
+    out = tmp_path / "params.json"
+    res.params.save(out)
+    doc = json.loads(out.read_text())
+    assert doc["format"] == "ptca-params" and doc["version"] == 1
+    src = doc["provenance"]["sources"]
+    assert [s["path"] for s in src] == [a.path, b.path]
+    assert src[0]["sha256"] == a.sha256 and src[1]["rows"] == b.n_rows
+    assert doc["provenance"]["options"]["n_starts"] == 3
+    assert doc["fit"]["r2"] == pytest.approx(res.inductance.r2)
+    assert len(doc["fit"]["per_level"]) == 7
+    loaded = ActuatorParams.load(out)
+    assert loaded.inductance == res.params.inductance and loaded.noise == res.params.noise
+    assert loaded.ranges == res.params.ranges and loaded.dynamic == res.params.dynamic
+
+
+def test_robust_std():
+    x = np.random.default_rng(0).normal(0, 2.0, 20000)
+    x[:1000] = 1e6  # 5 % gross outliers barely move it
+    assert robust_std(x) == pytest.approx(2.0, rel=0.1)
+
+
+def test_options_are_validated():
+    with pytest.raises(ValueError):
+        CalibrationOptions(loss="l3")
+    with pytest.raises(ValueError):
+        CalibrationOptions(n_starts=0)
+    with pytest.raises(ValueError):
+        CalibrationOptions(f_scale_uh=-1.0)
