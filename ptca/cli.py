@@ -21,7 +21,8 @@ REGISTRARS = (
     "actuator.offline_cli",  # calibrate, estimate
     "actuator.node_cli",  # actuator
     "sim.cli",  # sim ...
-    "robot.cli",  # coordinator, robot ...
+    "robot.cli",  # robot ...
+    "robot.coordinator_cli",  # coordinator, target
     "gateway.cli",  # gateway
     "ptca.system",  # up, demo
     "ptca.router",  # router

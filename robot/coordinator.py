@@ -1,0 +1,633 @@
+"""The coordinator process: composes the actuator processes into one tendon-driven robot.
+
+Shape follows zenoh-python's examples: :func:`main` takes a frozen :class:`CoordinatorConfig`, opens
+the session with ``with``, and runs one loop (:meth:`Coordinator.run`).  Zenoh callbacks are never
+used for work: every subscription is a bounded channel polled from the loop, keeping the latest
+value per actuator.  The one piece of work that may take longer than a loop pass — the inverse
+solve of a new tip target — runs on a worker thread with its own MuJoCo model, so that a solve never
+delays the reaction to a lost actuator.
+
+What the loop does (see docs/coordinator.md for the status JSON):
+
+* keeps the latest state of every actuator of the robot file (``ptca/<robot>/act/*/state``); the
+  tension of each tendon is the force estimate of the actuator that drives it, clipped to ≥ 0, a
+  NaN or missing estimate holds the last value;
+* at ``shape_rate_hz`` publishes the estimated shape (``RobotShape`` on ``ptca/<robot>/shape``) with
+  the tip-position uncertainty propagated from each actuator's ``force_std_n`` through the model's
+  tip Jacobian d tip / d tensions;
+* turns each ``TipTarget`` into tendon forces within [pretension, force_max] and sends them as
+  FORCE / SELF_SENSING setpoints; an unreachable target is reported and its nearest feasible point
+  is commanded;
+* sends a KEEPALIVE to every live actuator every ``keepalive_period_s`` (a SETPOINT instead when the
+  actuator's state shows it does not hold the coordinator's setpoint, e.g. after a restart);
+* follows liveliness: while an actuator is missing the robot holds (no new setpoints, the others
+  keep theirs, ``RobotShape.held``); when it returns its setpoint is re-sent and pending targets are
+  solved;
+* checks each actuator's length estimate against the tendon length of the estimated shape
+  (Δx_actuator = −Δℓ_tendon, relative to the first complete set of states) and raises alarms;
+* a global Stop holds the robot: no commands at all until a new target arrives.  The coordinator
+  never sends RESUME: actuators latched STOPPED must be resumed explicitly (their rejections are
+  reported as alarms).
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import json
+import math
+import signal
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import zenoh
+from scipy.optimize import lsq_linear
+
+from actuator import wire
+from actuator.errors import PtcaError
+from actuator.session import open_session
+from actuator.wire import CommandKind, Feedback, Mode, ReplyCode
+from robot.description import RobotDescription, load_robot
+from robot.statics import RobotModel, StaticsError
+
+__all__ = ["CoordinatorConfig", "Coordinator", "InverseResult", "solve_tip_target", "main", "SENDER"]
+
+SENDER = "coordinator"
+
+
+@dataclass(frozen=True)
+class CoordinatorConfig:
+    """Configuration of the coordinator process (validated on construction)."""
+
+    robot_file: str
+    name: str | None = None  # robot name in the keys; None: the robot file's ``name``
+    zenoh_config: str | None = None
+    shape_rate_hz: float = 20.0
+    keepalive_period_s: float = 0.5
+    status_period_s: float = 0.5
+    consistency_threshold_mm: float = 3.0
+    reach_tolerance_m: float = 0.002  # a target is reachable when the tip gets this close
+    gravity: bool = True  # include the robot's weight (direction from the robot file) in the model
+    poll_period_s: float = 0.002  # longest sleep of the loop between channel polls
+
+    def __post_init__(self) -> None:
+        if self.name is not None:
+            wire.check_name("robot name", self.name)
+        checks = (("--rate", self.shape_rate_hz, 0.0, 200.0),
+                  ("--keepalive", self.keepalive_period_s, 0.0, 10.0),
+                  ("status period", self.status_period_s, 0.0, 10.0),
+                  ("--consistency-threshold", self.consistency_threshold_mm, 0.0, 1e6),
+                  ("--reach-tolerance", self.reach_tolerance_m, 0.0, 1.0),
+                  ("poll period", self.poll_period_s, 0.0, 0.1))
+        for what, value, lo, hi in checks:
+            if not (math.isfinite(value) and lo < value <= hi):
+                raise PtcaError(f"{what} must be in ({lo:g}, {hi:g}], got {value}")
+
+
+# ------------------------------------------------------------------------------------------ inverse
+@dataclass(frozen=True)
+class InverseResult:
+    """Tendon forces for a tip target, and how close they get."""
+
+    target_m: np.ndarray  # (3,)
+    forces_n: np.ndarray  # (n_tendons,), within the bounds
+    tip_m: np.ndarray  # (3,) where forward(forces) puts the tip
+    error_m: float  # |tip - target|
+    reachable: bool
+    iterations: int
+    solve_s: float
+
+
+def solve_tip_target(model: RobotModel, target_m: np.ndarray, lower_n: np.ndarray, upper_n: np.ndarray, *,
+                     gravity: bool = True, tolerance_m: float = 0.002, x0_n: np.ndarray | None = None,
+                     max_iter: int = 30, regularization: float = 1e-4) -> InverseResult:
+    """Tendon forces within [lower, upper] whose tip comes closest to ``target_m`` (bounded Gauss–Newton).
+
+    Minimal local solver (to be replaced by robot/inverse.py): each iteration linearises the tip
+    position with the model's Jacobian and solves the bounded linear least squares
+    ``min |J δ − (target − tip)|² + ρ² |τ + δ − lower|²`` with ``scipy.optimize.lsq_linear``; ρ (m/N)
+    picks the least-tension solution of the redundant tendon set.  A step that makes the error
+    worse is halved.
+    """
+    t0 = time.perf_counter()
+    lo, hi = np.asarray(lower_n, float), np.asarray(upper_n, float)
+    target = np.asarray(target_m, float).reshape(3)
+    tau = np.clip(lo.copy() if x0_n is None else np.asarray(x0_n, float), lo, hi)
+    n = tau.size
+    shape = model.forward(tau, gravity=gravity, jacobian=True)
+    err = float(np.linalg.norm(shape.tip_position_m - target))
+    it = 0
+    for it in range(1, max_iter + 1):  # noqa: B007 — the count is reported
+        jac = shape.tip_position_jacobian
+        a = np.vstack([jac, regularization * np.eye(n)])
+        b = np.concatenate([target - shape.tip_position_m, regularization * (lo - tau)])
+        sol = lsq_linear(a, b, bounds=(lo - tau, hi - tau), method="bvls")
+        step = np.clip(sol.x, lo - tau, hi - tau)
+        # Newton on the statics is local: at most 1 N per tendon per iteration.
+        step *= min(1.0, 1.0 / max(float(np.max(np.abs(step))), 1e-300))
+        accepted = False
+        for _ in range(6):
+            trial = np.clip(tau + step, lo, hi)
+            try:
+                new = model.forward(trial, gravity=gravity, jacobian=True)
+            except StaticsError:
+                step *= 0.5
+                continue
+            new_err = float(np.linalg.norm(new.tip_position_m - target))
+            if new_err <= err + 1e-9:
+                accepted = True
+                break
+            step *= 0.5
+        if not accepted:
+            break
+        done = float(np.max(np.abs(trial - tau))) < 1e-4 or err - new_err < 1e-7
+        tau, shape, err = trial, new, new_err
+        if done:
+            break
+    return InverseResult(target, tau, np.array(shape.tip_position_m), err, err <= tolerance_m, it,
+                         time.perf_counter() - t0)
+
+
+# ----------------------------------------------------------------------------------------- the loop
+@dataclass
+class _Actuator:
+    """What the coordinator knows about one actuator of the robot file."""
+
+    id: str
+    tendon: int
+    pretension_n: float
+    force_max_n: float
+    alive: bool = False
+    ever_alive: bool = False
+    state: wire.ActuatorState | None = None
+    state_time: float = 0.0  # monotonic time of the latest state
+    force_n: float = math.nan  # last finite force estimate (held when NaN arrives)
+    force_std_n: float = math.nan
+    setpoint_n: float | None = None  # what the coordinator commands
+    setpoint_time: float = 0.0
+    sent_seqs: deque = field(default_factory=lambda: deque(maxlen=64))
+    rejection: str | None = None
+    length_alarm: dict | None = None
+
+
+class Coordinator:
+    """The loop of the coordinator process; :meth:`run` until ``stop_event`` is set."""
+
+    def __init__(self, config: CoordinatorConfig, session: zenoh.Session,
+                 description: RobotDescription | None = None) -> None:
+        self.cfg = config
+        self.session = session
+        self.desc = description or load_robot(config.robot_file)
+        self.robot = config.name or self.desc.name
+        self.keys = wire.Keys(self.robot)
+        self.model = RobotModel(self.desc)  # shape estimation (loop thread only)
+        self._inverse_model = RobotModel(self.desc)  # inverse solves (worker thread only)
+        self.acts = {spec.id: _Actuator(spec.id, self.desc.tendon_index(spec.id), spec.pretension_n,
+                                        spec.force_max_n) for spec in self.desc.actuators}
+        self.order = [a.id for a in self.desc.actuators]  # tendon order
+        self.lower = np.array([self.acts[i].pretension_n for i in self.order])
+        self.upper = np.array([self.acts[i].force_max_n for i in self.order])
+        self.stop_event = threading.Event()
+        self._pool = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="inverse")
+        self._solving: concurrent.futures.Future | None = None
+        self._solving_seq: int | None = None
+        # state
+        self.cmd_seq = 0
+        self.shape_seq = 0
+        self.target: wire.TipTarget | None = None
+        self.target_pending = False  # received but not yet solved / commanded
+        self.result: InverseResult | None = None
+        self.stopped = False
+        self.stop_reason = ""
+        self.last_shape = None
+        self.last_tensions: np.ndarray | None = None
+        self.tip_std_m = math.nan
+        self.ref_lengths_mm: np.ndarray | None = None  # actuator lengths at the reference
+        self.ref_tendon_m: np.ndarray | None = None  # tendon lengths at the reference
+        self.errors: deque[str] = deque(maxlen=3)
+        self.shape_times: deque[float] = deque(maxlen=41)
+        self.latencies_ms: deque[float] = deque(maxlen=400)
+        self.newest_state_ns = 0  # t_pub_ns of the newest state not yet in a shape
+        self.newest_state_host_ns = 0
+        self.counters = {"states": 0, "bad_payloads": 0, "unknown_actuators": 0, "shapes": 0,
+                         "solve_failures": 0, "commands": 0, "targets": 0}
+        self._status_dirty = True
+        self._last_status = 0.0
+        self._last_keepalive = 0.0
+
+    # ------------------------------------------------------------------------------ zenoh side
+    def _declare(self) -> None:
+        s, k = self.session, self.keys
+        self.sub_state = s.declare_subscriber(k.state("*"), zenoh.handlers.RingChannel(256))
+        self.sub_reply = s.declare_subscriber(k.reply("*"), zenoh.handlers.RingChannel(256))
+        self.sub_target = s.declare_subscriber(k.target, zenoh.handlers.FifoChannel(64))
+        self.sub_stop = s.declare_subscriber(k.stop, zenoh.handlers.FifoChannel(64))
+        # With history the PUTs of tokens already present may arrive before this returns: they
+        # wait in the channel.
+        self.sub_alive = s.liveliness().declare_subscriber(k.all_actuators, zenoh.handlers.FifoChannel(1024),
+                                                           history=True)
+        self.pub_shape = s.declare_publisher(k.shape, congestion_control=zenoh.CongestionControl.DROP)
+        self.pub_status = s.declare_publisher(k.coordinator_status)
+        self.pub_cmd = {a: s.declare_publisher(k.cmd(a)) for a in self.order}
+
+    def log(self, text: str) -> None:
+        print(f"ptca coordinator: {text}", flush=True)
+
+    def _send(self, act: _Actuator, kind: CommandKind, setpoint: float = math.nan) -> None:
+        self.cmd_seq = (self.cmd_seq + 1) & 0xFFFFFFFF
+        if kind == CommandKind.SETPOINT:
+            cmd = wire.ActuatorCommand(self.cmd_seq, int(kind), int(Mode.FORCE), int(Feedback.SELF_SENSING),
+                                       float(setpoint), sender=SENDER)
+            act.setpoint_time = time.monotonic()
+        else:
+            cmd = wire.ActuatorCommand(self.cmd_seq, int(kind), sender=SENDER)
+        act.sent_seqs.append(self.cmd_seq)
+        self.counters["commands"] += 1
+        self.pub_cmd[act.id].put(wire.encode(cmd))
+
+    @property
+    def missing(self) -> list[str]:
+        return [a for a in self.order if not self.acts[a].alive]
+
+    @property
+    def held(self) -> bool:
+        return bool(self.missing)
+
+    # ------------------------------------------------------------------------------ inputs
+    def _poll_liveliness(self) -> None:
+        while (s := self.sub_alive.try_recv()) is not None:
+            act_id = wire.Keys.actuator_id(str(s.key_expr))
+            act = self.acts.get(act_id or "")
+            if act is None:
+                continue
+            alive = s.kind == zenoh.SampleKind.PUT
+            if alive == act.alive:
+                continue
+            was_held = self.held
+            act.alive = alive
+            self._status_dirty = True
+            if alive:
+                act.ever_alive = True
+                self.log(f"actuator {act.id} is alive")
+                if act.setpoint_n is not None and not self.stopped:
+                    self._send(act, CommandKind.SETPOINT, act.setpoint_n)  # its setpoint again
+            else:
+                self.log(f"actuator {act.id} is MISSING: robot holds (no new setpoints)")
+            if was_held and not self.held:
+                self.log("all actuators alive: robot not held")
+            elif self.held and not was_held:
+                self.log("robot holds: missing " + ", ".join(self.missing))
+
+    def _poll_states(self) -> None:
+        now = time.monotonic()
+        for _ in range(4096):
+            s = self.sub_state.try_recv()
+            if s is None:
+                break
+            act = self.acts.get(wire.Keys.actuator_id(str(s.key_expr)) or "")
+            if act is None:
+                self.counters["unknown_actuators"] += 1
+                continue
+            try:
+                st = wire.decode(s.payload.to_bytes(), expect=wire.ActuatorState)
+            except wire.WireError:
+                self.counters["bad_payloads"] += 1
+                continue
+            self.counters["states"] += 1
+            act.state, act.state_time = st, now
+            if math.isfinite(st.force_est_n):
+                act.force_n = max(0.0, float(st.force_est_n))
+            if math.isfinite(st.force_std_n):
+                act.force_std_n = abs(float(st.force_std_n))
+            if st.t_pub_ns > self.newest_state_ns:
+                self.newest_state_ns, self.newest_state_host_ns = st.t_pub_ns, st.t_host_ns
+
+    def _poll_replies(self) -> None:
+        while (s := self.sub_reply.try_recv()) is not None:
+            act = self.acts.get(wire.Keys.actuator_id(str(s.key_expr)) or "")
+            if act is None:
+                continue
+            try:
+                rep = wire.decode(s.payload.to_bytes(), expect=wire.CommandReply)
+            except wire.WireError:
+                continue
+            if rep.cmd_seq not in act.sent_seqs:
+                continue  # a reply to someone else's command
+            if rep.code == ReplyCode.OK:
+                text = None
+            else:
+                name = ReplyCode(rep.code).name if rep.code in set(ReplyCode) else f"code {rep.code}"
+                text = f"{name}: {rep.message}"
+            if text != act.rejection:
+                act.rejection = text
+                self._status_dirty = True
+                self.log(f"actuator {act.id} rejected a command: {text}" if text
+                         else f"actuator {act.id} accepts the coordinator's commands again")
+
+    def _poll_targets(self) -> None:
+        while (s := self.sub_target.try_recv()) is not None:
+            try:
+                tgt = wire.decode(s.payload.to_bytes(), expect=wire.TipTarget)
+            except wire.WireError as exc:
+                self._error(f"bad target payload: {exc}")
+                continue
+            xyz = (tgt.x_m, tgt.y_m, tgt.z_m)
+            if not all(math.isfinite(v) for v in xyz):
+                self._error(f"target {xyz} from {tgt.sender or '?'} is not finite: ignored")
+                continue
+            if tgt == self.target:
+                continue  # a repeat (senders re-publish until the status shows it)
+            self.counters["targets"] += 1
+            self.target, self.target_pending, self.result = tgt, True, None
+            if self.stopped:
+                self.log("new target after a stop: commanding again")
+            self.stopped = False
+            self._status_dirty = True
+            self.log(f"target ({tgt.x_m:.4f}, {tgt.y_m:.4f}, {tgt.z_m:.4f}) m seq {tgt.seq} from "
+                     f"{tgt.sender or '?'}" + (" (held: queued until " + ", ".join(self.missing) + " return)"
+                                               if self.held else ""))
+        while (s := self.sub_stop.try_recv()) is not None:
+            try:
+                why = wire.decode(s.payload.to_bytes(), expect=wire.Stop).reason
+            except wire.WireError:
+                why = "malformed stop (treated as stop)"
+            if not self.stopped:
+                self.log(f"global stop ({why}): no commands until a new target")
+            self.stopped, self.stop_reason, self.target_pending = True, why, False
+            self._status_dirty = True
+
+    def _error(self, text: str) -> None:
+        self.log(text)
+        self.errors.append(text[:160])
+        self._status_dirty = True
+
+    # ------------------------------------------------------------------------------ targets
+    def _drive_inverse(self) -> None:
+        """Start a solve for a pending target; apply a finished one (unless held or stopped)."""
+        fut = self._solving
+        if fut is not None and fut.done():
+            self._solving = None
+            try:
+                res: InverseResult = fut.result()
+            except Exception as exc:  # noqa: BLE001 — a failed solve must not end the loop
+                self.counters["solve_failures"] += 1
+                self._error(f"inverse failed for target seq {self._solving_seq}: {exc}")
+                res = None
+            if res is not None and self.target is not None and self._solving_seq == self.target.seq \
+                    and np.allclose(res.target_m, (self.target.x_m, self.target.y_m, self.target.z_m)):
+                self.result = res
+                self._status_dirty = True
+                if res.reachable:
+                    self.log(f"target reachable: tip error {res.error_m * 1e3:.2f} mm, forces "
+                             + self._fmt_forces(res.forces_n)
+                             + f" ({res.iterations} it, {res.solve_s * 1e3:.0f} ms)")
+                else:
+                    t = res.tip_m
+                    self.log(f"target UNREACHABLE: nearest feasible tip ({t[0]:.4f}, {t[1]:.4f}, "
+                             f"{t[2]:.4f}) m is {res.error_m * 1e3:.1f} mm away; commanding it: "
+                             + self._fmt_forces(res.forces_n))
+                if not self.held and not self.stopped:
+                    self.target_pending = False
+                    self._command(res.forces_n)
+            # otherwise a newer target came in while solving: solve that one next
+        if (self._solving is None and self.target_pending and not self.held and not self.stopped
+                and (self.result is None or self._solving_seq != self.target.seq)):
+            x0 = np.array([self.acts[a].setpoint_n if self.acts[a].setpoint_n is not None
+                           else self.acts[a].pretension_n for a in self.order])
+            tgt = np.array([self.target.x_m, self.target.y_m, self.target.z_m])
+            self._solving_seq = self.target.seq
+            self._solving = self._pool.submit(
+                solve_tip_target, self._inverse_model, tgt, self.lower, self.upper, gravity=self.cfg.gravity,
+                tolerance_m=self.cfg.reach_tolerance_m, x0_n=x0)
+        elif (self.target_pending and self.result is not None and not self.held and not self.stopped
+              and self._solving is None):
+            # solved while held: command it now that everyone is back
+            self.target_pending = False
+            self._command(self.result.forces_n)
+
+    def _fmt_forces(self, forces: np.ndarray) -> str:
+        return ", ".join(f"{a}={f:.3f} N" for a, f in zip(self.order, forces, strict=True))
+
+    def _command(self, forces: np.ndarray) -> None:
+        for a, f in zip(self.order, forces, strict=True):
+            act = self.acts[a]
+            act.setpoint_n = float(np.clip(f, act.pretension_n, act.force_max_n))
+            self._send(act, CommandKind.SETPOINT, act.setpoint_n)
+        self._last_keepalive = time.monotonic()
+        self._status_dirty = True
+
+    def _keepalive(self, now: float) -> None:
+        if self.stopped or now - self._last_keepalive < self.cfg.keepalive_period_s:
+            return
+        self._last_keepalive = now
+        for a in self.order:
+            act = self.acts[a]
+            if not act.alive:
+                continue
+            st = act.state
+            if (act.setpoint_n is not None and st is not None and act.state_time > act.setpoint_time + 0.05
+                    and st.mode != Mode.STOPPED
+                    and (st.mode != Mode.FORCE or not math.isfinite(st.setpoint)
+                         or abs(st.setpoint - act.setpoint_n) > 1e-3 * max(1.0, abs(act.setpoint_n)))):
+                self._send(act, CommandKind.SETPOINT, act.setpoint_n)  # it does not hold ours: again
+            else:
+                self._send(act, CommandKind.KEEPALIVE)
+
+    # ------------------------------------------------------------------------------ shape
+    def _tensions(self) -> np.ndarray | None:
+        f = np.array([self.acts[a].force_n for a in self.order])
+        return f if np.all(np.isfinite(f)) else None
+
+    def _publish_shape(self) -> None:
+        tau = self._tensions()
+        if tau is None:
+            return  # not every tendon has a force estimate yet
+        if self.last_shape is None or not np.array_equal(tau, self.last_tensions):
+            try:
+                shape = self.model.forward(tau, gravity=self.cfg.gravity, jacobian=True)
+            except StaticsError as exc:
+                self.counters["solve_failures"] += 1
+                if self.last_shape is None:
+                    self.model.reset()
+                    return
+                shape = self.last_shape
+                self._error(f"shape not solved for tensions {np.round(tau, 3).tolist()}: {exc}")
+            else:
+                self.last_shape, self.last_tensions = shape, tau
+                std = np.array([self.acts[a].force_std_n for a in self.order])
+                jac = shape.tip_position_jacobian
+                self.tip_std_m = float(np.sqrt(np.sum((jac * std[None, :]) ** 2)))
+        shape = self.last_shape
+        self._check_lengths(shape)
+        self.shape_seq = (self.shape_seq + 1) & 0xFFFFFFFF
+        t_ns = self.newest_state_host_ns or time.time_ns()
+        quat = tuple(float(v) for v in shape.tip_quaternion)
+        msg = wire.RobotShape(self.shape_seq, t_ns, shape.points_m, quat, self.tip_std_m, self.held)
+        self.pub_shape.put(wire.encode(msg))
+        now_ns = time.time_ns()
+        if self.newest_state_ns:
+            self.latencies_ms.append((now_ns - self.newest_state_ns) * 1e-6)
+            self.newest_state_ns = 0
+        self.counters["shapes"] += 1
+        self.shape_times.append(time.monotonic())
+
+    def _check_lengths(self, shape) -> None:
+        lengths = np.array([self.acts[a].state.length_est_mm if self.acts[a].state is not None else math.nan
+                            for a in self.order])
+        tendon = np.asarray(shape.tendon_lengths_m, float)
+        if self.ref_lengths_mm is None:
+            if np.all(np.isfinite(lengths)):
+                self.ref_lengths_mm, self.ref_tendon_m = lengths.copy(), tendon.copy()
+                self.log("length reference captured: actuators " + ", ".join(
+                    f"{a}={x:.2f} mm" for a, x in zip(self.order, lengths, strict=True)))
+            return
+        expected = self.ref_lengths_mm - (tendon - self.ref_tendon_m) * 1000.0
+        for i, a in enumerate(self.order):
+            act = self.acts[a]
+            err = lengths[i] - expected[i]
+            alarm = None
+            if math.isfinite(err) and abs(err) > self.cfg.consistency_threshold_mm:
+                alarm = {"actuator": a, "kind": "length_disagrees",
+                         "length_est_mm": round(float(lengths[i]), 3),
+                         "expected_mm": round(float(expected[i]), 3), "error_mm": round(float(err), 3)}
+            if (alarm is None) != (act.length_alarm is None):
+                self._status_dirty = True
+                if alarm:
+                    self.log(f"ALARM actuator {a}: length estimate {lengths[i]:.2f} mm, the shape says "
+                             f"{expected[i]:.2f} mm ({err:+.2f} mm, threshold "
+                             f"{self.cfg.consistency_threshold_mm:g} mm)")
+                else:
+                    self.log(f"actuator {a}: length agrees with the shape again")
+            act.length_alarm = alarm
+
+    # ------------------------------------------------------------------------------ status
+    def shape_rate_hz(self) -> float | None:
+        t = self.shape_times
+        if len(t) < 2 or time.monotonic() - t[-1] > 2.0 / self.cfg.shape_rate_hz + 0.5:
+            return None if len(t) < 2 else 0.0
+        return (len(t) - 1) / (t[-1] - t[0])
+
+    def status(self) -> dict[str, Any]:
+        alarms = []
+        for a in self.order:
+            act = self.acts[a]
+            if act.length_alarm:
+                alarms.append(act.length_alarm)
+            if act.rejection:
+                alarms.append({"actuator": a, "kind": "rejected", "message": act.rejection[:120]})
+            st = act.state
+            if act.alive and st is not None and st.mode == Mode.STOPPED and act.setpoint_n is not None:
+                alarms.append({"actuator": a, "kind": "stopped", "message": "latched STOPPED: send RESUME"})
+        tgt = self.target
+        res = self.result
+        lat = sorted(self.latencies_ms)
+        rate = self.shape_rate_hz()
+
+        def r(v: float, nd: int = 4) -> float | None:
+            return round(float(v), nd) if v is not None and math.isfinite(v) else None
+
+        return {
+            "robot": self.robot,
+            "t_ns": time.time_ns(),
+            "held": self.held,
+            "stopped": self.stopped,
+            "missing": self.missing,
+            "alive": [a for a in self.order if self.acts[a].alive],
+            "target": None if tgt is None else [tgt.x_m, tgt.y_m, tgt.z_m],
+            "target_seq": None if tgt is None else tgt.seq,
+            "target_pending": self.target_pending,
+            "reachable": None if res is None else bool(res.reachable),
+            "tip_error_m": None if res is None else r(res.error_m, 6),
+            "nearest_m": None if res is None else [r(v, 6) for v in res.tip_m],
+            "tendon_forces_n": {a: r(self.acts[a].setpoint_n) if self.acts[a].setpoint_n is not None else None
+                                for a in self.order},
+            "estimated_forces_n": {a: r(self.acts[a].force_n) for a in self.order},
+            "tip_m": None if self.last_shape is None else [r(v, 5) for v in self.last_shape.tip_position_m],
+            "tip_std_m": r(self.tip_std_m, 6),
+            "alarms": alarms,
+            "errors": list(self.errors),
+            "shape_rate_hz": r(rate, 2),
+            "latency_ms": None if not lat else {"p50": r(lat[len(lat) // 2], 2),
+                                                "p99": r(lat[min(len(lat) - 1, int(0.99 * len(lat)))], 2)},
+            "counters": dict(self.counters),
+        }
+
+    def _publish_status(self, now: float) -> None:
+        if not self._status_dirty and now - self._last_status < self.cfg.status_period_s:
+            return
+        self._status_dirty = False
+        self._last_status = now
+        self.pub_status.put(json.dumps(self.status(), separators=(",", ":")))
+
+    # ------------------------------------------------------------------------------ the loop
+    def run(self) -> int:
+        self._declare()
+        period = 1.0 / self.cfg.shape_rate_hz
+        next_shape = time.monotonic()
+        self.log(f"robot {self.robot} ({len(self.order)} actuators: {', '.join(self.order)}) from "
+                 f"{self.cfg.robot_file}; shape on {self.keys.shape} at {self.cfg.shape_rate_hz:g} Hz, "
+                 f"status on {self.keys.coordinator_status}")
+        try:
+            while not self.stop_event.is_set():
+                self._poll_liveliness()
+                self._poll_targets()
+                self._poll_states()
+                self._poll_replies()
+                self._drive_inverse()
+                now = time.monotonic()
+                if now >= next_shape:
+                    self._publish_shape()
+                    next_shape += period
+                    if next_shape < now:  # fell behind (slow solve): do not burst to catch up
+                        next_shape = now + period
+                now = time.monotonic()
+                self._keepalive(now)
+                self._publish_status(now)
+                wait = min(self.cfg.poll_period_s, max(0.0, next_shape - time.monotonic()))
+                if wait > 0:
+                    self.stop_event.wait(wait)
+        finally:
+            self.shutdown()
+        return 0
+
+    def shutdown(self) -> None:
+        """Undeclare everything (idempotent).  Actuators then time out into their safe mode."""
+        self._pool.shutdown(wait=True, cancel_futures=True)
+        names = ["sub_state", "sub_reply", "sub_target", "sub_stop", "sub_alive", "pub_shape", "pub_status"]
+        for name in names:
+            obj = getattr(self, name, None)
+            if obj is not None:
+                try:
+                    obj.undeclare()
+                except Exception:  # noqa: BLE001 — already closed with the session
+                    pass
+                setattr(self, name, None)
+        for pub in getattr(self, "pub_cmd", {}).values():
+            try:
+                pub.undeclare()
+            except Exception:  # noqa: BLE001
+                pass
+        self.pub_cmd = {}
+
+
+def load_description(path: str | Path) -> RobotDescription:
+    """Load the robot file (a PtcaError naming the file and key on any problem)."""
+    return load_robot(path)
+
+
+def main(config: CoordinatorConfig) -> int:
+    """Run the coordinator until SIGINT/SIGTERM."""
+    desc = load_description(config.robot_file)  # bad file: one-line error before Zenoh starts
+    with open_session(config.zenoh_config) as session:
+        coord = Coordinator(config, session, desc)
+
+        def _terminate(signum, frame):  # noqa: ARG001 — signal handler signature
+            coord.stop_event.set()
+
+        signal.signal(signal.SIGTERM, _terminate)
+        signal.signal(signal.SIGINT, _terminate)
+        return coord.run()

@@ -1,0 +1,179 @@
+"""Stand-in actuator processes for coordinator tests and benchmarks (no rig, no observer).
+
+    python tests/fake_actuators.py --robot NAME --ids a1,a2,a3 [--zenoh-config FILE] [--rate HZ]
+                                   [--tau S] [--robot-file ROBOT.toml]
+
+For each id: declares the liveliness token ``ptca/<robot>/act/<id>``, takes commands on ``…/cmd`` like
+``ptca actuator`` does (SETPOINT in FORCE mode, KEEPALIVE, STOP/RESUME, global Stop → latched STOPPED,
+replies on ``…/reply``), and publishes an ``ActuatorState`` at ``--rate`` Hz whose force estimate
+follows the last FORCE setpoint through a first-order lag (time constant ``--tau``).  Its length
+estimate is constant (``--x0`` mm) unless ``--robot-file`` is given: then it is ``x0 − Δℓ_tendon``
+from the model of the robot under this process's forces (meaningful when one process runs every id).
+A float published as text on ``ptca/<robot>/fake/<id>/length_bias`` adds that many mm to the
+length estimate (to provoke the coordinator's consistency alarm).
+
+Prints one line per command received (``CMD a1 SETPOINT FORCE 1.234 seq=5 sender=coordinator``) and
+``READY`` once every id is declared.  Like the real node, it never works in Zenoh callbacks.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import zenoh  # noqa: E402
+
+from actuator import wire  # noqa: E402
+from actuator.session import open_session  # noqa: E402
+from actuator.wire import CommandKind, Mode, ReplyCode  # noqa: E402
+
+
+class Fake:
+    def __init__(self, session: zenoh.Session, keys: wire.Keys, act_id: str,
+                 args: argparse.Namespace) -> None:
+        self.id = act_id
+        self.args = args
+        self.force = args.initial_force
+        self.mode = Mode.IDLE
+        self.setpoint = math.nan
+        self.seq = 0
+        self.bias_mm = 0.0
+        self.length_mm = args.x0
+        self.rejected = 0
+        self.token = session.liveliness().declare_token(keys.actuator(act_id))
+        self.pub = session.declare_publisher(keys.state(act_id),
+                                             congestion_control=zenoh.CongestionControl.DROP)
+        self.pub_reply = session.declare_publisher(keys.reply(act_id))
+        self.sub = session.declare_subscriber(keys.cmd(act_id), zenoh.handlers.FifoChannel(1024))
+        self.sub_bias = session.declare_subscriber(f"{keys.root}/fake/{act_id}/length_bias",
+                                                   zenoh.handlers.FifoChannel(16))
+
+    def poll(self) -> None:
+        while (s := self.sub.try_recv()) is not None:
+            try:
+                cmd = wire.decode(s.payload.to_bytes(), expect=wire.ActuatorCommand)
+            except wire.WireError as exc:
+                self.pub_reply.put(wire.encode(wire.CommandReply(0, ReplyCode.BAD_PAYLOAD, str(exc))))
+                continue
+            kind = CommandKind(cmd.kind).name if cmd.kind in set(CommandKind) else str(cmd.kind)
+            mode = Mode(cmd.mode).name if cmd.mode in set(Mode) else str(cmd.mode)
+            print(f"CMD {self.id} {kind} {mode} {cmd.setpoint:.6g} seq={cmd.cmd_seq} sender={cmd.sender}",
+                  flush=True)
+            code, text = ReplyCode.OK, "ok"
+            if cmd.kind == CommandKind.STOP:
+                self.stop()
+            elif cmd.kind == CommandKind.RESUME:
+                if self.mode == Mode.STOPPED:
+                    self.mode = Mode.IDLE
+            elif cmd.kind == CommandKind.SETPOINT:
+                if self.mode == Mode.STOPPED:
+                    code, text = ReplyCode.STOPPED, "actuator is stopped: send RESUME first"
+                elif not math.isfinite(cmd.setpoint):
+                    code, text = ReplyCode.BAD_VALUE, "setpoint must be finite"
+                else:
+                    self.mode, self.setpoint = Mode(cmd.mode), cmd.setpoint
+            if code != ReplyCode.OK:
+                self.rejected += 1
+            self.pub_reply.put(wire.encode(wire.CommandReply(cmd.cmd_seq, int(code), text)))
+        while (s := self.sub_bias.try_recv()) is not None:
+            try:
+                self.bias_mm = float(s.payload.to_bytes().decode())
+            except ValueError:
+                pass
+
+    def stop(self) -> None:
+        self.mode, self.setpoint = Mode.STOPPED, math.nan
+
+    def step(self, dt: float) -> None:
+        goal = self.setpoint if self.mode == Mode.FORCE else (0.0 if self.mode == Mode.STOPPED else None)
+        if goal is not None:
+            self.force += (goal - self.force) * (1.0 - math.exp(-dt / self.args.tau))
+
+    def publish(self) -> None:
+        now = time.time_ns()
+        nan = math.nan
+        st = wire.ActuatorState(
+            seq=self.seq & 0xFFFFFFFF, rig_seq=self.seq & 0xFFFFFFFF, t_rig_s=self.seq / self.args.rate,
+            t_host_ns=now, t_pub_ns=now, force_est_n=self.force, dforce_est_n_per_s=0.0,
+            force_std_n=self.args.force_std, length_est_mm=self.length_mm + self.bias_mm, inductance_uh=nan,
+            inductance_filtered_uh=nan, pressure_mpa=nan, command_mpa=nan,
+            setpoint=self.setpoint if self.mode == Mode.FORCE else nan, force_sensor_n=nan,
+            length_sensor_mm=nan,
+            confidence=1.0, nis=nan, mode=int(self.mode), feedback=int(wire.Feedback.SELF_SENSING), branch=1,
+            health=int(wire.Health.STOPPED if self.mode == Mode.STOPPED else 0), lost_frames=0,
+            rejected_cmds=self.rejected)
+        self.seq += 1
+        self.pub.put(wire.encode(st))
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--robot", required=True)
+    ap.add_argument("--ids", required=True, help="comma-separated actuator ids")
+    ap.add_argument("--zenoh-config")
+    ap.add_argument("--rate", type=float, default=100.0, help="state publish rate (Hz)")
+    ap.add_argument("--tau", type=float, default=0.05, help="force lag time constant (s)")
+    ap.add_argument("--initial-force", type=float, default=0.2)
+    ap.add_argument("--force-std", type=float, default=0.05)
+    ap.add_argument("--x0", type=float, default=100.0, help="length estimate at rest (mm)")
+    ap.add_argument("--robot-file", help="make the length estimates consistent with this robot's model")
+    args = ap.parse_args()
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    keys = wire.Keys(args.robot)
+    ids = [i for i in args.ids.split(",") if i]
+    model = desc = None
+    if args.robot_file:
+        from robot.description import load_robot
+        from robot.statics import RobotModel
+
+        desc = load_robot(args.robot_file)
+        model = RobotModel(desc)
+    with open_session(args.zenoh_config) as session:
+        fakes = [Fake(session, keys, i, args) for i in ids]
+        sub_stop = session.declare_subscriber(keys.stop, zenoh.handlers.FifoChannel(16))
+        print("READY " + ",".join(ids), flush=True)
+        period = 1.0 / args.rate
+        nxt = time.monotonic()
+        last = nxt
+        while not stop.is_set():
+            now = time.monotonic()
+            if now < nxt:
+                stop.wait(min(nxt - now, 0.002))
+                for f in fakes:
+                    f.poll()
+                continue
+            nxt += period
+            if nxt < now:
+                nxt = now + period
+            while sub_stop.try_recv() is not None:
+                print("STOP", flush=True)
+                for f in fakes:
+                    f.stop()
+            for f in fakes:
+                f.poll()
+                f.step(now - last)
+            last = now
+            if model is not None:
+                by_id = {f.id: f.force for f in fakes}
+                tau = [max(0.0, by_id.get(a.id, a.pretension_n)) for a in desc.actuators]
+                shape = model.forward(tau, gravity=True)
+                for f in fakes:
+                    i = desc.tendon_index(f.id)
+                    dl = shape.tendon_lengths_m[i] - model.rest_tendon_lengths_m[i]
+                    f.length_mm = args.x0 - dl * 1000.0
+            for f in fakes:
+                f.publish()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
