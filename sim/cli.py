@@ -1,4 +1,4 @@
-"""Subcommands of this package (none yet)."""
+"""``ptca sim ...`` subcommands: paper-protocol data sets and virtual serial rigs (docs/sim.md)."""
 
 from __future__ import annotations
 
@@ -6,4 +6,77 @@ import argparse
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    """Add this package's subcommands to ``ptca``."""
+    """Add ``ptca sim dataset`` and ``ptca sim rig``."""
+    sim = subparsers.add_parser("sim", help="simulated FR-PTCA rigs: data sets and virtual serial rigs",
+                                description="Simulated FR-PTCA rigs (docs/sim.md).")
+    sub = sim.add_subparsers(dest="sim_command", metavar="SUBCOMMAND")
+    sim.set_defaults(func=lambda args: (sim.print_help(), 2)[1])
+
+    ds = sub.add_parser("dataset", help="write a paper-protocol data set as CSV",
+                        description="Simulate a paper protocol on one rig and write the recording CSV "
+                        "(t_s, inductance_uH, pressure_MPa, force_N, length_mm + true_* columns).")
+    ds.add_argument("name", choices=("isobaric", "isometric", "fig7", "fig11"),
+                    help="isobaric: Sec. III-A sweeps; isometric: pressure cycles at fixed lengths; "
+                    "fig7: validation run; fig11: hanging mass with random weights")
+    ds.add_argument("-o", "--output", required=True, metavar="OUT.csv", help="CSV file to write")
+    ds.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    ds.add_argument("--x0-mm", type=float, default=100.0, help="initial actuator length, 80-160 mm "
+                    "in the paper (default 100)")
+    ds.add_argument("--rate-hz", type=float, default=100.0, help="sample rate (default 100)")
+    ds.add_argument("--continuous", action="store_true",
+                    help="isobaric only: stretch at constant speed instead of 2 %% steps")
+    ds.add_argument("--quiet", action="store_true",
+                    help="no progress bar or summary on stderr (the bar is drawn only on a terminal)")
+    ds.set_defaults(func=_dataset)
+
+    rig = sub.add_parser("rig", help="run simulated rigs on pseudo-terminals",
+                         description="Start the rigs listed in CONFIG (JSON or TOML), each on a "
+                         "pseudo-terminal speaking the rig serial protocol, paced to wall-clock time. "
+                         "Prints 'ID /dev/pts/N' per rig on stdout, then runs until interrupted.")
+    rig.add_argument("config", metavar="CONFIG", help="rig config file (.json or .toml)")
+    rig.add_argument("--speed", type=float, default=None,
+                     help="time scale: 2 = twice real time (default: the file's 'speed', else 1)")
+    rig.add_argument("--duration", type=float, default=None, metavar="S",
+                     help="stop after S seconds of wall time (default: run until SIGINT/SIGTERM)")
+    rig.add_argument("--truth-dir", default=None, metavar="DIR",
+                     help="write DIR/ID.csv per rig: measurements and ground truth of every step")
+    rig.add_argument("--stats", action="store_true",
+                     help="print pacing statistics (jitter, deadline misses) on stderr at exit")
+    rig.set_defaults(func=_rig)
+
+
+def _dataset(args: argparse.Namespace) -> int:
+    from actuator.errors import PtcaError
+    from sim import datasets
+
+    if not 10.0 <= args.x0_mm <= 1000.0:
+        raise PtcaError(f"--x0-mm must be in 10..1000, got {args.x0_mm}")
+    if not 1.0 <= args.rate_hz <= 2000.0:
+        raise PtcaError(f"--rate-hz must be in 1..2000, got {args.rate_hz}")
+    if args.continuous and args.name != "isobaric":
+        raise PtcaError("--continuous applies to the isobaric data set only")
+    import sys
+
+    show = not args.quiet and sys.stderr.isatty()
+    progress = datasets.stderr_progress(f"sim {args.name}") if show else None
+    kw = {"x0_mm": args.x0_mm, "seed": args.seed, "rate_hz": args.rate_hz, "progress": progress}
+    if args.continuous:
+        kw["continuous"] = True
+    ds = datasets.make_dataset(args.name, **kw)
+    if progress is not None:
+        progress(1.0)
+    try:
+        datasets.write_csv(ds, args.output)
+    except OSError as exc:
+        raise PtcaError(f"cannot write {args.output}: {exc.strerror or exc}") from None
+    if not args.quiet:
+        print(f"sim {args.name}: {ds.n_rows} rows, {ds.columns['t_s'][-1]:.1f} s -> {args.output}",
+              file=sys.stderr)
+    return 0
+
+
+def _rig(args: argparse.Namespace) -> int:
+    from sim import rig
+
+    return rig.main_rig(args.config, speed=args.speed, duration_s=args.duration,
+                        truth_dir=args.truth_dir, stats=args.stats)

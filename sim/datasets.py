@@ -74,7 +74,7 @@ class _Recorder:
         for col, name in zip(self.rows, _FIELDS, strict=True):
             col.append(getattr(r, name))
         if self._progress is not None and self._total and self.t_s >= self._next_report:
-            self._progress(min(1.0, self.t_s / self._total))
+            self._progress(min(0.99, self.t_s / self._total))
             self._next_report += self._total / 100.0
 
     def hold(self, seconds: float) -> None:
@@ -224,7 +224,13 @@ def write_csv(ds: Dataset, path: str | os.PathLike[str]) -> None:
 
 def stderr_progress(label: str) -> Callable[[float], None]:
     """A progress callback drawing a bar on stderr (only when stderr is a terminal-ish stream)."""
+    done = False
+
     def report(frac: float) -> None:
+        nonlocal done
+        if done:
+            return
+        done = frac >= 1.0
         n = int(frac * 30)
         sys.stderr.write(f"\r{label} [{'#' * n}{'.' * (30 - n)}] {frac * 100:5.1f}%")
         if frac >= 1.0:

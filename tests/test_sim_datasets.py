@@ -1,0 +1,92 @@
+"""Paper-protocol data sets: the CSV contract, determinism, and what each protocol must show."""
+
+from __future__ import annotations
+
+import csv
+
+import numpy as np
+import pytest
+
+from ptca.cli import main
+from sim.datasets import COLUMNS, fig7, fig11, isobaric, isometric
+
+STANDARD = ("t_s", "inductance_uH", "pressure_MPa", "force_N", "length_mm")
+
+
+def _read(path):
+    with open(path, newline="") as fh:
+        rows = list(csv.reader(fh))
+    return rows[0], np.array([[float(v) if v else np.nan for v in r] for r in rows[1:]])
+
+
+@pytest.mark.parametrize("name", ["isobaric", "isometric", "fig7", "fig11"])
+def test_cli_writes_the_csv_contract(tmp_path, name):
+    out = tmp_path / f"{name}.csv"
+    assert main(["sim", "dataset", name, "-o", str(out), "--rate-hz", "5", "--seed", "2", "--quiet"]) == 0
+    header, data = _read(out)
+    assert tuple(header[:5]) == STANDARD
+    assert tuple(header) == COLUMNS
+    t = data[:, 0]
+    assert np.all(np.diff(t) > 0)
+    assert np.all(np.isfinite(data[:, 1:3]))  # inductance, pressure required
+    assert np.all(data[:, header.index("true_force_N")] >= 0)
+    try:
+        from actuator.recording import read_recording
+    except ImportError:  # the reader is another engineer's; the contract is checked above anyway
+        return
+    rec = read_recording(out)
+    assert rec.n_rows == len(t) and rec.has_force and rec.has_length
+    assert "true_length_mm" in rec.extra
+
+
+def test_same_seed_same_file(tmp_path):
+    a, b, c = (tmp_path / f"{n}.csv" for n in "abc")
+    for path, seed in ((a, "1"), (b, "1"), (c, "2")):
+        main(["sim", "dataset", "fig7", "-o", str(path), "--rate-hz", "10", "--seed", seed, "--quiet"])
+    assert a.read_bytes() == b.read_bytes()
+    assert a.read_bytes() != c.read_bytes()
+
+
+def test_cli_rejects_bad_options(tmp_path, capsys):
+    assert main(["sim", "dataset", "fig7", "-o", str(tmp_path / "x.csv"), "--x0-mm", "-5"]) == 2
+    assert "--x0-mm" in capsys.readouterr().err
+    assert main(["sim", "dataset", "fig7", "-o", str(tmp_path / "x.csv"), "--continuous"]) == 2
+    assert main(["sim", "dataset", "fig7", "-o", str(tmp_path / "no" / "x.csv"), "--quiet",
+                 "--rate-hz", "2"]) == 2
+
+
+def test_isobaric_protocol_shape():
+    ds = isobaric(rate_hz=10.0)
+    c = ds.columns
+    levels = np.unique(np.round(c["true_pressure_MPa"][c["true_pressure_MPa"] > 0.049], 2))
+    assert len(levels) >= 13  # 0.05 … 0.65 (0 is there too)
+    assert c["length_mm"].max() == pytest.approx(170.0, abs=0.1)
+    # 2 % steps: the stage dwells on a 2 mm grid (relative to each level's start).
+    assert np.nanmax(c["force_N"]) == pytest.approx(4.6, abs=0.15)
+
+
+def test_isometric_force_linear_in_pressure():
+    ds = isometric(rate_hz=10.0, lengths_frac=[1.3], cycles=2)
+    c = ds.columns
+    m = np.isclose(c["true_length_mm"], 130.0)
+    f, pr = c["true_force_N"][m], c["true_pressure_MPa"][m]
+    coef = np.polyfit(pr, f, 1)
+    resid = f - np.polyval(coef, pr)
+    assert np.max(np.abs(resid)) < 1e-6  # linear, no pressure hysteresis (Fig. 4b)
+    assert c["true_pressure_MPa"].max() == pytest.approx(0.66, abs=0.01)
+
+
+def test_fig7_continuous_cycles_and_steps():
+    ds = fig7(rate_hz=10.0)
+    c = ds.columns
+    x = c["true_length_mm"]
+    assert x.max() == pytest.approx(170.0) and np.all(np.abs(np.diff(x)) <= 10.0 / 10.0 + 1e-9)
+    p = c["true_pressure_MPa"]
+    assert p[-1] == pytest.approx(0.65, abs=0.01) and p[0] == 0.0
+
+
+def test_fig11_weights_change_the_force():
+    ds = fig11(rate_hz=20.0, duration_s=60.0, seed=3)
+    assert len(ds.meta["events"]) >= 3
+    f = ds.columns["true_force_N"]
+    assert f.max() - f.min() > 0.15  # at least one 20 g weight (0.2 N) went on or off
