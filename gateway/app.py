@@ -2,8 +2,11 @@
 
 Threads:
 
-* Zenoh callbacks decode one payload and :meth:`LatestStore.put` it — nothing else (no publishing,
-  no GUI calls; decode errors are counted).
+* High-rate keys (actuator state, shape) land in Zenoh ring buffers of depth 1 (Rust side, no
+  Python per message); the GUI loop takes the latest of each once per tick.
+* Low-rate keys (liveliness, replies, target, stop, crosstalk, status) use Zenoh callbacks that
+  decode one payload and :meth:`LatestStore.put` it — nothing else (no publishing, no GUI calls);
+  decode errors are counted.
 * The GUI loop (:meth:`Gateway.run`) wakes at ``rate_hz``, takes what changed and pushes it to viser.
 * viser's own threads run the GUI callbacks (buttons, gizmo): they publish on Zenoh.
 
@@ -44,7 +47,7 @@ from actuator.wire import (
 )
 from gateway.config import GatewayConfig
 from gateway.crosstalk import NO_DATA_HTML, CrosstalkError, heatmap_html, parse_crosstalk, residuals_html
-from gateway.plots import ActuatorPlots
+from gateway.plots import ActuatorPlots, append_state, new_history
 from gateway.state import LatestStore, RateMeter, actuator_ids, actuator_status, health_names, mode_name
 
 __all__ = ["Gateway", "main"]
@@ -53,6 +56,13 @@ COMMAND_MODES = ("FORCE", "PRESSURE", "LENGTH", "IDLE")
 FEEDBACKS = ("SELF_SENSING", "SENSOR", "OPEN_LOOP")
 EST_COLOUR = (31, 119, 180)
 TRUE_COLOUR = (255, 127, 14)
+
+
+def _fmt_feedback(fb: int) -> str:
+    try:
+        return Feedback(fb).name
+    except ValueError:
+        return f"feedback {fb}"
 
 
 def _fmt(v: float, spec: str = ".3f") -> str:
@@ -65,12 +75,11 @@ class _ActuatorPanel:
     def __init__(self, gw: Gateway, act_id: str, order: float) -> None:
         gui = gw.server.gui
         self.act_id = act_id
-        self.last_seq: int | None = None
+        self.history = new_history(gw.config.history_s, gw.config.rate_hz)
         with gw.actuator_tab:
             self.folder = gui.add_folder(f"Actuator {act_id}", order=order)
         with self.folder:
             self.status = gui.add_html(f'<div data-ptca-status="{act_id}">waiting…</div>')
-            self.plots = ActuatorPlots(gui, gw.config.history_s, gw.config.rate_hz)
             self.mode = gui.add_dropdown(f"{act_id} mode", COMMAND_MODES, initial_value="FORCE")
             self.feedback = gui.add_dropdown(f"{act_id} feedback", FEEDBACKS, initial_value="SELF_SENSING")
             self.setpoint = gui.add_number(f"{act_id} setpoint", 1.0, step=0.01,
@@ -113,6 +122,7 @@ class Gateway:
         self._cmd_seq = itertools.count(1)
         self._target_seq = itertools.count(1)
         self._subs: list[Any] = []
+        self._state_rings: dict[str, Any] = {}
         self._pub_lock = threading.Lock()
         self._target_pub = session.declare_publisher(self.keys.target)
         self._stop_pub = session.declare_publisher(self.keys.stop)
@@ -122,10 +132,15 @@ class Gateway:
     # ------------------------------------------------------------------ Zenoh side (callbacks)
     def _subscribe(self) -> None:
         s, k = self.session, self.keys
+        # High-rate keys (state, shape) go to Zenoh's own ring buffers, polled by the GUI loop: no
+        # Python runs per message, only the latest per key is taken and decoded, once per tick.  A small
+        # wildcard ring discovers actuators that have no liveliness token (a sample of recent keys).
+        self._discover = s.declare_subscriber(k.state("*"), zenoh.handlers.RingChannel(32))
+        self._shape_ring = s.declare_subscriber(k.shape, zenoh.handlers.RingChannel(1))
         self._subs += [
-            s.declare_subscriber(k.state("*"), self._cb(ActuatorState, "state")),
+            self._discover,
+            self._shape_ring,
             s.declare_subscriber(k.reply("*"), self._cb(CommandReply, "reply")),
-            s.declare_subscriber(k.shape, self._cb(RobotShape, "shape")),
             s.declare_subscriber(k.target, self._cb(TipTarget, "target")),
             s.declare_subscriber(k.stop, self._cb(Stop, "stop")),
             s.declare_subscriber(k.crosstalk, self._on_crosstalk),
@@ -148,6 +163,42 @@ class Gateway:
                 store.error("callback")
 
         return callback
+
+    def _ring_for(self, act_id: str):
+        ring = self._state_rings.get(act_id)
+        if ring is None:
+            ring = self.session.declare_subscriber(self.keys.state(act_id), zenoh.handlers.RingChannel(1))
+            self._state_rings[act_id] = ring
+        return ring
+
+    def _put_sample(self, key: Any, cls: type, sample: zenoh.Sample, now: float) -> None:
+        try:
+            self.store.put(key, (decode(sample.payload.to_bytes(), cls), now))
+        except WireError:
+            self.store.error(key if isinstance(key, str) else key[0])
+
+    def poll(self) -> None:
+        """Take the latest state of every actuator and the latest shape from the rings (GUI thread)."""
+        now = time.monotonic()
+        latest: dict[str, zenoh.Sample] = {}
+        for _ in range(64):
+            sample = self._discover.try_recv()
+            if sample is None:
+                break
+            act = Keys.actuator_id(str(sample.key_expr))
+            if act is not None:
+                latest[act] = sample
+        for act in latest:
+            self._ring_for(act)
+        for act in actuator_ids(self._latest.keys(), self.config.hints.actuator_ids):
+            self._ring_for(act)
+        for act, ring in self._state_rings.items():
+            sample = ring.try_recv() or latest.get(act)
+            if sample is not None:
+                self._put_sample(("state", act), ActuatorState, sample, now)
+        sample = self._shape_ring.try_recv()
+        if sample is not None:
+            self._put_sample("shape", RobotShape, sample, now)
 
     def _on_liveliness(self, sample: zenoh.Sample) -> None:
         try:
@@ -232,6 +283,9 @@ class Gateway:
         xt_tab = tabs.add_tab("Crosstalk")
         with self.actuator_tab:
             self.table = gui.add_html('<div data-ptca="actuators">no actuators yet</div>', order=0)
+            with gui.add_folder("Live plots", order=1):
+                self.plot_select = gui.add_dropdown("Plot actuator", ("–",), initial_value="–")
+                self.plots = ActuatorPlots(gui, cfg.history_s)
         with target_tab:
             self.target_in = gui.add_vector3("Target (m)", (0.0, 0.0, length), step=0.001)
             send = gui.add_button("Send target")
@@ -275,15 +329,22 @@ class Gateway:
     # ------------------------------------------------------------------ GUI loop
     def tick(self) -> None:
         """One GUI update: take what changed in the store and push it to viser."""
+        self.poll()
         now = time.monotonic()
         self._version, changed = self.store.changes(self._version)
         self._latest.update(changed)
         self.ticks += 1
-        self.rates.update(now, self.store.counts())
+        # message rates from the publishers' sequence numbers (the rings do not count messages)
+        seqs = {k: v[0].seq for k, v in self._latest.items() if k == "shape" or k[0] == "state"}
+        self.rates.update(now, seqs)
         ids = actuator_ids(self._latest.keys(), self.config.hints.actuator_ids)
-        for act in ids:
-            if act not in self.panels:
-                self.panels[act] = _ActuatorPanel(self, act, order=10 + len(self.panels))
+        new = [act for act in ids if act not in self.panels]
+        for act in new:
+            self.panels[act] = _ActuatorPanel(self, act, order=100 + len(self.panels))
+        if new:
+            self.plot_select.options = ids
+            if self.plot_select.value not in ids:
+                self.plot_select.value = ids[0]
         t = now - self.t0
         self._plot_due = now >= self._next_plot
         if self._plot_due:
@@ -308,7 +369,8 @@ class Gateway:
                 xt = changed["crosstalk"]
                 self.xt_map.content = heatmap_html(xt)
                 self.xt_res.content = residuals_html(xt)
-            self.header.content = self._header_html(len(ids))
+            if self.ticks % max(1, int(self.config.rate_hz)) == 1 or new:  # about once a second
+                self.header.content = self._header_html(len(ids))
 
     def _update_actuator(self, act: str, now: float, t: float, changed: dict) -> tuple:
         panel = self.panels[act]
@@ -317,15 +379,17 @@ class Gateway:
         st = actuator_status(act, self._latest.get(("alive", act)), state, now - t_rx, self.config.stale_s)
         rate = self.rates.rates.get(("state", act), 0.0)
         if state is not None and ("state", act) in changed:
-            panel.plots.append(t, state)
-        if self._plot_due:
-            panel.plots.push(t)
+            append_state(panel.history, t, state)
+        if self._plot_due and act == self.plot_select.value:
+            self.plots.push(panel.history, t)
         health = ", ".join(health_names(state.health)) if state else ""
+        # only slowly-changing fields here (the table carries the live numbers): an unchanged string is
+        # not re-sent, which keeps the browser's work per tick small
         line = f'<div data-ptca-status="{act}" data-ptca-live="{st.liveness}"><b>{html.escape(st.label)}</b>'
         if state is not None:
-            line += (f" · {mode_name(state.mode)} · seq {state.seq} · {rate:.0f} Hz · conf "
-                     f"{_fmt(state.confidence, '.2f')} · lost {state.lost_frames} · rejected "
-                     f"{state.rejected_cmds} · health {html.escape(health) or 'OK'}")
+            line += (f" · {mode_name(state.mode)} · {_fmt_feedback(state.feedback)} · lost "
+                     f"{state.lost_frames} · rejected {state.rejected_cmds} · health "
+                     f"{html.escape(health) or 'OK'}")
         panel.status.content = line + "</div>"
         if ("reply", act) in changed:
             r: CommandReply = changed[("reply", act)][0]
@@ -408,12 +472,13 @@ class Gateway:
             stop.wait(delay)
 
     def close(self) -> None:
-        for sub in self._subs:
+        for sub in [*self._subs, *self._state_rings.values()]:
             try:
                 sub.undeclare()
             except Exception:
                 pass
         self._subs.clear()
+        self._state_rings.clear()
 
 
 def main(config: GatewayConfig, stop: threading.Event | None = None) -> None:

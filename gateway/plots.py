@@ -1,9 +1,9 @@
 """Live plots of one actuator: a fixed-size history ring (pure numpy) and its uPlot charts.
 
 The GUI loop samples the latest :class:`ActuatorState` of each actuator once per tick (latest value
-wins: at 500 Hz state the plots show every ~20th sample at a 25 Hz GUI rate), appends it to a
-:class:`History` and pushes the window to three uPlot charts: force (estimate, setpoint, load cell),
-inductance (raw, filtered) and pressure (measured, commanded).
+wins: at 500 Hz state the plots show every ~20th sample at a 25 Hz GUI rate) into that actuator's
+:class:`History`, and pushes the selected actuator's window to three uPlot charts: force (estimate,
+setpoint, load cell), inductance (raw, filtered) and pressure (measured, commanded).
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ import numpy as np
 
 from actuator.wire import ActuatorState
 
-__all__ = ["History", "PlotSpec", "PLOTS", "ActuatorPlots"]
+__all__ = ["History", "PlotSpec", "PLOTS", "ActuatorPlots", "new_history", "append_state", "finite_series"]
 
 
 class History:
@@ -67,12 +67,25 @@ def state_values(state: ActuatorState) -> list[float]:
     return [float(getattr(state, f)) for f in _FIELDS]
 
 
-class ActuatorPlots:
-    """Three uPlot charts in the current GUI container, fed from one :class:`History`."""
+def new_history(history_s: float, rate_hz: float) -> History:
+    """A history sized for ``history_s`` seconds sampled at the GUI rate."""
+    return History(max(2, int(math.ceil(history_s * rate_hz)) + 1), len(_FIELDS))
 
-    def __init__(self, gui, history_s: float, rate_hz: float) -> None:  # gui: viser.GuiApi
+
+def append_state(history: History, t_s: float, state: ActuatorState) -> None:
+    history.append(t_s, state_values(state))
+
+
+class ActuatorPlots:
+    """Three uPlot charts (force, inductance, pressure) in the current GUI container.
+
+    One set serves whichever actuator is selected: every actuator keeps its own :class:`History`
+    (cheap numpy), and only the selected one is sent to the browser — a page with 8 actuators does
+    not redraw 24 charts several times a second.
+    """
+
+    def __init__(self, gui, history_s: float) -> None:  # gui: viser.GuiApi
         self.history_s = history_s
-        self.history = History(max(2, int(math.ceil(history_s * rate_hz)) + 1), len(_FIELDS))
         self.handles = []
         self._shown: list[tuple[bool, ...]] = []
         empty = np.zeros(2)
@@ -86,14 +99,11 @@ class ActuatorPlots:
                 legend={"show": True}, height=150, aspect=2.0,
             ))
 
-    def append(self, t_s: float, state: ActuatorState) -> None:
-        self.history.append(t_s, state_values(state))
-
-    def push(self, now_s: float) -> None:
-        """Send the current window to the browser (x: seconds before now)."""
-        if self.history.count < 2:
+    def push(self, history: History, now_s: float) -> None:
+        """Send ``history``'s window to the browser (x: seconds before now)."""
+        if history.count < 2:
             return
-        t, v = self.history.arrays()
+        t, v = history.arrays()
         x = t - now_s
         col = 0
         for i, (spec, handle) in enumerate(zip(PLOTS, self.handles, strict=True)):

@@ -24,6 +24,7 @@ from actuator.wire import (
     decode,
     encode,
 )
+from gateway.crosstalk import NO_DATA_HTML
 from gateway.fake_stream import FakeActuator, shape_points
 from tests.zenoh_util import free_port
 
@@ -116,7 +117,12 @@ def test_decode_errors_are_counted_not_raised(rig):
     peer.put(keys.state("a1"), b"\x01\x01garbage")
     peer.put(keys.shape, b"\x09")
     peer.put(keys.crosstalk, b"not json")
-    _poll(lambda: gw.store.total_errors >= 3)
+
+    def counted():
+        gw.tick()  # the GUI loop takes (and decodes) the latest state and shape from Zenoh's rings
+        return gw.store.total_errors >= 3
+
+    _poll(counted)
     gw.tick()
     assert "3 decode errors" in gw.header.content
 
@@ -128,6 +134,7 @@ def test_commands_target_and_stop_are_published(rig):
     peer.liveliness().declare_token(keys.actuator("a1"))
     peer.put(keys.reply("a1"), encode(CommandReply(1, 0, "ok")))
     _poll(lambda: "a1" in gw.known_actuators())
+    assert gw.xt_map.content == NO_DATA_HTML  # nothing published on the crosstalk key
 
     def route_up():  # the new subscriber's interest must reach the gateway's session first
         gw.send_command("a1", CommandKind.KEEPALIVE)
@@ -169,6 +176,6 @@ def test_cli_rejects_bad_arguments(capsys):
 def test_state_type_is_checked(rig):
     gw, peer = rig
     peer.put(Keys(ROBOT).state("a1"), encode(Stop("x")))  # right bytes, wrong message type
-    _poll(lambda: gw.store.errors().get("state", 0) >= 1)
+    _poll(lambda: gw.tick() or gw.store.errors().get("state", 0) >= 1)
     assert gw.store.get(("state", "a1")) is None
     assert isinstance(FakeActuator("a9", 0.0).state(0.0, np.random.default_rng(0)), ActuatorState)
