@@ -45,16 +45,16 @@ from typing import Any
 
 import numpy as np
 import zenoh
-from scipy.optimize import lsq_linear
 
 from actuator import wire
 from actuator.errors import PtcaError
 from actuator.session import open_session
 from actuator.wire import CommandKind, Feedback, Mode, ReplyCode
 from robot.description import RobotDescription, load_robot
+from robot.inverse import InverseResult, InverseSolver
 from robot.statics import RobotModel, StaticsError
 
-__all__ = ["CoordinatorConfig", "Coordinator", "InverseResult", "solve_tip_target", "main", "SENDER"]
+__all__ = ["CoordinatorConfig", "Coordinator", "main", "SENDER"]
 
 SENDER = "coordinator"
 
@@ -86,70 +86,6 @@ class CoordinatorConfig:
         for what, value, lo, hi in checks:
             if not (math.isfinite(value) and lo < value <= hi):
                 raise PtcaError(f"{what} must be in ({lo:g}, {hi:g}], got {value}")
-
-
-# ------------------------------------------------------------------------------------------ inverse
-@dataclass(frozen=True)
-class InverseResult:
-    """Tendon forces for a tip target, and how close they get."""
-
-    target_m: np.ndarray  # (3,)
-    forces_n: np.ndarray  # (n_tendons,), within the bounds
-    tip_m: np.ndarray  # (3,) where forward(forces) puts the tip
-    error_m: float  # |tip - target|
-    reachable: bool
-    iterations: int
-    solve_s: float
-
-
-def solve_tip_target(model: RobotModel, target_m: np.ndarray, lower_n: np.ndarray, upper_n: np.ndarray, *,
-                     gravity: bool = True, tolerance_m: float = 0.002, x0_n: np.ndarray | None = None,
-                     max_iter: int = 30, regularization: float = 1e-4) -> InverseResult:
-    """Tendon forces within [lower, upper] whose tip comes closest to ``target_m`` (bounded Gauss–Newton).
-
-    Minimal local solver (to be replaced by robot/inverse.py): each iteration linearises the tip
-    position with the model's Jacobian and solves the bounded linear least squares
-    ``min |J δ − (target − tip)|² + ρ² |τ + δ − lower|²`` with ``scipy.optimize.lsq_linear``; ρ (m/N)
-    picks the least-tension solution of the redundant tendon set.  A step that makes the error
-    worse is halved.
-    """
-    t0 = time.perf_counter()
-    lo, hi = np.asarray(lower_n, float), np.asarray(upper_n, float)
-    target = np.asarray(target_m, float).reshape(3)
-    tau = np.clip(lo.copy() if x0_n is None else np.asarray(x0_n, float), lo, hi)
-    n = tau.size
-    shape = model.forward(tau, gravity=gravity, jacobian=True)
-    err = float(np.linalg.norm(shape.tip_position_m - target))
-    it = 0
-    for it in range(1, max_iter + 1):  # noqa: B007 — the count is reported
-        jac = shape.tip_position_jacobian
-        a = np.vstack([jac, regularization * np.eye(n)])
-        b = np.concatenate([target - shape.tip_position_m, regularization * (lo - tau)])
-        sol = lsq_linear(a, b, bounds=(lo - tau, hi - tau), method="bvls")
-        step = np.clip(sol.x, lo - tau, hi - tau)
-        # Newton on the statics is local: at most 1 N per tendon per iteration.
-        step *= min(1.0, 1.0 / max(float(np.max(np.abs(step))), 1e-300))
-        accepted = False
-        for _ in range(6):
-            trial = np.clip(tau + step, lo, hi)
-            try:
-                new = model.forward(trial, gravity=gravity, jacobian=True)
-            except StaticsError:
-                step *= 0.5
-                continue
-            new_err = float(np.linalg.norm(new.tip_position_m - target))
-            if new_err <= err + 1e-9:
-                accepted = True
-                break
-            step *= 0.5
-        if not accepted:
-            break
-        done = float(np.max(np.abs(trial - tau))) < 1e-4 or err - new_err < 1e-7
-        tau, shape, err = trial, new, new_err
-        if done:
-            break
-    return InverseResult(target, tau, np.array(shape.tip_position_m), err, err <= tolerance_m, it,
-                         time.perf_counter() - t0)
 
 
 # ----------------------------------------------------------------------------------------- the loop
@@ -185,12 +121,11 @@ class Coordinator:
         self.robot = config.name or self.desc.name
         self.keys = wire.Keys(self.robot)
         self.model = RobotModel(self.desc)  # shape estimation (loop thread only)
-        self._inverse_model = RobotModel(self.desc)  # inverse solves (worker thread only)
+        self.solver = InverseSolver(RobotModel(self.desc), gravity=config.gravity,  # worker thread only
+                                    tolerance_m=config.reach_tolerance_m)
         self.acts = {spec.id: _Actuator(spec.id, self.desc.tendon_index(spec.id), spec.pretension_n,
                                         spec.force_max_n) for spec in self.desc.actuators}
         self.order = [a.id for a in self.desc.actuators]  # tendon order
-        self.lower = np.array([self.acts[i].pretension_n for i in self.order])
-        self.upper = np.array([self.acts[i].force_max_n for i in self.order])
         self.stop_event = threading.Event()
         self._pool = concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="inverse")
         self._solving: concurrent.futures.Future | None = None
@@ -396,13 +331,9 @@ class Coordinator:
             # otherwise a newer target came in while solving: solve that one next
         if (self._solving is None and self.target_pending and not self.held and not self.stopped
                 and (self.result is None or self._solving_seq != self.target.seq)):
-            x0 = np.array([self.acts[a].setpoint_n if self.acts[a].setpoint_n is not None
-                           else self.acts[a].pretension_n for a in self.order])
             tgt = np.array([self.target.x_m, self.target.y_m, self.target.z_m])
             self._solving_seq = self.target.seq
-            self._solving = self._pool.submit(
-                solve_tip_target, self._inverse_model, tgt, self.lower, self.upper, gravity=self.cfg.gravity,
-                tolerance_m=self.cfg.reach_tolerance_m, x0_n=x0)
+            self._solving = self._pool.submit(self.solver.solve, tgt)  # warm-started from its last solution
         elif (self.target_pending and self.result is not None and not self.held and not self.stopped
               and self._solving is None):
             # solved while held: command it now that everyone is back
