@@ -109,8 +109,16 @@ class Reading:
     def as_dict(self) -> dict:
         return {k: getattr(self, k) for k in self.__slots__}
 
-    def __repr__(self) -> str:
+    def __repr__(self) -> str:  # noqa: D105
         return "Reading(" + ", ".join(f"{k}={getattr(self, k)!r}" for k in self.__slots__) + ")"
+
+
+_NAN = math.nan
+
+
+def _new_reading() -> Reading:
+    """A bare instance (no per-slot defaults): :meth:`RigPlant.measure` sets every slot."""
+    return Reading.__new__(Reading)
 
 
 class RigPlant:
@@ -163,6 +171,7 @@ class RigPlant:
         ps = params.pressure_sensor
         self.pressure_sensor = PressureSensor(ps.adc_bits, ps.noise_mpa, params.valve.range_mpa,
                                               streams[3]) if cfg.pressure_sensor else None
+        self._stage = self.fixture if isinstance(self.fixture, Stage) else None
         self.n = 0
         self.t_s = 0.0
 
@@ -199,7 +208,7 @@ class RigPlant:
         inductance the LDC sees (after crosstalk; default: the actuator's own)."""
         act = self.actuator
         l_sensed = act.inductance_uh if sensed_inductance_uh is None else sensed_inductance_uh
-        r = Reading()
+        r = _new_reading()
         r.t_s = self.t_s
         r.true_force_n = act.force_n
         r.true_length_mm = act.length_mm
@@ -214,15 +223,17 @@ class RigPlant:
             r.spike = self.ldc.last_spike
         else:
             r.ldc_code = 0
+            r.inductance_uh = _NAN
             r.spike = False
-        if self.pressure_sensor is not None:
-            r.pressure_mpa = self.pressure_sensor.read(act.pressure_mpa)
-        if self.loadcell is not None:
-            r.force_n = self.loadcell.read(self.t_s, act.force_n)
+        r.pressure_mpa = self.pressure_sensor.read(act.pressure_mpa) if self.pressure_sensor is not None \
+            else _NAN
+        r.force_n = self.loadcell.read(self.t_s, act.force_n) if self.loadcell is not None else _NAN
         if self.laser is not None:
             r.length_mm = self.laser.read(act.length_mm)
-        elif isinstance(self.fixture, Stage):
-            r.length_mm = self.fixture.measured_mm() if self.fixture.resolution_mm else act.length_mm
+        elif self._stage is not None:
+            r.length_mm = self._stage.measured_mm() if self._stage.resolution_mm else act.length_mm
+        else:
+            r.length_mm = _NAN
         return r
 
     def step(self) -> Reading:

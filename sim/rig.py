@@ -50,6 +50,9 @@ __all__ = ["FIRMWARE_VERSION", "VirtualRig", "RigBench", "Pacer", "PacerStats", 
 FIRMWARE_VERSION = "ptca-sim 0.1"
 S = p.SampleStatus
 _MIN_RATE, _MAX_RATE = 10, 500
+_WD, _STOPPED = int(S.WATCHDOG_TRIPPED), int(S.STOPPED)
+_OVERP, _MOVING = int(S.OVERPRESSURE), int(S.STAGE_MOVING)
+_CLAMPED, _TXO, _HOST = int(S.SETPOINT_CLAMPED), int(S.TX_OVERFLOW), int(S.HOST_SEEN)
 
 
 class _RigPipeEnd(PipeTransport):
@@ -86,6 +89,16 @@ class VirtualRig:
         self._pty: tuple[int, int] | None = None
         self.pty_path: str | None = None
         self._pipe: _RigPipeEnd | None = None
+        fx = self.plant.fixture
+        self._stage = fx if isinstance(fx, Stage) else None
+        st = 0
+        if cfg.loadcell:
+            st |= int(S.LOADCELL_PRESENT)
+        if self._length_present:
+            st |= int(S.LENGTH_PRESENT)
+        if not cfg.ldc:
+            st |= int(S.LDC_ERROR)
+        self._static_status = st
         self._boot()
 
     # ---- lifecycle -------------------------------------------------------------------------------
@@ -364,30 +377,25 @@ class VirtualRig:
                                       tx_dropped=min(self.tx_dropped, 0xFFFF),
                                       watchdog_trips=min(self.watchdog_trips, 0xFFFF)))
 
-    def status(self) -> p.SampleStatus:
-        s = 0
+    def status(self) -> int:
+        """Current ``SampleStatus`` bits (as an int; the codec packs ints)."""
+        s = self._static_status
         if self.watchdog_tripped:
-            s |= S.WATCHDOG_TRIPPED
+            s |= _WD
         if self.stopped:
-            s |= S.STOPPED
-        if self.cfg.loadcell:
-            s |= S.LOADCELL_PRESENT
-        if self._length_present:
-            s |= S.LENGTH_PRESENT
-        if not self.cfg.ldc:
-            s |= S.LDC_ERROR
+            s |= _STOPPED
         if self.overpressure:
-            s |= S.OVERPRESSURE
-        fx = self.plant.fixture
-        if isinstance(fx, Stage) and fx.moving:
-            s |= S.STAGE_MOVING
+            s |= _OVERP
+        fx = self._stage
+        if fx is not None and fx.length_mm != fx.target_mm:
+            s |= _MOVING
         if self.setpoint_clamped:
-            s |= S.SETPOINT_CLAMPED
+            s |= _CLAMPED
         if self.tx_overflow:
-            s |= S.TX_OVERFLOW
+            s |= _TXO
         if self.host_seen:
-            s |= S.HOST_SEEN
-        return S(s)
+            s |= _HOST
+        return s
 
     def _send_sample(self, r: Reading) -> None:
         status = self.status()
