@@ -1,0 +1,240 @@
+"""Streaming (causal, one sample at a time) filtering primitives for the observer — pure maths, no I/O.
+
+* :func:`design_lowpass_sos` — the Butterworth low-pass of the paper (3rd order, 10 Hz) as
+  second-order sections, designed for the *real* sample rate with ``scipy.signal.butter``.
+* :class:`SOSFilter` — a hand-written streaming cascade of biquads in direct form II transposed,
+  sample-for-sample identical to ``scipy.signal.sosfilt`` (same ``sos``, same ``zi``), in plain
+  Python floats so one sample costs well under a microsecond per section.
+* :class:`SampleClock` — turns rig timestamps into ``dt`` and detects gaps; estimates the nominal
+  sample rate robustly (median of the first positive intervals) when it is not given.
+* :class:`StreamingLowPass` — clock + filter: the rate-aware, gap-aware low-pass for one signal.
+
+Timing rules (documented once, used by the observer too):
+
+* The nominal period is ``1/sample_rate_hz`` when given, otherwise the median of the first
+  ``rate_estimation_samples`` positive intervals (robust to jitter and to a few missing samples).
+  Until it is known the low-pass passes samples through unchanged; when it becomes known the
+  filter is designed and its state initialised to the steady state of the current sample.
+* A *gap* is an interval longer than ``gap_factor`` × the nominal period (missing samples), or a
+  timestamp that goes backwards (a rig reboot).  After a gap the filter is **not** run across it:
+  its state is re-initialised to the steady state of the current sample (output = that sample),
+  because an IIR filter fed samples as if they were uniform would smear the old level into the new
+  one over its whole time constant.  Intervals of up to ``gap_factor`` periods (jitter, one or two
+  missing samples) are filtered as if uniform, the usual practice for a fixed-coefficient IIR.
+* A repeated timestamp (dt = 0) is filtered as an ordinary sample.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+
+__all__ = [
+    "design_lowpass_sos",
+    "SOSFilter",
+    "SampleClock",
+    "StreamingLowPass",
+    "sos_dc_group_delay_s",
+]
+
+
+def design_lowpass_sos(cutoff_hz: float, sample_rate_hz: float, order: int = 3) -> np.ndarray:
+    """Butterworth low-pass as second-order sections (``scipy.signal.butter(..., output='sos')``).
+
+    Raises ValueError unless 0 < cutoff < Nyquist and order ≥ 1.
+    """
+    from scipy.signal import butter
+
+    if not (math.isfinite(sample_rate_hz) and sample_rate_hz > 0):
+        raise ValueError(f"sample rate must be finite and > 0 Hz, got {sample_rate_hz}")
+    if not (math.isfinite(cutoff_hz) and 0 < cutoff_hz < 0.5 * sample_rate_hz):
+        raise ValueError(
+            f"cutoff {cutoff_hz} Hz must be > 0 and below the Nyquist frequency "
+            f"{0.5 * sample_rate_hz:g} Hz of the {sample_rate_hz:g} Hz sample rate"
+        )
+    if int(order) != order or order < 1:
+        raise ValueError(f"filter order must be an integer >= 1, got {order}")
+    return np.asarray(butter(int(order), cutoff_hz, btype="low", fs=sample_rate_hz, output="sos"), float)
+
+
+def sos_dc_group_delay_s(sos: np.ndarray, sample_rate_hz: float) -> float:
+    """Group delay at DC (seconds) of an SOS filter: the lag it adds to a slow ramp."""
+    from scipy.signal import group_delay
+
+    total = 0.0
+    for sec in np.asarray(sos, float):
+        _, gd = group_delay((sec[:3], sec[3:]), w=[0.0])
+        total += float(gd[0])
+    return total / sample_rate_hz
+
+
+class SOSFilter:
+    """Streaming cascade of second-order sections, direct form II transposed (as scipy's sosfilt).
+
+    Per section, with ``a0 = 1``::
+
+        y  = b0·x + z0
+        z0 = b1·x − a1·y + z1
+        z1 = b2·x − a2·y
+
+    ``zi`` has scipy's layout, shape (n_sections, 2); ``None`` means zeros.
+    """
+
+    __slots__ = ("_sections", "_z", "_zi_unit", "sos")
+
+    def __init__(self, sos: np.ndarray, zi: np.ndarray | None = None) -> None:
+        from scipy.signal import sosfilt_zi
+
+        sos = np.atleast_2d(np.asarray(sos, dtype=float))
+        if sos.ndim != 2 or sos.shape[1] != 6 or sos.shape[0] < 1:
+            raise ValueError(f"sos must have shape (n_sections, 6), got {sos.shape}")
+        if not np.all(np.isfinite(sos)):
+            raise ValueError("sos coefficients must be finite")
+        if np.any(sos[:, 3] == 0):
+            raise ValueError("sos a0 coefficients must be non-zero")
+        sos = sos.copy()
+        sos[:, :3] /= sos[:, 3:4]
+        sos[:, 3:] /= sos[:, 3:4]
+        self.sos = sos
+        self._sections = [(float(b0), float(b1), float(b2), float(a1), float(a2))
+                          for b0, b1, b2, _, a1, a2 in sos]
+        try:
+            unit = sosfilt_zi(sos)
+        except (ValueError, np.linalg.LinAlgError):  # e.g. a pole at z = 1: no steady state
+            unit = np.zeros((len(self._sections), 2))
+        self._zi_unit = [(float(a), float(b)) for a, b in unit]
+        self._z: list[list[float]] = [[0.0, 0.0] for _ in self._sections]
+        if zi is not None:
+            self.set_state(zi)
+
+    @property
+    def n_sections(self) -> int:
+        return len(self._sections)
+
+    @property
+    def state(self) -> np.ndarray:
+        """Current state, scipy's ``zi``/``zf`` layout (n_sections, 2)."""
+        return np.array(self._z, dtype=float)
+
+    def set_state(self, zi: np.ndarray | Sequence[Sequence[float]]) -> None:
+        zi = np.asarray(zi, dtype=float)
+        if zi.shape != (len(self._sections), 2):
+            raise ValueError(f"zi must have shape ({len(self._sections)}, 2), got {zi.shape}")
+        self._z = [[float(a), float(b)] for a, b in zi]
+
+    def reset(self, x0: float = 0.0) -> None:
+        """Steady state for a constant input ``x0`` (``sosfilt_zi(sos) * x0``): output starts at x0."""
+        self._z = [[a * x0, b * x0] for a, b in self._zi_unit]
+
+    def step(self, x: float) -> float:
+        """Filter one sample; returns the output sample."""
+        for (b0, b1, b2, a1, a2), z in zip(self._sections, self._z, strict=True):
+            y = b0 * x + z[0]
+            z[0] = b1 * x - a1 * y + z[1]
+            z[1] = b2 * x - a2 * y
+            x = y
+        return x
+
+    def filter(self, xs) -> np.ndarray:
+        """Run :meth:`step` over an array (keeps the state)."""
+        step = self.step
+        return np.array([step(float(x)) for x in np.asarray(xs, dtype=float).ravel()])
+
+
+class SampleClock:
+    """Timestamps → (dt, gap), with a robust nominal-rate estimate (see the module docstring)."""
+
+    __slots__ = ("gap_factor", "rate_estimation_samples", "period_s", "_t_last", "_dts", "_given")
+
+    def __init__(self, *, sample_rate_hz: float | None = None, gap_factor: float = 5.0,
+                 rate_estimation_samples: int = 8) -> None:
+        if not (math.isfinite(gap_factor) and gap_factor > 1.0):
+            raise ValueError(f"gap_factor must be finite and > 1, got {gap_factor}")
+        if int(rate_estimation_samples) != rate_estimation_samples or rate_estimation_samples < 1:
+            raise ValueError(
+                f"rate_estimation_samples must be an integer >= 1, got {rate_estimation_samples}")
+        if sample_rate_hz is not None and not (math.isfinite(sample_rate_hz) and sample_rate_hz > 0):
+            raise ValueError(f"sample_rate_hz must be finite and > 0, got {sample_rate_hz}")
+        self.gap_factor = float(gap_factor)
+        self.rate_estimation_samples = int(rate_estimation_samples)
+        self._given = None if sample_rate_hz is None else 1.0 / float(sample_rate_hz)
+        self.period_s: float | None = self._given
+        self._t_last: float | None = None
+        self._dts: list[float] = []
+
+    @property
+    def sample_rate_hz(self) -> float | None:
+        return None if self.period_s is None else 1.0 / self.period_s
+
+    def reset(self, *, keep_rate: bool = True) -> None:
+        """Forget the last timestamp (the next sample is a fresh start); optionally the rate too."""
+        self._t_last = None
+        if not keep_rate:
+            self.period_s = self._given
+            self._dts = []
+
+    def update(self, t_s: float) -> tuple[float, bool, bool]:
+        """Register a finite timestamp; returns ``(dt, gap, rate_just_known)``.
+
+        ``dt`` is 0 for the first sample and after a backwards jump (both start afresh); ``gap`` is
+        True for an interval longer than ``gap_factor`` nominal periods or a backwards jump.
+        """
+        last = self._t_last
+        self._t_last = t_s
+        if last is None:
+            return 0.0, False, False
+        dt = t_s - last
+        if dt < 0.0:
+            return 0.0, True, False
+        period = self.period_s
+        if period is None:
+            if dt > 0.0:
+                self._dts.append(dt)
+            if len(self._dts) >= self.rate_estimation_samples:
+                self.period_s = float(np.median(self._dts))
+                return dt, False, True
+            return dt, False, False
+        return dt, dt > self.gap_factor * period, False
+
+
+class StreamingLowPass:
+    """Rate-aware, gap-aware streaming Butterworth low-pass for one signal.
+
+    ``step(x, t_s) -> (y, gap)``.  Until the sample rate is known (given, or estimated from the
+    first timestamps) samples pass through unchanged.  See the module docstring for the rules.
+    """
+
+    __slots__ = ("cutoff_hz", "order", "clock", "filter", "_started")
+
+    def __init__(self, cutoff_hz: float = 10.0, order: int = 3, *, sample_rate_hz: float | None = None,
+                 gap_factor: float = 5.0, rate_estimation_samples: int = 8) -> None:
+        self.cutoff_hz = float(cutoff_hz)
+        self.order = int(order)
+        self.clock = SampleClock(sample_rate_hz=sample_rate_hz, gap_factor=gap_factor,
+                                 rate_estimation_samples=rate_estimation_samples)
+        self.filter: SOSFilter | None = None
+        if sample_rate_hz is not None:
+            self.filter = SOSFilter(design_lowpass_sos(self.cutoff_hz, sample_rate_hz, self.order))
+        self._started = False
+
+    def reset(self) -> None:
+        self.clock.reset()
+        self._started = False
+
+    def step(self, x: float, t_s: float) -> tuple[float, bool]:
+        _dt, gap, just_known = self.clock.update(t_s)
+        if just_known:
+            try:
+                fs = 1.0 / self.clock.period_s
+                self.filter = SOSFilter(design_lowpass_sos(self.cutoff_hz, fs, self.order))
+            except ValueError:  # cutoff above the Nyquist frequency of the measured rate: pass through
+                self.filter = None
+        f = self.filter
+        if f is None:
+            return x, gap
+        if gap or not self._started:
+            self._started = True
+            f.reset(x)
+        return f.step(x), gap

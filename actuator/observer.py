@@ -1,0 +1,815 @@
+"""The hybrid EKF–optimisation force observer (paper Sec. V-A) — streaming, causal, pure maths.
+
+One call of :meth:`HybridObserver.step` per sample (the live actuator process calls it at 500 Hz)::
+
+    raw L, P, t ──► clock (dt, gap) ──► EKF predict ──► raw-inductance gate ──► Butterworth LPF (L, P)
+                ──► F*_k = global argmin_{F ∈ Ω_F} J_fit + J_dyn + J_reg ──► R_k ──► NIS gate
+                ──► EKF update ──► Estimate (F, dF/dt, σ_F, x, diagnostics)
+
+Method (see docs/observer.md for the derivations)
+--------------------------------------------------
+* **Low-pass.**  3rd-order Butterworth, 10 Hz, designed with ``scipy.signal.butter(output='sos')`` for
+  the real sample rate (given, or the median of the first intervals); streamed by
+  :class:`actuator.filters.SOSFilter` (DF-II-T).  A gap (interval > ``gap_factor`` nominal periods,
+  or time going backwards) re-initialises the filter state to the current sample instead of
+  filtering across the gap.  The pressure is filtered by the same filter (``filter_pressure``) so
+  that L and P reach the inversion with the same delay (beyond the paper: without it a pressure
+  step meets a still-lagging inductance for ~50 ms).
+* **EKF.**  x = [F, dF/dt], constant velocity, A = [[1, dt], [0, 1]] with the actual dt,
+  Q = q²·[[dt⁴/4, dt³/2], [dt³/2, dt²]] (white acceleration of std q = ``noise.force_process_n_per_s2``,
+  filterpy's ``Q_discrete_white_noise``).  A pressure step larger than the pressure noise adds
+  (c·ΔP)² to Q[0,0] (c = the dynamic model's pressure coefficient): isometrically a pressure step
+  moves the force by c·ΔP at once, which the constant-velocity model cannot predict.
+* **Pseudo-measurement.**  F*_k = argmin over Ω_F = ``ranges.force_n`` of, exactly as the paper writes,
+  ``J = λ1 (L(F,P_k) − L_k)² + λ2 (F − F̂_{k|k−1})² + λ3 (1 − 1/(1 + γ (F − F̂_{k|k−1})²))``.
+  The minimisation is **global**: since J_fit, J_reg ≥ 0, any F with J(F) ≤ J(F̂_c) (F̂_c = the prior
+  clipped to Ω_F) satisfies λ2 (F − F̂)² ≤ J(F̂_c), so the global minimiser lies in the interval
+  F̂ ± sqrt(J(F̂_c)/λ2).  That interval (∩ Ω_F) is scanned with a grid of spacing ≤ |Ω_F|/grid_cells,
+  the best cell is polished by safeguarded Newton (bisection on the sign of J′ as the fallback).  In
+  steady tracking the interval is a few hundredths of a newton wide (3–4 grid points); after a gap,
+  a spike or at start-up it widens by itself up to all of Ω_F.
+* **Defaults (no hand tuning).**  λ1 = 1/σ_L² (σ_L = ``noise.inductance_uh``), λ2 = 1/P_{k|k−1}[0,0]:
+  J_fit + J_dyn is then −2·log of the posterior of F given the prior and the inductance sample, so F*
+  is the MAP force.  γ = 1/δF², δF = sqrt(2σ_L/|∂²L/∂F²|) at the peak (mid pressure range): the
+  half-width of the zone around the peak where the inductance cannot tell F apart within one σ_L —
+  inside it J_reg is a quadratic pull towards the prediction, outside it saturates at λ3;
+  λ3 = 9 (a barrier as high as a 3σ inductance misfit against jumping to the other branch).
+* **Pseudo-measurement variance.**  R_k = (σ_L² + e_k²) / (∂L/∂F)²|_{F*}, capped at
+  ``max_pseudo_std_n``² (default |Ω_F|²): the delta method maps the inductance error through the
+  local slope, so R → ∞ (sample ignored) as ∂L/∂F → 0 at the peak, and the residual e_k = L(F*) − L_k
+  (what the model cannot explain) inflates it.  This is the Gauss–Newton curvature of J_fit alone at
+  the minimum (the prior's curvature λ2 is deliberately left out: F* already leans on the prior, and
+  counting it again in R would make the EKF trust the prior twice as much).
+* **Gating.**  Two gates share ``spike_nis_threshold`` (χ²₁, default 25 = 5σ): (1) the raw inductance
+  against the prediction L(F̂ + τ·Ḟ, P_raw) (τ = the filter's DC group delay), variance
+  σ_L² + (∂L/∂F)²·var(F̂ + τḞ) — a spike is replaced by the held filter output *before* it enters the
+  IIR filter (where it would smear over ~50 ms); (2) the force innovation F* − F̂ with S = P00 + R.  A
+  rejected sample gets no update (prediction only) and is counted.  After ``reacquire_after_s`` of
+  consecutive rejections the observer re-acquires: the next sample is accepted with the prior
+  variance inflated (and the filter restarted at the raw sample), so a genuine jump cannot lock it out.
+* **Start-up branch (an assumption).**  The curve L(F) has a rising and a falling side; one sample
+  cannot tell them apart.  Unless ``initial_force_n`` is given, the first sample is inverted on the
+  rising (low-force) side of the peak, [F_min, F_peak(P)] — the zero-force state in which the paper's
+  protocols start.  After that the prediction keeps the branch.
+* **Length.**  ``length_mm`` = x0 + (F − c·P)/k (the dynamic model), or ``length_estimator.update(F, P)``
+  if one is given (the seam for actuator.hysteresis.HysteresisLengthEstimator).
+
+The per-sample path is plain Python floats and :mod:`math` (numpy scalars cost ~1 µs per operation).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+from typing import Protocol
+
+import numpy as np
+
+from actuator.filters import SampleClock, SOSFilter, design_lowpass_sos, sos_dc_group_delay_s
+from actuator.model import FORCE_FLOOR_N
+from actuator.params import ActuatorParams
+
+__all__ = [
+    "ObserverConfig",
+    "Estimate",
+    "ObserverStats",
+    "LengthEstimator",
+    "HybridObserver",
+    "run_observer",
+    "smooth_rts",
+    "derived_weights",
+    "peak_force_n",
+]
+
+_EXP_CLIP = 700.0
+_D_CLIP = 1e300
+_SLOPE2_FLOOR = 1e-300
+
+
+# ----------------------------------------------------------------------------------------- config
+@dataclass(frozen=True)
+class ObserverConfig:
+    """Observer settings.  ``None`` means *derive from the parameter file* (see the module docstring).
+
+    cutoff_hz: low-pass cutoff (Hz).  filter_order: Butterworth order.
+    filter_pressure: low-pass the pressure with the same filter (keeps L and P time-aligned).
+    lambda_fit: λ1 in 1/µH² (None → 1/σ_L²).  lambda_dyn: λ2 in 1/N² (None → 1/P_{k|k−1}[0,0] per sample).
+    lambda_reg: λ3, dimensionless like J (None → 9).  gamma_per_n2: γ in 1/N² (None → 1/δF², see above).
+    gap_factor: an interval longer than this many nominal periods is a gap.
+    spike_nis_threshold: NIS above which a sample is rejected (both gates).
+    reacquire_after_s: consecutive rejections for this long → re-acquire.
+    rate_estimation_samples: intervals used to estimate the sample rate when it is not given.
+    grid_cells: resolution of the global search: grid spacing ≤ |Ω_F| / grid_cells.
+    newton_tol_n: stopping step of the Newton polish (N).
+    max_pseudo_std_n: cap on sqrt(R) (N; None → |Ω_F|).
+    initial_force_std_n: σ of ``initial_force_n`` when given (N; None → 2 % of |Ω_F|).
+    initial_velocity_std_n_per_s: σ of the initial dF/dt (N/s; None → |Ω_F| per second).
+    nis_window_s: time constant of the running ``recent_nis`` (s).
+    pressure_step_inflation: add (c·ΔP)² to the prior variance on a pressure step.
+    """
+
+    cutoff_hz: float = 10.0
+    filter_order: int = 3
+    filter_pressure: bool = True
+    lambda_fit: float | None = None
+    lambda_dyn: float | None = None
+    lambda_reg: float | None = None
+    gamma_per_n2: float | None = None
+    gap_factor: float = 5.0
+    spike_nis_threshold: float = 25.0
+    reacquire_after_s: float = 0.1
+    rate_estimation_samples: int = 8
+    grid_cells: int = 200
+    newton_tol_n: float = 1e-7
+    max_pseudo_std_n: float | None = None
+    initial_force_std_n: float | None = None
+    initial_velocity_std_n_per_s: float | None = None
+    nis_window_s: float = 1.0
+    pressure_step_inflation: bool = True
+
+    def __post_init__(self) -> None:
+        def pos(name: str, allow_none: bool = False, allow_zero: bool = False) -> None:
+            v = getattr(self, name)
+            if v is None and allow_none:
+                return
+            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) or v < 0 or (
+                    v == 0 and not allow_zero):
+                raise ValueError(f"observer config {name} must be a finite number "
+                                 f"{'>= 0' if allow_zero else '> 0'}, got {v!r}")
+
+        for name in ("cutoff_hz", "spike_nis_threshold", "reacquire_after_s", "newton_tol_n", "nis_window_s"):
+            pos(name)
+        pos("lambda_fit", allow_none=True)
+        for name in ("lambda_dyn", "lambda_reg", "gamma_per_n2"):
+            pos(name, allow_none=True, allow_zero=True)
+        for name in ("max_pseudo_std_n", "initial_force_std_n", "initial_velocity_std_n_per_s"):
+            pos(name, allow_none=True)
+        pos("gap_factor")
+        if self.gap_factor <= 1.0:
+            raise ValueError(f"observer config gap_factor must be > 1, got {self.gap_factor}")
+        for name in ("filter_order", "rate_estimation_samples", "grid_cells"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ValueError(f"observer config {name} must be an integer >= 1, got {v!r}")
+        if self.grid_cells < 2:
+            raise ValueError(f"observer config grid_cells must be >= 2, got {self.grid_cells}")
+
+
+# ---------------------------------------------------------------------------------------- outputs
+@dataclass(frozen=True, slots=True)
+class Estimate:
+    """One sample's estimate and diagnostics.
+
+    t_s: sample time (s).  force_n, dforce_n_per_s, force_std_n: EKF posterior (projected onto Ω_F).
+    length_mm: length from the dynamic model (or the length estimator).  pseudo_force_n: F*_k.
+    filtered_inductance_uh: the low-passed L_k.  innovation_n: F*_k − F̂_{k|k−1}.
+    nis: innovation²/(P00 + R) (0 when there was no pseudo-measurement).
+    slope_uh_per_n: ∂L/∂F at the estimate.  branch: +1 rising side of the peak, −1 falling side.
+    confidence: 0..1 (see :meth:`HybridObserver.step`).  rejected: no update this sample (gate or NaN).
+    gap: a gap preceded this sample.  inductance_nis: the raw-inductance gate statistic.
+    measurement_n, measurement_var_n2: the de-biased pseudo-measurement z_k and its variance R_k fed
+    to the EKF update (z = prior, R = 0 when no pseudo-measurement was formed).
+    """
+
+    t_s: float
+    force_n: float
+    dforce_n_per_s: float
+    force_std_n: float
+    length_mm: float
+    pseudo_force_n: float
+    filtered_inductance_uh: float
+    innovation_n: float
+    nis: float
+    slope_uh_per_n: float
+    branch: int
+    confidence: float
+    rejected: bool
+    gap: bool
+    inductance_nis: float = 0.0
+    measurement_n: float = 0.0
+    measurement_var_n2: float = 0.0
+
+
+@dataclass(frozen=True, slots=True)
+class ObserverStats:
+    """Innovation statistics for fault detection.
+
+    n: samples seen.  rejected: samples without an update (all reasons).  gaps: gaps seen.
+    mean_nis: mean NIS over the samples that had a pseudo-measurement (≲ 1 when consistent; F* leans
+    on the prior, so expect below 1).  recent_nis: the same, exponentially weighted over nis_window_s.
+    spikes: raw-inductance gate rejections.  outliers: force-innovation gate rejections.
+    invalid: non-finite inputs.  reacquisitions: forced re-acquisitions after long rejection runs.
+    consecutive_rejected: the current run of rejections.
+    """
+
+    n: int
+    rejected: int
+    gaps: int
+    mean_nis: float
+    recent_nis: float = 0.0
+    spikes: int = 0
+    outliers: int = 0
+    invalid: int = 0
+    reacquisitions: int = 0
+    consecutive_rejected: int = 0
+
+
+class LengthEstimator(Protocol):
+    """The seam for a hysteresis-aware length estimator (actuator.hysteresis, later)."""
+
+    def update(self, force_n: float, pressure_mpa: float) -> float: ...
+
+
+# ------------------------------------------------------------------------------------ model maths
+def _lams(p: tuple[float, ...], pres: float) -> tuple[float, float, float, float, float]:
+    return (p[0] * pres + p[1], p[2] * pres + p[3], p[4] * pres + p[5], p[6] * pres + p[7],
+            p[8] * pres + p[9])
+
+
+def peak_force_n(l2: float, l3: float, l4: float) -> float:
+    """Force of the stationary point of F^λ2·exp(λ3 F^λ4) (the peak of L(F)); inf if there is none."""
+    if l4 == 0.0 or l3 == 0.0:
+        return math.inf
+    ratio = -l2 / (l3 * l4)
+    if ratio <= 0.0:
+        return math.inf
+    try:
+        return ratio ** (1.0 / l4)
+    except OverflowError:
+        return math.inf
+
+
+def _ind(f: float, l1: float, l2: float, l3: float, l4: float, l5: float) -> float:
+    """L(F) with λ given — the same arithmetic (floor, clips) as actuator.model.inductance_uh."""
+    lf = math.log(f if f > FORCE_FLOOR_N else FORCE_FLOOR_N)
+    a = l4 * lf
+    a = _EXP_CLIP if a > _EXP_CLIP else (-_EXP_CLIP if a < -_EXP_CLIP else a)
+    a = l2 * lf + l3 * math.exp(a)
+    a = _EXP_CLIP if a > _EXP_CLIP else (-_EXP_CLIP if a < -_EXP_CLIP else a)
+    return l1 * math.exp(a) + l5
+
+
+def _ind3(f: float, l1: float, l2: float, l3: float, l4: float, l5: float) -> tuple[float, float, float]:
+    """(L, ∂L/∂F, ∂²L/∂F²).  L = λ1 e^u + λ5, u = λ2 ln F + λ3 F^λ4."""
+    f = f if f > FORCE_FLOOR_N else FORCE_FLOOR_N
+    lf = math.log(f)
+    a = l4 * lf
+    a = _EXP_CLIP if a > _EXP_CLIP else (-_EXP_CLIP if a < -_EXP_CLIP else a)
+    fl4 = math.exp(a)
+    a = l2 * lf + l3 * fl4
+    a = _EXP_CLIP if a > _EXP_CLIP else (-_EXP_CLIP if a < -_EXP_CLIP else a)
+    e = l1 * math.exp(a)
+    u1 = (l2 + l3 * l4 * fl4) / f
+    u2 = (-l2 + l3 * l4 * (l4 - 1.0) * fl4) / (f * f)
+    d1 = e * u1
+    d2 = e * (u1 * u1 + u2)
+    d1 = _D_CLIP if d1 > _D_CLIP else (-_D_CLIP if d1 < -_D_CLIP else d1)
+    d2 = _D_CLIP if d2 > _D_CLIP else (-_D_CLIP if d2 < -_D_CLIP else d2)
+    return e + l5, d1, d2
+
+
+def _global_argmin(lo: float, hi: float, fhat: float, ell: float, lam: tuple[float, ...], w1: float,
+                   w2: float, w3: float, gam: float, h_max: float, tol: float) -> tuple[float, float]:
+    """Global minimiser over [lo, hi] of J (see the module docstring); returns (F*, J(F*))."""
+    l1, l2, l3, l4, l5 = lam
+    ind = _ind
+    fc = lo if fhat < lo else (hi if fhat > hi else fhat)
+    d = fc - fhat
+    r = ind(fc, l1, l2, l3, l4, l5) - ell
+    gd = gam * d * d
+    j0 = w1 * r * r + w2 * d * d + w3 * gd / (1.0 + gd)
+    if w2 > 0.0:
+        rad = math.sqrt(j0 / w2) * (1.0 + 1e-12) + 1e-15
+        a = fhat - rad
+        b = fhat + rad
+        a = lo if a < lo else (fc if a > fc else a)
+        b = hi if b > hi else (fc if b < fc else b)
+    else:
+        a, b = lo, hi
+    width = b - a
+    if width <= tol:
+        return fc, j0
+    n = int(math.ceil(width / h_max))
+    if n < 2:
+        n = 2
+    h = width / n
+    # ---- grid over the trust interval
+    best_j = math.inf
+    best_i = 0
+    js = [0.0] * (n + 1)
+    for i in range(n + 1):
+        x = a + i * h if i < n else b
+        d = x - fhat
+        r = ind(x, l1, l2, l3, l4, l5) - ell
+        gd = gam * d * d
+        jx = w1 * r * r + w2 * d * d + w3 * gd / (1.0 + gd)
+        js[i] = jx
+        if jx < best_j:
+            best_j = jx
+            best_i = i
+    xg = a + best_i * h if best_i < n else b
+    xa = a + (best_i - 1) * h if best_i > 0 else a
+    xb = a + (best_i + 1) * h if best_i < n - 1 else b
+    x = xg
+    if 0 < best_i < n:  # parabolic vertex through the three grid values as the Newton start
+        jm, j1, jp = js[best_i - 1], best_j, js[best_i + 1]
+        den = jm - 2.0 * j1 + jp
+        if den > 0.0:
+            xv = xg + 0.5 * h * (jm - jp) / den
+            if xa < xv < xb:
+                x = xv
+    # ---- safeguarded Newton on J' inside [xa, xb]
+    best_x = xg
+    for _ in range(30):
+        lv, d1, d2 = _ind3(x, l1, l2, l3, l4, l5)
+        r = lv - ell
+        d = x - fhat
+        gd = gam * d * d
+        q = 1.0 + gd
+        jx = w1 * r * r + w2 * d * d + w3 * gd / q
+        if jx < best_j:
+            best_j = jx
+            best_x = x
+        g = w1 * r * d1 + w2 * d + w3 * gam * d / (q * q)
+        if g > 0.0:
+            xb = x
+        elif g < 0.0:
+            xa = x
+        else:
+            break
+        hs = w1 * (d1 * d1 + r * d2) + w2 + w3 * gam * (1.0 - 3.0 * gd) / (q * q * q)
+        if hs > 0.0:
+            xn = x - g / hs
+            if not xa < xn < xb:
+                xn = 0.5 * (xa + xb)
+        else:
+            xn = 0.5 * (xa + xb)
+        if abs(xn - x) < tol or xb - xa < tol:
+            if xn != x:
+                d = xn - fhat
+                r = ind(xn, l1, l2, l3, l4, l5) - ell
+                gd = gam * d * d
+                jn = w1 * r * r + w2 * d * d + w3 * gd / (1.0 + gd)
+                if jn < best_j:
+                    best_j = jn
+                    best_x = xn
+            break
+        x = xn
+    return best_x, best_j
+
+
+def derived_weights(params: ActuatorParams, config: ObserverConfig | None = None) -> dict[str, float | None]:
+    """The weights the observer uses: λ1 (1/µH²), λ2 (1/N², None = 1/P_{k|k−1}[0,0]), λ3, γ (1/N²)."""
+    cfg = config or ObserverConfig()
+    sig = params.noise.inductance_uh
+    lo, hi = params.ranges.force_n
+    lam_fit = cfg.lambda_fit if cfg.lambda_fit is not None else 1.0 / (sig * sig)
+    lam_reg = cfg.lambda_reg if cfg.lambda_reg is not None else 9.0
+    if cfg.gamma_per_n2 is not None:
+        gam = cfg.gamma_per_n2
+    else:
+        p = tuple(params.inductance.p)
+        pmid = 0.5 * (params.ranges.pressure_mpa[0] + params.ranges.pressure_mpa[1])
+        lam = _lams(p, pmid)
+        fpk = peak_force_n(lam[1], lam[2], lam[3])
+        width = 0.25 * (hi - lo)
+        if lo < fpk < hi:
+            curv = abs(_ind3(fpk, *lam)[2])
+            if curv > 0.0 and math.isfinite(curv):
+                width = min(math.sqrt(2.0 * sig / curv), hi - lo)
+        gam = 1.0 / (width * width)
+    return {"lambda_fit": lam_fit, "lambda_dyn": cfg.lambda_dyn, "lambda_reg": lam_reg, "gamma_per_n2": gam}
+
+
+# --------------------------------------------------------------------------------------- observer
+class HybridObserver:
+    """Streaming hybrid EKF–optimisation observer (one :meth:`step` per sample; see the module doc)."""
+
+    def __init__(self, params: ActuatorParams, config: ObserverConfig | None = None, *,
+                 initial_force_n: float | None = None, sample_rate_hz: float | None = None,
+                 length_estimator: LengthEstimator | None = None) -> None:
+        cfg = config or ObserverConfig()
+        self.params = params
+        self.config = cfg
+        self.length_estimator = length_estimator
+        lo, hi = params.ranges.force_n
+        self._initial_force = None
+        self._p = tuple(float(v) for v in params.inductance.p)
+        self._lo, self._hi = float(lo), float(hi)
+        span = self._hi - self._lo
+        w = derived_weights(params, cfg)
+        self.lambda_fit = float(w["lambda_fit"])
+        self.lambda_dyn = None if w["lambda_dyn"] is None else float(w["lambda_dyn"])
+        self.lambda_reg = float(w["lambda_reg"])
+        self.gamma_per_n2 = float(w["gamma_per_n2"])
+        self._sig2 = params.noise.inductance_uh ** 2
+        self._q2 = params.noise.force_process_n_per_s2 ** 2
+        self._p_dead = 3.0 * math.sqrt(2.0) * params.noise.pressure_mpa
+        self._c = params.dynamic.c_n_per_mpa
+        self._x0 = params.dynamic.x0_mm
+        self._k_mm = params.dynamic.k_n_per_m * 1e-3
+        rmax = cfg.max_pseudo_std_n if cfg.max_pseudo_std_n is not None else span
+        self._rmax = rmax * rmax
+        self._h_max = span / cfg.grid_cells
+        self._tol = cfg.newton_tol_n
+        self._thr = cfg.spike_nis_threshold
+        self._f0_std = cfg.initial_force_std_n if cfg.initial_force_std_n is not None else 0.02 * span
+        self._v0_std = (cfg.initial_velocity_std_n_per_s if cfg.initial_velocity_std_n_per_s is not None
+                        else span)
+        self._sig_ref2 = (0.02 * span) ** 2
+        self._clock = SampleClock(sample_rate_hz=sample_rate_hz, gap_factor=cfg.gap_factor,
+                                  rate_estimation_samples=cfg.rate_estimation_samples)
+        self.sos: np.ndarray | None = None
+        self._fl: SOSFilter | None = None
+        self._fp: SOSFilter | None = None
+        self._tau = 0.0
+        if sample_rate_hz is not None:
+            self._design_filters()  # raises ValueError for a cutoff above Nyquist
+        self.reset(initial_force_n=initial_force_n)
+
+    # ------------------------------------------------------------------ set-up
+    def _design_filters(self) -> None:
+        fs = self._clock.sample_rate_hz
+        cfg = self.config
+        try:
+            sos = design_lowpass_sos(cfg.cutoff_hz, fs, cfg.filter_order)
+        except ValueError:
+            if self._clock._given is not None:
+                raise
+            sos = None  # estimated rate too low for the cutoff: run unfiltered (filter_active False)
+        self.sos = sos
+        if sos is None:
+            self._fl = self._fp = None
+            self._tau = 0.0
+            return
+        self._fl = SOSFilter(sos)
+        self._fp = SOSFilter(sos) if cfg.filter_pressure else None
+        self._tau = sos_dc_group_delay_s(sos, fs)
+        self._filters_started = False
+        self._reacq_n = max(1, int(math.ceil(cfg.reacquire_after_s * fs)))
+
+    @property
+    def sample_rate_hz(self) -> float | None:
+        """The nominal sample rate (given, or estimated once enough timestamps were seen)."""
+        return self._clock.sample_rate_hz
+
+    @property
+    def filter_active(self) -> bool:
+        return self._fl is not None
+
+    def reset(self, *, initial_force_n: float | None = None) -> None:
+        """Start afresh (keeps the sample rate and filter design).  ``initial_force_n`` None → the
+        constructor's value (None → the rising-side start-up assumption)."""
+        if initial_force_n is not None:
+            if not (math.isfinite(initial_force_n) and self._lo <= initial_force_n <= self._hi):
+                raise ValueError(f"initial_force_n must be within Ω_F = [{self._lo}, {self._hi}] N, "
+                                 f"got {initial_force_n}")
+            self._initial_force = initial_force_n
+        self._clock.reset()
+        self._initialized = False
+        self._filters_started = False
+        self._F = self._v = 0.0
+        self._p00 = self._p01 = self._p11 = 0.0
+        self._last_pres: float | None = None
+        self._lhold = math.nan
+        self._pf = math.nan
+        self._run = 0
+        self._step_var = 0.0
+        self._n = self._rejected = self._gaps = self._spikes = self._outliers = 0
+        self._invalid = self._reacq = 0
+        self._nis_sum = 0.0
+        self._nis_n = 0
+        self._nis_recent = 0.0
+        if not hasattr(self, "_reacq_n"):
+            self._reacq_n = 10
+        # record of the last prediction (for smooth_rts): dt and Q
+        self._last_dt = 0.0
+        self._last_q = (0.0, 0.0, 0.0)
+        if self.length_estimator is not None and hasattr(self.length_estimator, "reset"):
+            self.length_estimator.reset()
+
+    @property
+    def stats(self) -> ObserverStats:
+        return ObserverStats(
+            n=self._n, rejected=self._rejected, gaps=self._gaps,
+            mean_nis=self._nis_sum / self._nis_n if self._nis_n else 0.0,
+            recent_nis=self._nis_recent, spikes=self._spikes, outliers=self._outliers,
+            invalid=self._invalid, reacquisitions=self._reacq, consecutive_rejected=self._run)
+
+    @property
+    def state(self) -> tuple[np.ndarray, np.ndarray]:
+        """(x, P) of the EKF after the last step."""
+        return (np.array([self._F, self._v]),
+                np.array([[self._p00, self._p01], [self._p01, self._p11]]))
+
+    # ------------------------------------------------------------------ outputs
+    def _estimate(self, t: float, pres: float, pseudo: float, lfilt: float, innov: float, nis: float,
+                  rejected: bool, gap: bool, nis_l: float, z: float | None = None,
+                  r: float = 0.0) -> Estimate:
+        f = self._F
+        l1, l2, l3, l4, l5 = _lams(self._p, pres)
+        slope = _ind3(f, l1, l2, l3, l4, l5)[1]
+        branch = 1 if f < peak_force_n(l2, l3, l4) else -1
+        le = self.length_estimator
+        length = le.update(f, pres) if le is not None else self._x0 + (f - self._c * pres) / self._k_mm
+        p00 = self._p00
+        conf = self._sig_ref2 / (self._sig_ref2 + p00)
+        rn = self._nis_recent
+        if rn > 3.0:
+            conf *= 3.0 / rn
+        return Estimate(t, f, self._v, math.sqrt(p00), length, pseudo, lfilt, innov, nis, slope, branch,
+                        conf, rejected, gap, nis_l, f if z is None else z, r)
+
+    def _start(self, lraw: float, praw: float, t: float, gap: bool) -> Estimate:
+        """First valid sample: initialise the filters and the EKF state (start-up branch rule)."""
+        self._initialized = True
+        self._last_pres = praw
+        if self._fl is not None:
+            self._fl.reset(lraw)
+            if self._fp is not None:
+                self._fp.reset(praw)
+            self._filters_started = True
+        self._lhold = lraw
+        self._pf = praw
+        lam = _lams(self._p, praw)
+        if self._initial_force is not None:
+            f0 = float(self._initial_force)
+            p00 = self._f0_std ** 2
+            pseudo = f0
+        else:
+            fpk = peak_force_n(lam[1], lam[2], lam[3])
+            hi = fpk if self._lo < fpk < self._hi else self._hi
+            f0, _ = _global_argmin(self._lo, hi, self._lo, lraw, lam, self.lambda_fit, 0.0, 0.0, 0.0,
+                                   self._h_max, self._tol)
+            lv, d1, _ = _ind3(f0, *lam)
+            e = lv - lraw
+            p00 = min((self._sig2 + e * e) / max(d1 * d1, _SLOPE2_FLOOR), self._rmax)
+            pseudo = f0
+        self._F, self._v = f0, 0.0
+        self._p00, self._p01, self._p11 = p00, 0.0, self._v0_std ** 2
+        return self._estimate(t, praw, pseudo, lraw, 0.0, 0.0, False, gap, 0.0)
+
+    # ------------------------------------------------------------------ the hot path
+    def step(self, inductance_uh: float, pressure_mpa: float, t_s: float) -> Estimate:
+        """Process one sample (raw inductance µH, pressure MPa, rig time s) → :class:`Estimate`.
+
+        Never raises for bad data: a non-finite L or P is rejected (prediction only, counted), a
+        non-finite t is rejected without a prediction.  ``confidence`` = σ_ref²/(σ_ref² + P00)
+        (σ_ref = 2 % of |Ω_F|, the accuracy target), scaled down by 3/recent_nis when the recent
+        innovations are more than 3× larger than the filter predicts.
+        """
+        lraw = float(inductance_uh)
+        praw = float(pressure_mpa)
+        t = float(t_s)
+        isfin = math.isfinite
+        self._n += 1
+        if not isfin(t):
+            self._invalid += 1
+            self._rejected += 1
+            if not self._initialized:
+                return self._uninitialised_estimate(math.nan)
+            pres = self._pf if isfin(self._pf) else 0.0
+            return self._estimate(self._clock._t_last if self._clock._t_last is not None else 0.0, pres,
+                                  self._F, self._lhold, 0.0, 0.0, True, False, 0.0)
+        dt, gap, just_known = self._clock.update(t)
+        if just_known:
+            self._design_filters()
+        if gap:
+            self._gaps += 1
+        valid = isfin(lraw) and isfin(praw)
+        if not self._initialized:
+            if not valid:
+                self._invalid += 1
+                self._rejected += 1
+                self._clock.reset()
+                return self._uninitialised_estimate(t)
+            return self._start(lraw, praw, t, gap)
+
+        # ---- EKF predict (constant velocity, white acceleration)
+        f, v = self._F, self._v
+        p00, p01, p11 = self._p00, self._p01, self._p11
+        q00 = q01 = q11 = 0.0
+        if dt > 0.0:
+            q2 = self._q2
+            dt2 = dt * dt
+            q00 = 0.25 * q2 * dt2 * dt2
+            q01 = 0.5 * q2 * dt2 * dt
+            q11 = q2 * dt2
+            f += dt * v
+            p00 += 2.0 * dt * p01 + dt2 * p11 + q00
+            p01 += dt * p11 + q01
+            p11 += q11
+        if valid and self.config.pressure_step_inflation:
+            # a pressure step moves the force by up to c·ΔP at once (isometric); the low-passed
+            # inductance shows it only over the filter's settling time, so the prior variance is kept
+            # at least at the step's variance while that decays over ~3 filter delays
+            sv = self._step_var
+            if sv > 0.0 and dt > 0.0:
+                tau = self._tau
+                sv = sv * math.exp(-dt / (3.0 * tau)) if tau > 0.0 else 0.0
+            dp = abs(praw - self._last_pres) - self._p_dead
+            if dp > 0.0:
+                sv += (self._c * dp) ** 2
+            self._step_var = sv
+            if p00 < sv:
+                q00 += sv - p00
+                p00 = sv
+        self._last_dt = dt
+        self._last_q = (q00, q01, q11)
+        self._F, self._v, self._p00, self._p01, self._p11 = f, v, p00, p01, p11
+        if not valid:
+            self._invalid += 1
+            self._rejected += 1
+            self._run += 1
+            self._clip_state()
+            return self._estimate(t, self._pf, self._F, self._lhold, 0.0, 0.0, True, gap, 0.0)
+        self._last_pres = praw
+        lo, hi = self._lo, self._hi
+        thr = self._thr
+        reacquire = self._run >= self._reacq_n
+
+        # ---- raw-inductance gate (before the IIR filter)
+        tau = self._tau
+        fr = f + tau * v
+        fr = lo if fr < lo else (hi if fr > hi else fr)
+        lr, sr, _ = _ind3(fr, *_lams(self._p, praw))
+        el = lraw - lr
+        var_f = p00 + 2.0 * tau * p01 + tau * tau * p11
+        nis_l = el * el / (self._sig2 + sr * sr * var_f)
+        spike = nis_l > thr and not (reacquire or gap)
+        lin = self._lhold if spike else lraw
+
+        # ---- low-pass (gap → restart at the current sample)
+        fl = self._fl
+        if fl is not None:
+            fp = self._fp
+            if gap or not self._filters_started or (reacquire and nis_l > thr):
+                fl.reset(lin)
+                if fp is not None:
+                    fp.reset(praw)
+                self._filters_started = True
+            lf = fl.step(lin)
+            pf = fp.step(praw) if fp is not None else praw
+        else:
+            lf, pf = lin, praw
+        self._lhold = lf
+        self._pf = pf
+        if spike:
+            self._spikes += 1
+            self._rejected += 1
+            self._run += 1
+            self._clip_state()
+            return self._estimate(t, pf, f, lf, 0.0, 0.0, True, gap, nis_l)
+
+        # ---- pseudo-measurement: global argmin of J over Ω_F
+        if reacquire:
+            p00 = max(p00, (0.25 * (hi - lo)) ** 2) if nis_l > thr else p00
+        lam = _lams(self._p, pf)
+        w2 = self.lambda_dyn if self.lambda_dyn is not None else 1.0 / p00
+        fs, _ = _global_argmin(lo, hi, f, lf, lam, self.lambda_fit, w2, self.lambda_reg, self.gamma_per_n2,
+                               self._h_max, self._tol)
+        lv, d1, _ = _ind3(fs, *lam)
+        e = lv - lf
+        r = (self._sig2 + e * e) / max(d1 * d1, _SLOPE2_FLOOR)
+        if r > self._rmax:
+            r = self._rmax
+        # de-biased pseudo-measurement: remove the prior's pull (J_dyn + J_reg) from F* so that the
+        # EKF does not count the prior twice; fused with the prior it gives back F* (see docstring)
+        d = fs - f
+        gd = self.gamma_per_n2 * d * d
+        w = w2 + self.lambda_reg * self.gamma_per_n2 / ((1.0 + gd) * (1.0 + gd))
+        z = f + d * (1.0 + w * r)
+        y = z - f
+        s = p00 + r
+        nis = y * y / s
+        self._nis_sum += nis
+        self._nis_n += 1
+        alpha = dt / self.config.nis_window_s if dt > 0.0 else 0.0
+        alpha = 1.0 if alpha > 1.0 else alpha
+        self._nis_recent += alpha * (nis - self._nis_recent)
+        if nis > thr:
+            if not reacquire:
+                self._outliers += 1
+                self._rejected += 1
+                self._run += 1
+                self._p00 = p00
+                self._clip_state()
+                return self._estimate(t, pf, fs, lf, y, nis, True, gap, nis_l, z, r)
+            self._reacq += 1
+            p00 = max(p00, y * y)
+            s = p00 + r
+        elif reacquire:
+            self._reacq += 1
+        self._run = 0
+
+        # ---- EKF update, H = [1, 0]
+        k0 = p00 / s
+        k1 = p01 / s
+        f += k0 * y
+        v += k1 * y
+        self._p11 = p11 - k1 * p01
+        self._p01 = p01 * (1.0 - k0)
+        self._p00 = p00 * (1.0 - k0)
+        self._F = lo if f < lo else (hi if f > hi else f)
+        self._v = v
+        return self._estimate(t, pf, fs, lf, y, nis, False, gap, nis_l, z, r)
+
+    def _clip_state(self) -> None:
+        f = self._F
+        self._F = self._lo if f < self._lo else (self._hi if f > self._hi else f)
+
+    def _uninitialised_estimate(self, t: float) -> Estimate:
+        """Before the first valid sample: the start-up assumption, flagged rejected, no NaN."""
+        f = float(self._initial_force) if self._initial_force is not None else self._lo
+        pres = self.params.ranges.pressure_mpa[0]
+        length = self._x0 + (f - self._c * pres) / self._k_mm
+        return Estimate(0.0 if not math.isfinite(t) else t, f, 0.0, float(self._hi - self._lo), length, f,
+                        0.0, 0.0, 0.0, 0.0, 1, 0.0, True, False, 0.0, f, 0.0)
+
+
+# ------------------------------------------------------------------------------------------ batch
+_FIELDS = tuple(fl.name for fl in fields(Estimate))
+
+
+def _as_arrays(t_s, inductance_uh, pressure_mpa) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    t = np.asarray(t_s, dtype=float).ravel()
+    ind = np.asarray(inductance_uh, dtype=float).ravel()
+    pres = np.broadcast_to(np.asarray(pressure_mpa, dtype=float), t.shape).ravel() if np.ndim(
+        pressure_mpa) == 0 else np.asarray(pressure_mpa, dtype=float).ravel()
+    if not (t.shape == ind.shape == pres.shape):
+        raise ValueError(f"t_s, inductance_uh and pressure_mpa must have the same length, "
+                         f"got {t.size}, {ind.size}, {pres.size}")
+    return t, ind, pres
+
+
+def run_observer(params: ActuatorParams, t_s, inductance_uh, pressure_mpa,
+                 config: ObserverConfig | None = None, *, initial_force_n: float | None = None,
+                 sample_rate_hz: float | None = None,
+                 length_estimator: LengthEstimator | None = None) -> dict[str, np.ndarray]:
+    """Run a fresh observer over arrays; one column per :class:`Estimate` field."""
+    t, ind, pres = _as_arrays(t_s, inductance_uh, pressure_mpa)
+    obs = HybridObserver(params, config, initial_force_n=initial_force_n, sample_rate_hz=sample_rate_hz,
+                         length_estimator=length_estimator)
+    rows = [obs.step(li, pi, ti) for li, pi, ti in zip(ind.tolist(), pres.tolist(), t.tolist(), strict=True)]
+    out: dict[str, np.ndarray] = {}
+    for name in _FIELDS:
+        vals = [getattr(r, name) for r in rows]
+        dtype = bool if name in ("rejected", "gap") else (np.int8 if name == "branch" else float)
+        out[name] = np.array(vals, dtype=dtype)
+    return out
+
+
+def smooth_rts(params: ActuatorParams, t_s, inductance_uh, pressure_mpa, config: ObserverConfig | None = None,
+               *, initial_force_n: float | None = None, sample_rate_hz: float | None = None
+               ) -> dict[str, np.ndarray]:
+    """Offline re-analysis: the forward observer, then a Rauch–Tung–Striebel backward pass.
+
+    Runs :class:`HybridObserver` forward storing the posterior x, P and each step's transition A and
+    process noise Q (including the pressure-step inflation), then calls
+    ``filterpy.kalman.rts_smoother``.  Returns the :func:`run_observer` columns with ``force_n``,
+    ``dforce_n_per_s``, ``force_std_n``, ``length_mm``, ``slope_uh_per_n`` and ``branch`` replaced by the
+    smoothed values (force projected onto Ω_F; length from the dynamic model), plus the forward
+    values as ``forward_force_n`` and ``forward_force_std_n``.
+    """
+    from filterpy.kalman import rts_smoother
+
+    t, ind, pres = _as_arrays(t_s, inductance_uh, pressure_mpa)
+    obs = HybridObserver(params, config, initial_force_n=initial_force_n, sample_rate_hz=sample_rate_hz)
+    n = t.size
+    xs = np.zeros((n, 2))
+    ps = np.zeros((n, 2, 2))
+    fs = np.tile(np.eye(2), (n, 1, 1))
+    qs = np.zeros((n, 2, 2))
+    rows = []
+    pcost = np.zeros(n)
+    for k, (li, pi, ti) in enumerate(zip(ind.tolist(), pres.tolist(), t.tolist(), strict=True)):
+        rows.append(obs.step(li, pi, ti))
+        pcost[k] = obs._pf if math.isfinite(obs._pf) else pi
+        if k > 0:  # filterpy's convention: Fs[k], Qs[k] carry step k → k+1
+            fs[k - 1, 0, 1] = obs._last_dt
+            q00, q01, q11 = obs._last_q
+            qs[k - 1] = [[q00, q01], [q01, q11]]
+        x, p = obs.state
+        xs[k] = x
+        ps[k] = p
+    out: dict[str, np.ndarray] = {}
+    for name in _FIELDS:
+        dtype = bool if name in ("rejected", "gap") else (np.int8 if name == "branch" else float)
+        out[name] = np.array([getattr(r, name) for r in rows], dtype=dtype)
+    if n == 0:
+        return out
+    xsm, psm, _, _ = rts_smoother(xs, ps, fs, qs)
+    lo, hi = params.ranges.force_n
+    f = np.clip(xsm[:, 0], lo, hi)
+    out["forward_force_n"] = out["force_n"]
+    out["forward_force_std_n"] = out["force_std_n"]
+    out["force_n"] = f
+    out["dforce_n_per_s"] = xsm[:, 1]
+    out["force_std_n"] = np.sqrt(np.maximum(psm[:, 0, 0], 0.0))
+    out["length_mm"] = np.asarray(params.dynamic.length_mm(f, pcost), dtype=float)
+    p = params.inductance.array
+    out["slope_uh_per_n"] = np.asarray(params.inductance.dinductance_dforce(f, pcost), dtype=float)
+    lam = np.stack([p[2 * i] * pcost + p[2 * i + 1] for i in range(5)])
+    fpk = np.array([peak_force_n(a, b, c) for a, b, c in zip(lam[1], lam[2], lam[3], strict=True)])
+    out["branch"] = np.where(f < fpk, 1, -1).astype(np.int8)
+    return out

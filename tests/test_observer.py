@@ -1,0 +1,230 @@
+"""The hybrid observer against a plain reference implementation and filterpy."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from filterpy.common import Q_discrete_white_noise
+from filterpy.kalman import KalmanFilter
+from scipy.optimize import minimize_scalar
+from scipy.signal import butter, group_delay, sosfilt, sosfilt_zi
+
+from actuator.model import InductanceModel, dinductance_dforce, inductance_uh
+from actuator.observer import Estimate, HybridObserver, ObserverConfig, ObserverStats, run_observer
+from actuator.params import ActuatorParams, NoiseLevels
+from tests.synthetic import DYN_DEMO, P_DEMO, fig7_trace
+
+SIG_L = 0.01
+Q_PROC = 3.0
+
+
+def demo_params(**noise) -> ActuatorParams:
+    kw = {"inductance_uh": SIG_L, "pressure_mpa": 0.002, "force_process_n_per_s2": Q_PROC} | noise
+    return ActuatorParams(InductanceModel(tuple(P_DEMO)), DYN_DEMO, NoiseLevels(**kw))
+
+
+# ------------------------------------------------------------------ the plain reference
+def _peak(p, pres):
+    grid = np.linspace(0.0, 10.0, 200001)
+    return grid[np.argmax(inductance_uh(p, grid, pres))]
+
+
+def _ref_argmin(cost, lo, hi, n=2000):
+    """Dense grid over [lo, hi], then a bounded scalar minimisation around the best grid point."""
+    grid = np.linspace(lo, hi, n)
+    j = cost(grid)
+    i = int(np.argmin(j))
+    a, b = grid[max(i - 1, 0)], grid[min(i + 1, n - 1)]
+    res = minimize_scalar(cost, bounds=(a, b), method="bounded", options={"xatol": 1e-7})
+    return float(res.x) if cost(res.x) <= j[i] else float(grid[i])
+
+
+def reference_observer(params: ActuatorParams, t, ind, pres, rate_hz: float, thr: float = 25.0):
+    """Everything the observer does, written plainly: scipy sosfilt, dense-grid argmin, filterpy EKF."""
+    p = params.inductance.array
+    lo, hi = params.ranges.force_n
+    span = hi - lo
+    sig2 = params.noise.inductance_uh ** 2
+    q2 = params.noise.force_process_n_per_s2 ** 2
+    c = params.dynamic.c_n_per_mpa
+    dead = 3 * math.sqrt(2) * params.noise.pressure_mpa
+    lam1 = 1 / sig2
+    lam3 = 9.0
+    # γ = 1/δF², δF = sqrt(2σ_L / |L''(F_peak)|) at mid pressure range (numerical curvature)
+    pm = 0.5 * sum(params.ranges.pressure_mpa)
+    fp = _peak(p, pm)
+    h = 1e-4
+    curv = abs(inductance_uh(p, fp + h, pm) - 2 * inductance_uh(p, fp, pm) + inductance_uh(p, fp - h, pm)) / h**2
+    gam = 1 / (2 * math.sqrt(sig2) / curv)
+    sos = butter(3, 10.0, fs=rate_hz, output="sos")
+    tau = sum(group_delay((s[:3], s[3:]), w=[0.0])[1][0] for s in sos) / rate_hz
+
+    def rvar(f, lf, pr):
+        e = float(inductance_uh(p, f, pr)) - lf
+        s = float(dinductance_dforce(p, f, pr))
+        return min((sig2 + e * e) / max(s * s, 1e-300), span**2)
+
+    kf = KalmanFilter(dim_x=2, dim_z=1)
+    kf.H = np.array([[1.0, 0.0]])
+    out = {"force_n": [], "pseudo_force_n": [], "rejected": []}
+    # first sample: invert on the rising side of the peak
+    f0 = _ref_argmin(lambda f: lam1 * (inductance_uh(p, f, pres[0]) - ind[0]) ** 2, lo, min(hi, _peak(p, pres[0])))
+    kf.x = np.array([f0, 0.0])
+    kf.P = np.diag([rvar(f0, ind[0], pres[0]), span**2])
+    zl = sosfilt_zi(sos) * ind[0]
+    zp = sosfilt_zi(sos) * pres[0]
+    lhold = ind[0]
+    step_var = 0.0
+    out["force_n"].append(f0)
+    out["pseudo_force_n"].append(f0)
+    out["rejected"].append(False)
+    for k in range(1, len(t)):
+        dt = t[k] - t[k - 1]
+        kf.F = np.array([[1.0, dt], [0.0, 1.0]])
+        qm = Q_discrete_white_noise(dim=2, dt=dt, var=q2)
+        dp = abs(pres[k] - pres[k - 1]) - dead
+        step_var *= math.exp(-dt / (3 * tau))
+        if dp > 0:
+            step_var += (c * dp) ** 2
+        kf.Q = qm
+        kf.predict()
+        if kf.P[0, 0] < step_var:  # the pressure-step floor on the prior variance
+            kf.P[0, 0] = step_var
+        fh, v = kf.x
+        pp = kf.P.copy()
+        fr = np.clip(fh + tau * v, lo, hi)
+        el = ind[k] - inductance_uh(p, fr, pres[k])
+        sr = dinductance_dforce(p, fr, pres[k])
+        nis_l = el**2 / (sig2 + sr**2 * (pp[0, 0] + 2 * tau * pp[0, 1] + tau**2 * pp[1, 1]))
+        spike = nis_l > thr
+        lin = lhold if spike else ind[k]
+        lf, zl = sosfilt(sos, [lin], zi=zl)
+        pf, zp = sosfilt(sos, [pres[k]], zi=zp)
+        lf, pf = float(lf[0]), float(pf[0])
+        lhold = lf
+        rejected = spike
+        fs = fh
+        if not spike:
+            w2 = 1 / pp[0, 0]
+
+            def cost(f, lf=lf, pf=pf, fh=fh, w2=w2):
+                d = np.asarray(f) - fh
+                return lam1 * (inductance_uh(p, f, pf) - lf) ** 2 + w2 * d**2 + lam3 * (1 - 1 / (1 + gam * d**2))
+
+            fs = _ref_argmin(cost, lo, hi)
+            r = rvar(fs, lf, pf)
+            d = fs - fh
+            z = fh + d * (1 + (w2 + lam3 * gam / (1 + gam * d * d) ** 2) * r)
+            if (z - fh) ** 2 / (pp[0, 0] + r) > thr:
+                rejected = True
+            else:
+                kf.update(np.array([z]), R=r)
+        kf.x[0] = np.clip(kf.x[0], lo, hi)
+        out["force_n"].append(float(kf.x[0]))
+        out["pseudo_force_n"].append(float(fs))
+        out["rejected"].append(bool(rejected))
+    return {k: np.asarray(v) for k, v in out.items()}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("spike_prob", [0.0, 0.004])
+def test_observer_equals_plain_reference(spike_prob):
+    params = demo_params()
+    rate = 250.0
+    tr = fig7_trace(rate_hz=rate, cycle_s=8.0, levels_mpa=[0.0, 0.5], noise_uh=0.01, spike_prob=spike_prob,
+                    seed=7)
+    obs = HybridObserver(params, sample_rate_hz=rate)
+    rows = [obs.step(a, b, c) for a, b, c in zip(tr.inductance_uh.tolist(), tr.pressure_mpa.tolist(),
+                                                 tr.t_s.tolist(), strict=True)]
+    assert obs.stats.reacquisitions == 0  # the reference does not implement re-acquisition
+    ref = reference_observer(params, tr.t_s, tr.inductance_uh, tr.pressure_mpa, rate)
+    got_f = np.array([r.force_n for r in rows])
+    got_ps = np.array([r.pseudo_force_n for r in rows])
+    got_rej = np.array([r.rejected for r in rows])
+    np.testing.assert_array_equal(got_rej, ref["rejected"])
+    assert np.max(np.abs(got_f - ref["force_n"])) < 1e-3
+    assert np.max(np.abs(got_ps - ref["pseudo_force_n"])) < 1e-3
+    # the trace does cross the peak, on both sides, so the test covers the non-monotone part
+    fpk = np.array([_peak(P_DEMO, pr) for pr in (0.0, 0.5)])
+    assert tr.force_n.max() > fpk.max() + 0.3
+    if spike_prob:
+        assert obs.stats.spikes > 0
+
+
+def test_ekf_equals_filterpy_on_the_same_pseudo_measurements():
+    params = demo_params()
+    tr = fig7_trace(rate_hz=500.0, cycle_s=20.0, levels_mpa=[0.0, 0.3], noise_uh=0.01, spike_prob=0.003,
+                    seed=2)
+    rng = np.random.default_rng(0)
+    t = tr.t_s + rng.uniform(-4e-4, 4e-4, tr.t_s.size)  # jittered: every dt differs
+    obs = HybridObserver(params, sample_rate_hz=500.0)
+    kf = None
+    n_upd = 0
+    for k in range(t.size):
+        est = obs.step(float(tr.inductance_uh[k]), float(tr.pressure_mpa[k]), float(t[k]))
+        x, pm = obs.state
+        if kf is None:
+            kf = KalmanFilter(dim_x=2, dim_z=1)
+            kf.H = np.array([[1.0, 0.0]])
+            kf.x, kf.P = x.copy(), pm.copy()
+            continue
+        dt = obs._last_dt
+        q00, q01, q11 = obs._last_q
+        kf.F = np.array([[1.0, dt], [0.0, 1.0]])
+        kf.Q = np.array([[q00, q01], [q01, q11]])
+        q_ref = Q_discrete_white_noise(2, dt, Q_PROC**2)
+        np.testing.assert_allclose([q01, q11], [q_ref[0, 1], q_ref[1, 1]], rtol=1e-12, atol=1e-30)
+        assert q00 >= q_ref[0, 0] * (1 - 1e-12)  # + the pressure-step floor
+        kf.predict()
+        if not est.rejected:
+            kf.update(np.array([est.measurement_n]), R=est.measurement_var_n2)
+            n_upd += 1
+        kf.x[0] = np.clip(kf.x[0], *params.ranges.force_n)
+        assert obs.stats.reacquisitions == 0, k
+        np.testing.assert_allclose(kf.x, x, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(kf.P, pm, rtol=1e-9, atol=1e-12)
+    assert obs.stats.reacquisitions == 0
+    assert n_upd > 0.9 * t.size
+
+
+def test_api_shapes_and_stats():
+    params = demo_params()
+    tr = fig7_trace(rate_hz=500.0, cycle_s=4.0, levels_mpa=[0.0, 0.3], noise_uh=0.01, seed=1)
+    out = run_observer(params, tr.t_s, tr.inductance_uh, tr.pressure_mpa)
+    from dataclasses import fields
+
+    assert set(out) == {f.name for f in fields(Estimate)}
+    assert all(v.shape == tr.t_s.shape for v in out.values())
+    assert out["rejected"].dtype == bool and out["branch"].dtype == np.int8
+    assert set(np.unique(out["branch"])) <= {-1, 1}
+    assert np.all((out["confidence"] >= 0) & (out["confidence"] <= 1))
+    obs = HybridObserver(params)
+    for a, b, c in zip(tr.inductance_uh[:50], tr.pressure_mpa[:50], tr.t_s[:50], strict=True):
+        est = obs.step(a, b, c)
+    assert isinstance(est, Estimate)
+    with pytest.raises(AttributeError):
+        est.force_n = 1.0  # frozen
+    assert not hasattr(est, "__dict__")  # slotted
+    st = obs.stats
+    assert isinstance(st, ObserverStats) and st.n == 50 and st.rejected >= 0 and st.gaps == 0
+    assert obs.sample_rate_hz == pytest.approx(500.0)
+    assert math.isfinite(st.mean_nis)
+
+
+def test_config_validation():
+    with pytest.raises(ValueError):
+        ObserverConfig(cutoff_hz=0.0)
+    with pytest.raises(ValueError):
+        ObserverConfig(lambda_fit=-1.0)
+    with pytest.raises(ValueError):
+        ObserverConfig(gap_factor=1.0)
+    with pytest.raises(ValueError):
+        ObserverConfig(filter_order=0)
+    with pytest.raises(ValueError):
+        ObserverConfig(spike_nis_threshold=float("nan"))
+    with pytest.raises(ValueError):
+        HybridObserver(demo_params(), sample_rate_hz=15.0)  # 10 Hz cutoff above Nyquist
+    with pytest.raises(ValueError):
+        HybridObserver(demo_params(), initial_force_n=99.0)
