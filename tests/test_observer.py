@@ -56,7 +56,8 @@ def reference_observer(params: ActuatorParams, t, ind, pres, rate_hz: float, thr
     pm = 0.5 * sum(params.ranges.pressure_mpa)
     fp = _peak(p, pm)
     h = 1e-4
-    curv = abs(inductance_uh(p, fp + h, pm) - 2 * inductance_uh(p, fp, pm) + inductance_uh(p, fp - h, pm)) / h**2
+    lp = inductance_uh(p, np.array([fp - h, fp, fp + h]), pm)
+    curv = abs(lp[0] - 2 * lp[1] + lp[2]) / h**2
     gam = 1 / (2 * math.sqrt(sig2) / curv)
     sos = butter(3, 10.0, fs=rate_hz, output="sos")
     tau = sum(group_delay((s[:3], s[3:]), w=[0.0])[1][0] for s in sos) / rate_hz
@@ -70,7 +71,8 @@ def reference_observer(params: ActuatorParams, t, ind, pres, rate_hz: float, thr
     kf.H = np.array([[1.0, 0.0]])
     out = {"force_n": [], "pseudo_force_n": [], "rejected": []}
     # first sample: invert on the rising side of the peak
-    f0 = _ref_argmin(lambda f: lam1 * (inductance_uh(p, f, pres[0]) - ind[0]) ** 2, lo, min(hi, _peak(p, pres[0])))
+    f0 = _ref_argmin(lambda f: lam1 * (inductance_uh(p, f, pres[0]) - ind[0]) ** 2, lo,
+                     min(hi, _peak(p, pres[0])))
     kf.x = np.array([f0, 0.0])
     kf.P = np.diag([rvar(f0, ind[0], pres[0]), span**2])
     zl = sosfilt_zi(sos) * ind[0]
@@ -111,7 +113,8 @@ def reference_observer(params: ActuatorParams, t, ind, pres, rate_hz: float, thr
 
             def cost(f, lf=lf, pf=pf, fh=fh, w2=w2):
                 d = np.asarray(f) - fh
-                return lam1 * (inductance_uh(p, f, pf) - lf) ** 2 + w2 * d**2 + lam3 * (1 - 1 / (1 + gam * d**2))
+                j_fit = lam1 * (inductance_uh(p, f, pf) - lf) ** 2
+                return j_fit + w2 * d**2 + lam3 * (1 - 1 / (1 + gam * d**2))
 
             fs = _ref_argmin(cost, lo, hi)
             r = rvar(fs, lf, pf)
