@@ -90,7 +90,7 @@ class VirtualRig:
         self.pty_path: str | None = None
         self._pipe: _RigPipeEnd | None = None
         fx = self.plant.fixture
-        self._stage = fx if isinstance(fx, Stage) else None
+        self._stage_fx = fx if isinstance(fx, Stage) else None
         st = 0
         if cfg.loadcell:
             st |= int(S.LOADCELL_PRESENT)
@@ -386,7 +386,7 @@ class VirtualRig:
             s |= _STOPPED
         if self.overpressure:
             s |= _OVERP
-        fx = self._stage
+        fx = self._stage_fx
         if fx is not None and fx.length_mm != fx.target_mm:
             s |= _MOVING
         if self.setpoint_clamped:
