@@ -1,7 +1,7 @@
 """Stand-in actuator processes for coordinator tests and benchmarks (no rig, no observer).
 
     python tests/fake_actuators.py --robot NAME --ids a1,a2,a3 [--zenoh-config FILE] [--rate HZ]
-                                   [--tau S] [--robot-file ROBOT.toml]
+                                   [--tau S] [--force-noise N] [--robot-file ROBOT.toml]
 
 For each id: declares the liveliness token ``ptca/<robot>/act/<id>``, takes commands on ``…/cmd`` like
 ``ptca actuator`` does (SETPOINT in FORCE mode, KEEPALIVE, STOP/RESUME, global Stop → latched STOPPED,
@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import random
 import signal
 import sys
 import threading
@@ -88,6 +89,9 @@ class Fake:
             except ValueError:
                 pass
 
+    def noise(self) -> float:
+        return random.gauss(0.0, self.args.force_noise) if self.args.force_noise > 0 else 0.0
+
     def stop(self) -> None:
         self.mode, self.setpoint = Mode.STOPPED, math.nan
 
@@ -101,7 +105,8 @@ class Fake:
         nan = math.nan
         st = wire.ActuatorState(
             seq=self.seq & 0xFFFFFFFF, rig_seq=self.seq & 0xFFFFFFFF, t_rig_s=self.seq / self.args.rate,
-            t_host_ns=now, t_pub_ns=now, force_est_n=self.force, dforce_est_n_per_s=0.0,
+            t_host_ns=now, t_pub_ns=now, force_est_n=max(0.0, self.force + self.noise()),
+            dforce_est_n_per_s=0.0,
             force_std_n=self.args.force_std, length_est_mm=self.length_mm + self.bias_mm, inductance_uh=nan,
             inductance_filtered_uh=nan, pressure_mpa=nan, command_mpa=nan,
             setpoint=self.setpoint if self.mode == Mode.FORCE else nan, force_sensor_n=nan,
@@ -121,7 +126,9 @@ def main() -> int:
     ap.add_argument("--rate", type=float, default=100.0, help="state publish rate (Hz)")
     ap.add_argument("--tau", type=float, default=0.05, help="force lag time constant (s)")
     ap.add_argument("--initial-force", type=float, default=0.2)
-    ap.add_argument("--force-std", type=float, default=0.05)
+    ap.add_argument("--force-std", type=float, default=0.05, help="force_std_n published (N)")
+    ap.add_argument("--force-noise", type=float, default=0.0,
+                    help="add Gaussian noise of this std (N) to each published force estimate")
     ap.add_argument("--x0", type=float, default=100.0, help="length estimate at rest (mm)")
     ap.add_argument("--robot-file", help="make the length estimates consistent with this robot's model")
     args = ap.parse_args()
