@@ -69,7 +69,7 @@ class _Reader(threading.Thread):
         super().__init__(daemon=True)
         import serial
 
-        self.ser = serial.Serial(path, p.DEFAULT_BAUD, timeout=0.05)
+        self.ser = serial.Serial(path, p.DEFAULT_BAUD, timeout=0.02)
         self.stop_ev = stop
         self.arrivals: list[int] = []
         self.t_us: list[int] = []
@@ -81,7 +81,7 @@ class _Reader(threading.Thread):
         self.ser.write(enc.encode(p.Hello(nonce=3, sample_rate_hz=500)))
         last_hb = time.monotonic()
         while not self.stop_ev.is_set():
-            data = self.ser.read(4096)
+            data = self.ser.read(max(1, self.ser.in_waiting))  # returns as soon as a byte is there
             now = time.monotonic_ns()
             for f in dec.feed(data):
                 if isinstance(f, p.Sample):
