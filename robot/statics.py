@@ -110,6 +110,7 @@ class RobotModel:
         self._jacr = np.zeros((3, m.nv))
         self._qfrc = np.zeros(m.nv)
         self._q = np.zeros(m.nq)  # warm start
+        self._a_cache: F64 | None = None  # stiffness matrix of the last solve
         mujoco.mj_kinematics(m, self.data)
         mujoco.mj_comPos(m, self.data)
         mujoco.mj_tendon(m, self.data)
@@ -136,11 +137,28 @@ class RobotModel:
                 site_b.append(b)
                 tendon.append(t)
                 dofs.append(between)
-        # Group the chords by how many dofs they span (3 or 6 per joint pair) so that no block is
-        # padded: the blocks are computed with batched matrix products, one batch per group.
+        # Most chords span the hinges of one joint (one anchor): their Hessians reduce to 3×3
+        # matrices per chord, summed per joint, then one Z·Q·Zᵀ per joint (see _chord_hessians).
+        # The rest (the chord leaving the base plate spans joints 0 and 1; split joints) are
+        # grouped by width and done generically.
+        single = [i for i, d in enumerate(dofs) if len({m.dof_bodyid[x] for x in d}) == 1]
+        joints = sorted({tuple(dofs[i]) for i in single})
+        jidx = {j: k for k, j in enumerate(joints)}
+        self._jc_a = np.array([site_a[i] for i in single], dtype=int)
+        self._jc_b = np.array([site_b[i] for i in single], dtype=int)
+        self._jc_tendon = np.array([tendon[i] for i in single], dtype=int)
+        self._jc_anchor = np.array([dofs[i][0] for i in single], dtype=int)
+        self._jc_agg = np.zeros((len(joints), len(single)))
+        self._jc_agg[[jidx[tuple(dofs[i])] for i in single], np.arange(len(single))] = 1.0
+        jd = np.array(joints, dtype=int).reshape(len(joints), -1)
+        self._jc_dofs = jd
+        self._jc_rows = np.broadcast_to(jd[:, :, None], jd.shape + jd.shape[1:]).copy()
+        self._jc_cols = np.swapaxes(self._jc_rows, 1, 2).copy()
+        self._jc_upper = np.triu(np.ones((jd.shape[1], jd.shape[1]), dtype=bool))
+        rest = [i for i in range(len(dofs)) if i not in set(single)]
         self._groups = []
-        for width in sorted({len(d) for d in dofs}):
-            idx = [i for i, d in enumerate(dofs) if len(d) == width]
+        for width in sorted({len(dofs[i]) for i in rest}):
+            idx = [i for i in rest if len(dofs[i]) == width]
             gd = np.array([dofs[i] for i in idx])
             self._groups.append(_ChordGroup(
                 site_a=np.array([site_a[i] for i in idx]), site_b=np.array([site_b[i] for i in idx]),
@@ -162,7 +180,12 @@ class RobotModel:
         return np.asarray(self.data.xaxis), np.asarray(self.data.xanchor)
 
     def _chord_hessians(self, tensions: F64) -> F64:
-        """Σ_i τ_i ∇²ℓ_i (nv, nv) from the chords: ∇²|p_b - p_a| = (JᵀJ - (Jᵀu)(uᵀJ))/d + u·∇²p_b."""
+        """Σ_i τ_i ∇²ℓ_i (nv, nv) from the chords: ∇²|p_b - p_a| = (JᵀJ - (Jᵀu)(uᵀJ))/d + u·∇²p_b.
+
+        With J's columns z_m × w (w = p_b - o_M) and ∇²p_b = z_m × (z_M × w) for m ≤ M in chain
+        order, a chord across one joint (common anchor o, axes Z) gives
+        Z [(|w|² I - w wᵀ - (w×u)(w×u)ᵀ)/d] Zᵀ  +  upper(Z [w uᵀ - (w·u) I] Zᵀ), mirrored.
+        """
         d = self.data
         axis, anchor = self._dof_frames()
         out = np.zeros(self.nv * self.nv)
@@ -181,7 +204,30 @@ class RobotModel:
             second = np.where(g.upper, second, second.transpose(0, 2, 1))
             blocks = (first + second) * tensions[g.tendon][:, None, None]
             out += np.bincount(g.flat, blocks.reshape(-1), minlength=self.nv * self.nv)
-        return out.reshape(self.nv, self.nv)
+        out = out.reshape(self.nv, self.nv)
+        if self._jc_a.size:
+            pb = d.site_xpos[self._jc_b]
+            diff = pb - d.site_xpos[self._jc_a]
+            length = np.sqrt(np.einsum("ck,ck->c", diff, diff))
+            u = diff / length[:, None]
+            w = pb - anchor[self._jc_anchor]
+            wxu = _cross(w, u)
+            ww = np.einsum("ck,ck->c", w, w)
+            wu = np.einsum("ck,ck->c", w, u)
+            eye = np.eye(3)
+            tau = tensions[self._jc_tendon]
+            m1 = (ww[:, None, None] * eye - w[:, :, None] * w[:, None, :]
+                  - wxu[:, :, None] * wxu[:, None, :]) * (tau / length)[:, None, None]
+            m2 = (w[:, :, None] * u[:, None, :] - wu[:, None, None] * eye) * tau[:, None, None]
+            nj = self._jc_agg.shape[0]
+            q1 = (self._jc_agg @ m1.reshape(-1, 9)).reshape(nj, 3, 3)
+            q2 = (self._jc_agg @ m2.reshape(-1, 9)).reshape(nj, 3, 3)
+            z = axis[self._jc_dofs]  # (joints, D, 3)
+            zt = z.transpose(0, 2, 1)
+            h2 = z @ q2 @ zt
+            out[self._jc_rows, self._jc_cols] += z @ q1 @ zt + np.where(self._jc_upper, h2,
+                                                                        h2.transpose(0, 2, 1))
+        return out
 
     def _point_force_hessian(self, forces: F64, points: F64, bodies: NDArray[np.int_]) -> F64:
         """∇(Σ_s J_sᵀ F_s) (nv, nv) for constant point forces F_s (k,3) at points p_s on bodies.
@@ -251,7 +297,11 @@ class RobotModel:
         if tip_force_n is not None:
             f_tip = np.asarray(tip_force_n, dtype=float).reshape(3)
         q = (np.array(q0, dtype=float) if q0 is not None else self._q.copy())
-        best = None
+        # Newton with a lazily refreshed matrix: the stiffness A costs ~3 residuals, and the one from
+        # the previous solve (a nearby equilibrium) is usually good enough for the first step.  A
+        # is recomputed when the residual stops shrinking fast (ratio > 0.05) or a step overshoots.
+        a = self._a_cache
+        prev = None
         step = np.zeros_like(q)
         it = 0
         while True:
@@ -261,18 +311,22 @@ class RobotModel:
             if err <= self.tol_nm:
                 break
             if it >= self.max_iter:
-                self._q = np.zeros_like(q)  # do not warm-start the next solve from garbage
+                self.reset()  # do not warm-start the next solve from garbage
                 raise StaticsError(f"equilibrium not found in {it} iterations (|R| = {err:.3g} N·m)")
-            if best is not None and err > best:
-                # Overshoot (large warm-start jump): halve the last step instead of taking it.
+            if prev is not None and err > prev:
+                # Overshoot (large jump or stale matrix): halve the last step, then refresh A.
                 step *= 0.5
                 q -= step
+                a = None
                 continue
-            best = err
-            step = _solve_spd(self._stiffness_matrix(tau, f_tip, gravity), r)
+            if a is None or (prev is not None and err > 0.05 * prev):
+                a = self._stiffness_matrix(tau, f_tip, gravity)
+            prev = err
+            step = _solve_spd(a, r)
             # Keep each step within ~0.3 rad per hinge: Newton's model is only local.
             step *= min(1.0, 0.3 / max(float(np.max(np.abs(step))), 1e-300))
             q = q + step
+        self._a_cache = a
         self._q = q
         return self._shape(q, tau, f_tip, gravity, it, err, jacobian)
 
@@ -283,6 +337,7 @@ class RobotModel:
         rot = np.array(d.xmat[self._tip_body]).reshape(3, 3)
         if jacobian:
             a = self._stiffness_matrix(tau, f_tip, gravity)
+            self._a_cache = a
             dq = -_solve_spd(a, self._ten_J.T)  # (nv, n_tendons)
             mujoco.mj_jacSite(self.model, d, self._jacp, self._jacr, self._tip_site)
             jp = self._jacp @ dq
@@ -304,3 +359,4 @@ class RobotModel:
     def reset(self) -> None:
         """Forget the warm start (next solve starts from the straight robot)."""
         self._q = np.zeros(self.model.nq)
+        self._a_cache = None
