@@ -13,7 +13,8 @@ Key space (``<robot>`` and ``<id>`` are single chunks: letters, digits, ``_`` an
     ptca/<robot>/act/<id>/reply     actuator → sender   CommandReply (accepted / rejected + why)
     ptca/<robot>/act/<id>/info      queryable           JSON: parameters, configuration, status, counters
     ptca/<robot>/act/<id>           liveliness          alive while the process is
-    ptca/<robot>/shape              coordinator → all   RobotShape (estimated; and true in simulation)
+    ptca/<robot>/shape              coordinator → all   RobotShape (estimated)
+    ptca/<robot>/sim/true_shape     sim plant → all     RobotShape (ground truth, simulation only)
     ptca/<robot>/target             anyone → coord.     TipTarget
     ptca/<robot>/stop               anyone → all        Stop (global stop)
     ptca/<robot>/coordinator/status coordinator → all   JSON status (held, missing actuators, alarms)
@@ -422,6 +423,11 @@ class Keys:
     @property
     def shape(self) -> str:
         return f"{self.root}/shape"
+
+    @property
+    def true_shape(self) -> str:
+        """Ground-truth shape published by a simulated robot plant (never used by estimators)."""
+        return f"{self.root}/sim/true_shape"
 
     @property
     def target(self) -> str:
