@@ -59,7 +59,7 @@ class InverseSolver:
     def __init__(self, model: RobotModel, *, lower_n: ArrayLike | None = None,
                  upper_n: ArrayLike | None = None, gravity: bool = False, tolerance_m: float = 5e-4,
                  direction_tolerance_rad: float = 0.01, direction_weight_m: float | None = None,
-                 regularization_m_per_n: float = 1e-3, max_iter: int = 40) -> None:
+                 regularization_m_per_n: float = 1e-4, max_iter: int = 40) -> None:
         lo, hi = model.description.force_bounds_n()
         self.model = model
         self.lower_n = np.asarray(lo if lower_n is None else lower_n, dtype=float)
