@@ -1,9 +1,331 @@
-"""Subcommands of this package (none yet)."""
+"""``ptca calibrate`` and ``ptca estimate``: the offline tools on recordings (docs/calibration.md).
+
+Only argparse is imported at module level (``ptca --help`` stays fast); numpy, scipy and the
+actuator maths are imported inside the handlers.  Bad input raises :class:`actuator.errors.PtcaError`
+(one line naming file, line and column; ``ptca`` exits 2 without a traceback).
+"""
 
 from __future__ import annotations
 
 import argparse
+import os
+import sys
+import time
+
+__all__ = ["register", "ProgressBar", "estimate_columns", "tracking_metrics"]
+
+_CAL_EPILOG = """\
+recording format (CSV with a header; see docs/calibration.md):
+  t_s, inductance_uH, pressure_MPa     required, finite, t_s strictly increasing
+  force_N                              required for calibration (load cell); empty cells are skipped
+  length_mm                            optional; with it the dynamic model F = k(x - x0) + cP is fitted
+examples:
+  ptca calibrate examples/data/fig7_calibration.csv -o params.json
+  ptca calibrate a.csv b.csv -o params.json --starts 12 --loss huber
+"""
+
+_EST_EPILOG = """\
+output columns: t_s, force_est_N, length_est_mm, then the observer's diagnostics (force_std_N,
+dforce_est_N_per_s, pseudo_force_N, filtered_inductance_uH, innovation_N, nis, slope_uH_per_N, branch,
+confidence, rejected, gap, ...) and the recording's inductance_uH, pressure_MPa, force_N, length_mm,
+so the output is itself a valid recording.  Where the recording has force_N / length_mm, RMSE, MAE
+and NRMSE (RMSE in % of the measured range) are printed.
+example:
+  ptca estimate examples/data/fig7_validation.csv --params params.json -o estimate.csv
+"""
 
 
+_PROGRESS_HELP = "show a progress bar on stderr even if it is not a terminal"
+
+
+class ProgressBar:
+    """A minimal progress bar on stderr: drawn only when enabled (a TTY, or ``--progress``)."""
+
+    def __init__(self, label: str, *, enabled: bool, stream=None, width: int = 30) -> None:
+        self.label = label
+        self.enabled = enabled
+        self.stream = stream or sys.stderr
+        self.width = width
+        self._last = -1.0
+        self._t0 = time.monotonic()
+
+    def __call__(self, fraction: float, message: str = "") -> None:
+        if not self.enabled:
+            return
+        fraction = min(max(fraction, 0.0), 1.0)
+        if fraction < 1.0 and fraction - self._last < 0.01:
+            return
+        self._last = fraction
+        n = int(round(fraction * self.width))
+        bar = "#" * n + "." * (self.width - n)
+        el = time.monotonic() - self._t0
+        self.stream.write(f"\r{self.label} [{bar}] {100 * fraction:5.1f}% {el:6.1f}s {message[:30]:<30}")
+        self.stream.flush()
+
+    def done(self) -> None:
+        if self.enabled:
+            self(1.0)
+            self.stream.write("\n")
+            self.stream.flush()
+
+
+def _wrap(text: str) -> str:
+    import textwrap
+
+    return textwrap.fill(text, 78)
+
+
+def _progress_enabled(args: argparse.Namespace) -> bool:
+    if getattr(args, "quiet", False):
+        return False
+    if getattr(args, "progress", False):
+        return True
+    return sys.stderr.isatty()
+
+
+def _single_threaded_blas() -> None:
+    # The fits are small dense problems: a multi-threaded BLAS only spins (badly on a loaded machine).
+    # Effective only before numpy is first imported, which is the case for a fresh ``ptca`` process.
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+
+def _check_output(path: str, inputs: list[str]) -> None:
+    """Refuse an output that would overwrite an input or cannot be written, before the long work."""
+    from actuator.errors import InputError
+
+    out = os.path.abspath(path)
+    for p in inputs:
+        if os.path.exists(p) and os.path.exists(out) and os.path.samefile(p, out):
+            raise InputError("output would overwrite an input file", path=path)
+    if os.path.isdir(out):
+        raise InputError("cannot write output: is a directory", path=path)
+    parent = os.path.dirname(out) or "."
+    if not os.path.isdir(parent):
+        raise InputError("cannot write output: directory does not exist", path=path)
+    if not os.access(parent, os.W_OK) or (os.path.exists(out) and not os.access(out, os.W_OK)):
+        raise InputError("cannot write output: permission denied", path=path)
+
+
+# ------------------------------------------------------------------------------------------ calibrate
+def _positive_float(s: str) -> float:
+    try:
+        v = float(s)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {s!r}") from None
+    if not v > 0 or v == float("inf"):
+        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {s}")
+    return v
+
+
+def _fraction(s: str) -> float:
+    try:
+        v = float(s)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {s!r}") from None
+    if not 0 <= v < 1:
+        raise argparse.ArgumentTypeError(f"must be in [0, 1), got {s}")
+    return v
+
+
+def _positive_int(s: str) -> int:
+    try:
+        v = int(s)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {s!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {s}")
+    return v
+
+
+def _cmd_calibrate(args: argparse.Namespace) -> int:
+    _single_threaded_blas()
+    from actuator.calibration import CalibrationOptions, calibrate
+    from actuator.recording import read_recording
+
+    _check_output(args.output, args.recordings)
+    bar = ProgressBar("calibrate", enabled=_progress_enabled(args))
+    recs = []
+    for i, path in enumerate(args.recordings):
+        bar(0.1 * i / len(args.recordings), f"reading {os.path.basename(path)}")
+        recs.append(read_recording(path))
+    opts = CalibrationOptions(
+        loss=args.loss, f_scale_uh=args.f_scale, n_starts=args.starts, seed=args.seed,
+        subsample=args.subsample, level_tolerance_mpa=args.level_tolerance, range_margin=args.range_margin,
+        fit_dynamic=not args.no_dynamic, force_process_n_per_s2=args.force_process_noise,
+    )
+    result = calibrate(recs, opts, progress=lambda f, m: bar(0.1 + 0.9 * f, m))
+    bar.done()
+    result.params.save(args.output)
+    if not args.quiet:
+        print(f"calibrated from {sum(r.n_rows for r in recs)} rows in {len(recs)} recording(s): "
+              + ", ".join(f"{r.path} ({r.n_rows})" for r in recs))
+        print(result.report())
+        print(f"wrote {args.output}")
+    return 0
+
+
+# ------------------------------------------------------------------------------------------- estimate
+_TOKEN_UNITS = {"n": "N", "uh": "uH", "n2": "N2", "mpa": "MPa", "s": "s", "mm": "mm"}
+_RENAMES = {
+    "force_n": "force_est_N",
+    "length_mm": "length_est_mm",
+    "dforce_n_per_s": "dforce_est_N_per_s",
+    "forward_force_n": "forward_force_est_N",
+}
+
+
+def estimate_columns(names) -> dict[str, str]:
+    """Estimate field name → CSV column name (units in the recording's spelling: N, uH, MPa)."""
+    out = {}
+    for name in names:
+        if name == "t_s":
+            continue
+        out[name] = _RENAMES.get(name) or "_".join(
+            _TOKEN_UNITS.get(tok, tok) if i > 0 else tok for i, tok in enumerate(name.split("_")))
+    return out
+
+
+def tracking_metrics(estimate, measured) -> dict[str, float] | None:
+    """RMSE, MAE, max error and NRMSE (% of the measured range) over rows where both are finite."""
+    import numpy as np
+
+    est, ref = np.asarray(estimate, float), np.asarray(measured, float)
+    m = np.isfinite(est) & np.isfinite(ref)
+    if m.sum() < 2:
+        return None
+    e = est[m] - ref[m]
+    rmse = float(np.sqrt(np.mean(e**2)))
+    span = float(np.ptp(ref[m]))
+    return {"n": int(m.sum()), "rmse": rmse, "mae": float(np.mean(np.abs(e))),
+            "max": float(np.max(np.abs(e))), "range": span,
+            "nrmse_pct": 100.0 * rmse / span if span > 0 else float("nan")}
+
+
+def _cmd_estimate(args: argparse.Namespace) -> int:
+    _single_threaded_blas()
+    from dataclasses import fields
+
+    import numpy as np
+
+    from actuator.errors import InputError
+    from actuator.observer import Estimate, HybridObserver, ObserverConfig, smooth_rts
+    from actuator.params import ActuatorParams
+    from actuator.recording import read_recording, write_recording
+
+    _check_output(args.output, [args.recording, args.params])
+    params = ActuatorParams.load(args.params)
+    rec = read_recording(args.recording)
+    try:
+        config = ObserverConfig(cutoff_hz=args.cutoff) if args.cutoff is not None else None
+    except ValueError as exc:
+        raise InputError(f"--cutoff: {exc}") from None
+    bar = ProgressBar("estimate", enabled=_progress_enabled(args))
+    t0 = time.perf_counter()
+    names = [f.name for f in fields(Estimate)]
+    if args.smooth:
+        bar(0.0, "forward pass + RTS smoother")
+        cols = smooth_rts(params, rec.t_s, rec.inductance_uh, rec.pressure_mpa, config,
+                          initial_force_n=args.initial_force)
+    else:
+        obs = HybridObserver(params, config, initial_force_n=args.initial_force)
+        rows = []
+        n = rec.n_rows
+        chunk = max(n // 100, 1)
+        step = obs.step
+        for k, (li, pi, ti) in enumerate(zip(rec.inductance_uh.tolist(), rec.pressure_mpa.tolist(),
+                                             rec.t_s.tolist(), strict=True)):
+            rows.append(step(li, pi, ti))
+            if k % chunk == 0:
+                bar(k / n, f"{k}/{n} samples")
+        cols = {name: np.array([getattr(r, name) for r in rows]) for name in names}
+    bar.done()
+    elapsed = time.perf_counter() - t0
+
+    mapping = estimate_columns(list(cols))
+    order = ["force_n", "length_mm"] + [k for k in cols if k not in ("t_s", "force_n", "length_mm")]
+    table: dict[str, object] = {"t_s": rec.t_s}
+    for k in order:
+        v = np.asarray(cols[k])
+        table[mapping[k]] = v.astype(np.int64) if v.dtype.kind == "b" else v
+    table.update({"inductance_uH": rec.inductance_uh, "pressure_MPa": rec.pressure_mpa,
+                  "force_N": rec.force_n, "length_mm": rec.length_mm})
+    write_recording(args.output, table)
+
+    if not args.quiet:
+        rate = rec.n_rows / elapsed if elapsed > 0 else float("inf")
+        rej = int(np.sum(cols["rejected"]))
+        print(f"estimated {rec.n_rows} samples of {rec.path} in {elapsed:.2f} s ({rate:,.0f} samples/s)"
+              f"{' with RTS smoothing' if args.smooth else ''}; {rej} samples without an update")
+        lines = []
+        for label, est, ref, unit in (("force", cols["force_n"], rec.force_n, "N"),
+                                      ("length", cols["length_mm"], rec.length_mm, "mm")):
+            m = tracking_metrics(est, ref)
+            if m is not None:
+                lines.append(f"  {label:<7}{m['n']:>8d} {m['rmse']:>10.4f} {m['mae']:>10.4f} "
+                             f"{m['max']:>10.4f} {m['nrmse_pct']:>9.2f}%  {unit} "
+                             f"(measured range {m['range']:.4g} {unit})")
+        if lines:
+            print("  against the recording's sensors:")
+            print(f"  {'':<7}{'n':>8} {'RMSE':>10} {'MAE':>10} {'max':>10} {'NRMSE':>10}")
+            print("\n".join(lines))
+        else:
+            print("  (no force_N / length_mm in the recording: no error figures)")
+        print(f"wrote {args.output}")
+    return 0
+
+
+# ------------------------------------------------------------------------------------------- register
 def register(subparsers: argparse._SubParsersAction) -> None:
-    """Add this package's subcommands to ``ptca``."""
+    """Add ``calibrate`` and ``estimate`` to ``ptca``."""
+    fmt = argparse.RawDescriptionHelpFormatter
+    cal = subparsers.add_parser(
+        "calibrate", formatter_class=fmt, epilog=_CAL_EPILOG,
+        help="fit an actuator parameter file from recordings",
+        description=_wrap("Fit the self-sensing model L(F,P) (paper Eq. 2-3, robust multi-start trust-region "
+        "least squares), the dynamic model F = k(x - x0) + cP (where length_mm is recorded), the noise "
+        "levels and valid ranges the observer uses, and write them with provenance to a versioned JSON "
+        "parameter file. Prints the fit report (R^2, RMSE, residuals per pressure level)."))
+    cal.add_argument("recordings", nargs="+", metavar="REC.csv",
+                     help="recording(s) with a load cell (force_N)")
+    cal.add_argument("-o", "--output", required=True, metavar="PARAMS.json", help="parameter file to write")
+    g = cal.add_argument_group("fit")
+    g.add_argument("--loss", default="soft_l1", choices=["soft_l1", "huber", "cauchy", "arctan", "linear"],
+                   help="robust loss of the fit (default: %(default)s; 'linear' = plain least squares)")
+    g.add_argument("--f-scale", type=_positive_float, default=None, metavar="UH",
+                   help="scale of the robust loss in uH (default: 2 x the MAD noise estimate)")
+    g.add_argument("--starts", type=_positive_int, default=8, metavar="N",
+                   help="number of starts: 1 data-driven + N-1 seeded (default: %(default)s)")
+    g.add_argument("--seed", type=int, default=0, help="seed of the extra starts (default: %(default)s)")
+    g.add_argument("--subsample", type=_positive_int, default=4000, metavar="N",
+                   help="samples per start, spread over the pressure levels; the best start is then "
+                   "polished on all samples (default: %(default)s)")
+    g.add_argument("--level-tolerance", type=_positive_float, default=0.01, metavar="MPA",
+                   help="pressures closer than this form one level (default: %(default)s MPa)")
+    g.add_argument("--range-margin", type=_fraction, default=0.05, metavar="FRAC",
+                   help="widen the recorded force/pressure ranges by this fraction (default: %(default)s)")
+    g.add_argument("--no-dynamic", action="store_true",
+                   help="keep the default dynamic model instead of fitting it")
+    g.add_argument("--force-process-noise", type=_positive_float, default=None, metavar="N/S2",
+                   help="observer force process noise (default: from the force data)")
+    cal.add_argument("--progress", action="store_true", help=_PROGRESS_HELP)
+    cal.add_argument("-q", "--quiet", action="store_true", help="print nothing but errors")
+    cal.set_defaults(func=_cmd_calibrate)
+
+    est = subparsers.add_parser(
+        "estimate", formatter_class=fmt, epilog=_EST_EPILOG,
+        help="run the self-sensing observer over a recording",
+        description=_wrap("Run the hybrid EKF-optimisation observer causally over a recording (as the live "
+        "actuator process would) and write force and length estimates with diagnostics. With --smooth, "
+        "an offline Rauch-Tung-Striebel backward pass follows (not causal)."))
+    est.add_argument("recording", metavar="REC.csv", help="recording (t_s, inductance_uH, pressure_MPa)")
+    est.add_argument("--params", required=True, metavar="PARAMS.json",
+                     help="parameter file from ptca calibrate")
+    est.add_argument("-o", "--output", required=True, metavar="EST.csv", help="estimate CSV to write")
+    est.add_argument("--smooth", action="store_true", help="add an RTS backward pass (offline, not causal)")
+    est.add_argument("--initial-force", type=float, default=None, metavar="N",
+                     help="known force at the first sample (default: start on the rising side of L(F))")
+    est.add_argument("--cutoff", type=_positive_float, default=None, metavar="HZ",
+                     help="inductance low-pass cutoff (default: the observer's 10 Hz)")
+    est.add_argument("--progress", action="store_true", help=_PROGRESS_HELP)
+    est.add_argument("-q", "--quiet", action="store_true", help="print nothing but errors")
+    est.set_defaults(func=_cmd_estimate)

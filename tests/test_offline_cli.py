@@ -1,0 +1,201 @@
+"""``ptca calibrate`` / ``ptca estimate`` through the real console script, in subprocesses."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from actuator.offline_cli import ProgressBar, estimate_columns, tracking_metrics
+from actuator.recording import STANDARD_COLUMNS, read_recording
+
+ROOT = Path(__file__).resolve().parent.parent
+PTCA = Path(sys.executable).parent / "ptca"
+DATA = ROOT / "examples" / "data"
+CAL = DATA / "fig7_calibration.csv"
+VAL = DATA / "fig7_validation.csv"
+HEADER = ",".join(STANDARD_COLUMNS)
+
+
+def ptca(*args, cwd=None) -> subprocess.CompletedProcess:
+    exe = [str(PTCA)] if PTCA.exists() else [sys.executable, "-m", "ptca"]
+    env = dict(os.environ, OPENBLAS_NUM_THREADS="1")
+    return subprocess.run([*exe, *map(str, args)], capture_output=True, text=True, timeout=240, cwd=cwd, env=env)
+
+
+@pytest.fixture(scope="module")
+def params(tmp_path_factory):
+    out = tmp_path_factory.mktemp("cli") / "params.json"
+    r = ptca("calibrate", CAL, "-o", out)
+    assert r.returncode == 0, r.stderr
+    return out, r
+
+
+def assert_one_line_error(r: subprocess.CompletedProcess, *fragments: str) -> str:
+    assert r.returncode == 2, (r.returncode, r.stdout, r.stderr)
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1, r.stderr  # one line, no traceback
+    assert "Traceback" not in r.stderr
+    for f in fragments:
+        assert f in lines[0], (f, lines[0])
+    return lines[0]
+
+
+def test_calibrate_prints_report_and_writes_params(params):
+    out, r = params
+    doc = json.loads(out.read_text())
+    assert doc["format"] == "ptca-params" and doc["version"] == 1
+    assert doc["provenance"]["sources"][0]["rows"] == 14000
+    assert len(doc["provenance"]["sources"][0]["sha256"]) == 64
+    assert re.search(r"R\^2 = 0\.9\d+", r.stdout)
+    assert "RMSE" in r.stdout and "P level (MPa)" in r.stdout
+    assert r.stdout.count("\n  ") > 14  # one table row per pressure level
+    assert doc["fit"]["r2_inliers"] > 0.98
+    assert r.stderr == ""  # no progress bar: stderr is not a TTY
+
+
+def test_round_trip_calibrate_then_estimate_on_the_example_data(params, tmp_path):
+    est = tmp_path / "est.csv"
+    r = ptca("estimate", VAL, "--params", params[0], "-o", est)
+    assert r.returncode == 0, r.stderr
+    m = re.search(r"force\s+(\d+)\s+([\d.]+)\s+([\d.]+)\s+([\d.]+)\s+([\d.]+)%", r.stdout)
+    assert m, r.stdout
+    n, rmse, mae, _mx, nrmse = int(m[1]), float(m[2]), float(m[3]), float(m[4]), float(m[5])
+    assert n == 14000 and mae <= rmse
+    assert nrmse < 3.0  # the paper reports 3.79 % on the real actuator
+    assert re.search(r"length\s+\d+\s+[\d.]+\s+[\d.]+\s+[\d.]+\s+[\d.]+%", r.stdout)
+    out = read_recording(est)  # the estimate is itself a valid recording
+    assert out.n_rows == 14000
+    header = est.read_text().splitlines()[0].split(",")
+    assert header[:3] == ["t_s", "force_est_N", "length_est_mm"]
+    for col in ("force_std_N", "pseudo_force_N", "filtered_inductance_uH", "innovation_N", "nis", "branch",
+                "confidence", "rejected", "gap", "force_N", "length_mm"):
+        assert col in header
+    rec = read_recording(VAL)
+    np.testing.assert_allclose(out.t_s, rec.t_s)
+    f = out.extra["force_est_N"]
+    assert np.isfinite(f).all()
+    assert float(np.sqrt(np.mean((f - rec.force_n) ** 2))) == pytest.approx(rmse, abs=1e-4)
+
+
+def test_estimate_smooth(params, tmp_path):
+    est = tmp_path / "est_s.csv"
+    r = ptca("estimate", VAL, "--params", params[0], "-o", est, "--smooth", "--progress")
+    assert r.returncode == 0, r.stderr
+    assert "RTS" in r.stdout and "estimate [" in r.stderr  # --progress forces the bar
+    assert "forward_force_est_N" in est.read_text().splitlines()[0]
+
+
+def test_estimate_without_sensor_columns_prints_no_figures(params, tmp_path):
+    rec = tmp_path / "bare.csv"
+    lines = VAL.read_text().splitlines()[:400]
+    rec.write_text("\n".join(",".join(ln.split(",")[:3]) for ln in lines) + "\n")
+    r = ptca("estimate", rec, "--params", params[0], "-o", tmp_path / "e.csv")
+    assert r.returncode == 0, r.stderr
+    assert "no error figures" in r.stdout
+
+
+# ----------------------------------------------------------------------------------- error cases
+def bad_recording(tmp_path, body: str) -> Path:
+    p = tmp_path / "bad.csv"
+    p.write_text(body)
+    return p
+
+
+@pytest.mark.parametrize("command", ["calibrate", "estimate"])
+@pytest.mark.parametrize(
+    ("body", "where"),
+    [
+        ("t_s,pressure_MPa,force_N\n0,0,1\n", ("bad.csv:1:", "column 'inductance_uH'", "missing")),
+        (HEADER + "\n0,10,0,1,100\n0.1,10.1,zero,1,100\n", ("bad.csv:3:", "column 'pressure_MPa'", "'zero'")),
+        (HEADER + "\n0,10,0,1,100\n0.2,10,0,1,100\n0.1,10,0,1,100\n", ("bad.csv:4:", "column 't_s'",
+                                                                      "does not increase")),
+    ],
+)
+def test_bad_recordings_exit_2_with_one_line(tmp_path, params, command, body, where):
+    rec = bad_recording(tmp_path, body)
+    out = tmp_path / "out"
+    if command == "calibrate":
+        r = ptca("calibrate", rec, "-o", out)
+    else:
+        r = ptca("estimate", rec, "--params", params[0], "-o", out)
+    line = assert_one_line_error(r, f"ptca {command}: error: ", *where)
+    assert str(rec) in line
+    assert not out.exists()
+
+
+def test_calibrate_without_force_names_the_column(tmp_path):
+    rec = bad_recording(tmp_path, "t_s,inductance_uH,pressure_MPa\n" + "".join(
+        f"{i * 0.01},{10 + 0.001 * i},0.1\n" for i in range(100)))
+    assert_one_line_error(ptca("calibrate", rec, "-o", tmp_path / "p.json"), "bad.csv", "column 'force_N'")
+
+
+def test_params_of_another_version(tmp_path, params):
+    doc = json.loads(params[0].read_text())
+    doc["version"] = 99
+    p = tmp_path / "v99.json"
+    p.write_text(json.dumps(doc))
+    assert_one_line_error(ptca("estimate", VAL, "--params", p, "-o", tmp_path / "e.csv"),
+                          "v99.json", "version 99", "re-run 'ptca calibrate'")
+    p.write_text("{not json")
+    assert_one_line_error(ptca("estimate", VAL, "--params", p, "-o", tmp_path / "e.csv"), "v99.json:1:")
+
+
+def test_unreadable_paths(tmp_path, params):
+    assert_one_line_error(ptca("calibrate", tmp_path / "nope.csv", "-o", tmp_path / "p.json"),
+                          "nope.csv", "cannot read recording")
+    assert_one_line_error(ptca("estimate", VAL, "--params", tmp_path / "nope.json", "-o", tmp_path / "e.csv"),
+                          "nope.json", "cannot read parameter file")
+
+
+def test_unwritable_outputs(tmp_path, params):
+    assert_one_line_error(ptca("calibrate", CAL, "-o", tmp_path / "no" / "dir" / "p.json"),
+                          "p.json", "cannot write output")
+    assert_one_line_error(ptca("estimate", VAL, "--params", params[0], "-o", tmp_path),
+                          str(tmp_path), "is a directory")
+    assert_one_line_error(ptca("estimate", VAL, "--params", params[0], "-o", VAL), "overwrite an input")
+
+
+def test_help_texts():
+    for cmd in ("calibrate", "estimate"):
+        r = ptca(cmd, "--help")
+        assert r.returncode == 0 and "usage: ptca " + cmd in r.stdout
+    assert "--smooth" in ptca("estimate", "--help").stdout
+    r = ptca("calibrate", CAL, "-o", "x.json", "--starts", "0")
+    assert r.returncode == 2 and "--starts" in r.stderr  # argparse's own errors also exit 2
+
+
+# ------------------------------------------------------------------------------------ in-process
+def test_estimate_column_names_follow_the_recording_units():
+    cols = estimate_columns(["t_s", "force_n", "length_mm", "dforce_n_per_s", "force_std_n",
+                             "filtered_inductance_uh", "slope_uh_per_n", "nis", "measurement_var_n2"])
+    assert cols == {"force_n": "force_est_N", "length_mm": "length_est_mm",
+                    "dforce_n_per_s": "dforce_est_N_per_s", "force_std_n": "force_std_N",
+                    "filtered_inductance_uh": "filtered_inductance_uH", "slope_uh_per_n": "slope_uH_per_N",
+                    "nis": "nis", "measurement_var_n2": "measurement_var_N2"}
+
+
+def test_tracking_metrics():
+    ref = np.array([0.0, 1.0, 2.0, np.nan])
+    m = tracking_metrics(ref + np.array([0.1, -0.1, 0.1, 0.0]), ref)
+    assert m["n"] == 3 and m["rmse"] == pytest.approx(0.1) and m["mae"] == pytest.approx(0.1)
+    assert m["nrmse_pct"] == pytest.approx(5.0)
+    assert tracking_metrics(np.ones(3), np.full(3, np.nan)) is None
+
+
+def test_progress_bar_only_when_enabled():
+    import io
+
+    s = io.StringIO()
+    ProgressBar("x", enabled=False, stream=s)(0.5)
+    assert s.getvalue() == ""
+    b = ProgressBar("x", enabled=True, stream=s)
+    b(0.5, "half")
+    b.done()
+    assert "50.0%" in s.getvalue() and s.getvalue().endswith("\n")
