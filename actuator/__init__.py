@@ -1,1 +1,140 @@
-"""actuator package."""
+"""actuator: the ground of ptca — one FR-PTCA's model, calibration, observer, control and recordings.
+
+The public API of the core is re-exported here (``from actuator import HybridObserver``).  Names are
+loaded lazily (PEP 562) so that ``import actuator.errors`` — which the ``ptca`` entry point does at
+start-up — stays free of numpy/scipy.
+
+Modules: :mod:`actuator.model` (L(F,P), dynamic model), :mod:`actuator.params` (parameter file),
+:mod:`actuator.recording` (CSV contract), :mod:`actuator.calibration` (fit),
+:mod:`actuator.observer` (hybrid EKF-optimisation observer), :mod:`actuator.control` (PID +
+feedforward), :mod:`actuator.errors` (user-facing errors).
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
+
+#: public name -> defining module
+_EXPORTS: dict[str, str] = {
+    # errors
+    "PtcaError": "actuator.errors",
+    "InputError": "actuator.errors",
+    # model
+    "N_PARAMS": "actuator.model",
+    "FORCE_FLOOR_N": "actuator.model",
+    "InductanceModel": "actuator.model",
+    "DynamicModel": "actuator.model",
+    "lambdas": "actuator.model",
+    "inductance_uh": "actuator.model",
+    "dinductance_dforce": "actuator.model",
+    # params
+    "PARAMS_FORMAT": "actuator.params",
+    "PARAMS_VERSION": "actuator.params",
+    "ActuatorParams": "actuator.params",
+    "NoiseLevels": "actuator.params",
+    "Ranges": "actuator.params",
+    # recording
+    "Recording": "actuator.recording",
+    "RecordingWriter": "actuator.recording",
+    "read_recording": "actuator.recording",
+    "write_recording": "actuator.recording",
+    "STANDARD_COLUMNS": "actuator.recording",
+    "REQUIRED_COLUMNS": "actuator.recording",
+    "OPTIONAL_COLUMNS": "actuator.recording",
+    # calibration
+    "CalibrationOptions": "actuator.calibration",
+    "CalibrationResult": "actuator.calibration",
+    "InductanceFit": "actuator.calibration",
+    "DynamicFit": "actuator.calibration",
+    "LevelStats": "actuator.calibration",
+    "calibrate": "actuator.calibration",
+    "fit_inductance_model": "actuator.calibration",
+    "fit_dynamic_model": "actuator.calibration",
+    # observer
+    "HybridObserver": "actuator.observer",
+    "ObserverConfig": "actuator.observer",
+    "Estimate": "actuator.observer",
+    "ObserverStats": "actuator.observer",
+    "run_observer": "actuator.observer",
+    "smooth_rts": "actuator.observer",
+    # control
+    "Controller": "actuator.control",
+    "ControllerConfig": "actuator.control",
+    "ControllerState": "actuator.control",
+    "ControlMode": "actuator.control",
+    "Feedback": "actuator.control",
+    "AntiWindup": "actuator.control",
+    "Sine": "actuator.control",
+    "Triangle": "actuator.control",
+    "Step": "actuator.control",
+    "make_trajectory": "actuator.control",
+}
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str) -> Any:
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module 'actuator' has no attribute {name!r}")
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value  # cache: later look-ups skip __getattr__
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))
+
+
+if TYPE_CHECKING:  # for type checkers and IDEs: the same names, eagerly
+    from actuator.calibration import (  # noqa: F401
+        CalibrationOptions,
+        CalibrationResult,
+        DynamicFit,
+        InductanceFit,
+        LevelStats,
+        calibrate,
+        fit_dynamic_model,
+        fit_inductance_model,
+    )
+    from actuator.control import (  # noqa: F401
+        AntiWindup,
+        Controller,
+        ControllerConfig,
+        ControllerState,
+        ControlMode,
+        Feedback,
+        Sine,
+        Step,
+        Triangle,
+        make_trajectory,
+    )
+    from actuator.errors import InputError, PtcaError  # noqa: F401
+    from actuator.model import (  # noqa: F401
+        FORCE_FLOOR_N,
+        N_PARAMS,
+        DynamicModel,
+        InductanceModel,
+        dinductance_dforce,
+        inductance_uh,
+        lambdas,
+    )
+    from actuator.observer import (  # noqa: F401
+        Estimate,
+        HybridObserver,
+        ObserverConfig,
+        ObserverStats,
+        run_observer,
+        smooth_rts,
+    )
+    from actuator.params import PARAMS_FORMAT, PARAMS_VERSION, ActuatorParams, NoiseLevels, Ranges  # noqa: F401
+    from actuator.recording import (  # noqa: F401
+        OPTIONAL_COLUMNS,
+        REQUIRED_COLUMNS,
+        STANDARD_COLUMNS,
+        Recording,
+        RecordingWriter,
+        read_recording,
+        write_recording,
+    )

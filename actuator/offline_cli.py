@@ -107,34 +107,24 @@ def _check_output(path: str, inputs: list[str]) -> None:
 
 
 # ------------------------------------------------------------------------------------------ calibrate
-def _positive_float(s: str) -> float:
-    try:
-        v = float(s)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {s!r}") from None
-    if not v > 0 or v == float("inf"):
-        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {s}")
-    return v
+def _arg_type(convert, ok, requirement: str):
+    """An argparse type: ``convert`` the text, then require ``ok(value)`` (else say ``requirement``)."""
+
+    def parse(s: str):
+        try:
+            v = convert(s)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"not a number: {s!r}") from None
+        if not ok(v):
+            raise argparse.ArgumentTypeError(f"must be {requirement}, got {s}")
+        return v
+
+    return parse
 
 
-def _fraction(s: str) -> float:
-    try:
-        v = float(s)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {s!r}") from None
-    if not 0 <= v < 1:
-        raise argparse.ArgumentTypeError(f"must be in [0, 1), got {s}")
-    return v
-
-
-def _positive_int(s: str) -> int:
-    try:
-        v = int(s)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not an integer: {s!r}") from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {s}")
-    return v
+_positive_float = _arg_type(float, lambda v: 0 < v < float("inf"), "a finite number > 0")
+_fraction = _arg_type(float, lambda v: 0 <= v < 1, "in [0, 1)")
+_positive_int = _arg_type(int, lambda v: v >= 1, "an integer >= 1")
 
 
 def _cmd_calibrate(args: argparse.Namespace) -> int:

@@ -199,3 +199,12 @@ def test_progress_bar_only_when_enabled():
     b(0.5, "half")
     b.done()
     assert "50.0%" in s.getvalue() and s.getvalue().endswith("\n")
+
+
+def test_actuator_public_api_is_complete_and_lazy():
+    code = ("import sys, actuator, actuator.errors; assert 'numpy' not in sys.modules; "
+            "[getattr(actuator, n) for n in actuator.__all__]; "
+            "from actuator import HybridObserver, calibrate, Controller, read_recording; print(len(actuator.__all__))")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=60)
+    assert r.returncode == 0, r.stderr
+    assert int(r.stdout) >= 40
