@@ -57,6 +57,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _run_coordinator(args: argparse.Namespace) -> int:
+    from robot.description import load_robot
+
+    load_robot(args.robot_file)  # a bad robot file fails here, before MuJoCo and Zenoh are imported
     from robot.coordinator import CoordinatorConfig, main
 
     cfg = CoordinatorConfig(
