@@ -1,0 +1,609 @@
+"""The actuator process: one FR-PTCA, its rig, its observer and controller, on Zenoh.
+
+This is the only module where the rig side (protocol, transport), the maths (observer, control) and
+the wire (Zenoh) meet.  Shape follows zenoh-python's examples: :func:`main` takes a frozen
+:class:`NodeConfig`, opens the session with ``with``, declares a liveliness token, and runs one loop.
+
+The loop is single-threaded on purpose: the transport's reader thread only frames bytes, Zenoh
+callbacks are never used (we poll bounded channels), so every decision — estimate, control, safety,
+publish, record — happens in one place, in rig-time order.
+
+Safety rules (see docs/actuator.md):
+
+* the pressure sent to the rig is always finite and within [0, pressure_limit_mpa], whatever arrives;
+* a malformed, non-finite, out-of-range or unknown command is rejected with a CommandReply and counted;
+* commands beyond ``max_commands_per_s`` are rejected as RATE_LIMITED (one reply per 100 ms at most);
+* no command (KEEPALIVE counts) for ``command_timeout_s`` while controlling → safe mode (hold the
+  current pressure, or vent), flagged COMMAND_TIMEOUT, until the next valid command;
+* a Stop on ``ptca/<robot>/stop`` or a STOP command vents and latches STOPPED until RESUME;
+* the rig's own watchdog vents when this process falls silent for 250 ms.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import threading
+import time
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import zenoh
+
+from actuator import protocol as proto
+from actuator import wire
+from actuator.control import Controller, ControllerConfig, ControlMode
+from actuator.control import Feedback as CtlFeedback
+from actuator.errors import PtcaError
+from actuator.model import DynamicModel
+from actuator.observer import Estimate, HybridObserver
+from actuator.params import ActuatorParams
+from actuator.recording import RecordingWriter
+from actuator.session import open_session
+from actuator.transport import Disconnected, RigClient, SerialTransport, Transport, TransportError
+from actuator.wire import CommandKind, Feedback, Health, Mode, ReplyCode
+
+__all__ = ["NodeConfig", "ActuatorNode", "main", "RECORD_COLUMNS"]
+
+#: Columns of the node's recording: the CSV contract first, then estimates and commands.
+RECORD_COLUMNS = (
+    "t_s", "inductance_uH", "pressure_MPa", "force_N", "length_mm",
+    "force_est_N", "length_est_mm", "force_std_N", "command_MPa", "setpoint", "mode", "feedback",
+    "rig_seq", "lost_before", "health", "t_host_ns",
+)
+
+
+@dataclass(frozen=True)
+class NodeConfig:
+    """Configuration of one actuator process (validated on construction)."""
+
+    act_id: str
+    port: str
+    params_path: str | None = None
+    robot: str = "ptca"
+    zenoh_config: str | None = None
+    record_path: str | None = None
+    publish_every: int = 1
+    pressure_limit_mpa: float = 0.65
+    command_timeout_s: float = 2.0  # 0 disables the timeout
+    safe_mode: str = "hold"  # "hold" or "vent"
+    control_rate_hz: float = 20.0
+    max_commands_per_s: float = 200.0
+    sample_rate_hz: int = 0  # ask the rig for this rate; 0 = the rig's own
+    reconnect_period_s: float = 0.25
+    initial_force_n: float | None = None
+    #: Controller gains etc.; None = the paper's gains matched per mode (ControllerConfig.matched).
+    controller: ControllerConfig | None = None
+
+    def __post_init__(self) -> None:
+        wire.check_name("actuator id", self.act_id)
+        wire.check_name("robot name", self.robot)
+        if not self.port:
+            raise PtcaError("--port is required (a serial device, or a path printed by 'ptca sim rig')")
+        if self.publish_every < 1:
+            raise PtcaError(f"--publish-every must be >= 1, got {self.publish_every}")
+        if not (math.isfinite(self.pressure_limit_mpa) and 0 < self.pressure_limit_mpa <= 0.9):
+            raise PtcaError(f"--pressure-limit must be in (0, 0.9] MPa, got {self.pressure_limit_mpa}")
+        if not (math.isfinite(self.command_timeout_s) and self.command_timeout_s >= 0):
+            raise PtcaError(f"--command-timeout must be >= 0 s, got {self.command_timeout_s}")
+        if self.safe_mode not in ("hold", "vent"):
+            raise PtcaError(f"--safe-mode must be 'hold' or 'vent', got {self.safe_mode!r}")
+        if not (math.isfinite(self.control_rate_hz) and 0 < self.control_rate_hz <= 500):
+            raise PtcaError(f"--control-rate must be in (0, 500] Hz, got {self.control_rate_hz}")
+
+
+def _trajectory(shape: int, t: float, freq: float, amp: float, offset: float) -> float:
+    if shape == wire.TrajectoryShape.NONE or freq == 0.0:
+        return offset
+    ph = (t * freq) % 1.0
+    if shape == wire.TrajectoryShape.SINE:
+        return offset + amp * math.sin(2 * math.pi * ph)
+    if shape == wire.TrajectoryShape.TRIANGLE:
+        return offset + amp * (4 * ph - 1 if ph < 0.5 else 3 - 4 * ph)
+    return offset + (amp if ph < 0.5 else -amp)
+
+
+class ActuatorNode:
+    """The loop of one actuator process; :meth:`run` until ``stop_event`` is set."""
+
+    def __init__(self, config: NodeConfig, session: zenoh.Session, transport: Transport | None = None) -> None:
+        self.cfg = config
+        self.session = session
+        self.params = ActuatorParams.load(config.params_path) if config.params_path else None
+        # The observer is built at the first handshake, when the rig's sample rate is known, so the
+        # Butterworth design (and scipy.signal's import, seconds on a busy machine) never stalls the loop.
+        self.observer: HybridObserver | None = None
+        self.transport = transport or SerialTransport(config.port)
+        self.rig = RigClient(self.transport, sample_rate_hz=config.sample_rate_hz)
+        self.dynamic = self.params.dynamic if self.params else DynamicModel()
+        self.controller: Controller | None = None
+        self.next_tick: float | None = None
+        self.keys = wire.Keys(config.robot)
+        self.stop_event = threading.Event()
+        # control state
+        self.mode = Mode.IDLE
+        self.feedback = Feedback.SELF_SENSING
+        self.setpoint = math.nan
+        self.traj = (wire.TrajectoryShape.NONE, 0.0, 0.0)
+        self.traj_t0 = 0.0
+        self.command_mpa = 0.0
+        self.last_cmd_time = time.monotonic()
+        self.timed_out = False
+        # counters
+        self.seq = 0
+        self.samples = 0
+        self.rejected_cmds = 0
+        self.accepted_cmds = 0
+        self.rate_window = (time.monotonic(), 0)
+        self.last_rate_reply = 0.0
+        self.lost_frames = 0
+        self.last_rig_seq: int | None = None
+        self.rig_seq_unwrap = proto.Unwrapper(16)
+        self.t_unwrap = proto.Unwrapper(32)
+        self.boot_id: int | None = None
+        self.last_est: Estimate | None = None
+        self.last_sample: proto.Sample | None = None
+        self.connected = False
+        self.recorder: RecordingWriter | None = None
+        self.record_error: str | None = None
+        self.health_extra = Health.OK
+
+    # ------------------------------------------------------------------------------ zenoh side
+    def _declare(self) -> None:
+        s, k, a = self.session, self.keys, self.cfg.act_id
+        self.token = s.liveliness().declare_token(k.actuator(a))
+        self.pub_state = s.declare_publisher(k.state(a), congestion_control=zenoh.CongestionControl.DROP)
+        self.pub_reply = s.declare_publisher(k.reply(a))
+        self.sub_cmd = s.declare_subscriber(k.cmd(a), zenoh.handlers.FifoChannel(1024))
+        self.sub_stop = s.declare_subscriber(k.stop, zenoh.handlers.FifoChannel(64))
+        self.queryable = s.declare_queryable(k.info(a), zenoh.handlers.FifoChannel(64))
+
+    def _reply(self, cmd_seq: int, code: ReplyCode, message: str = "") -> None:
+        self.pub_reply.put(wire.encode(wire.CommandReply(cmd_seq, int(code), message[:200])))
+
+    def _reject(self, cmd_seq: int, code: ReplyCode, message: str) -> None:
+        self.rejected_cmds += 1
+        self._reply(cmd_seq, code, message)
+
+    def _handle_command(self, payload: bytes) -> None:
+        now = time.monotonic()
+        start, count = self.rate_window
+        if now - start >= 1.0:
+            start, count = now, 0
+        count += 1
+        self.rate_window = (start, count)
+        try:
+            cmd = wire.decode(payload, expect=wire.ActuatorCommand)
+        except wire.WireError as exc:
+            self._reject(0, ReplyCode.BAD_PAYLOAD, str(exc))
+            return
+        if count > self.cfg.max_commands_per_s:
+            self.rejected_cmds += 1
+            if now - self.last_rate_reply > 0.1:
+                self.last_rate_reply = now
+                self._reply(cmd.cmd_seq, ReplyCode.RATE_LIMITED,
+                            f"more than {self.cfg.max_commands_per_s:g} commands/s")
+            return
+        code, msg = self._apply(cmd)
+        if code is ReplyCode.OK:
+            self.accepted_cmds += 1
+            self.last_cmd_time = now
+            self.timed_out = False
+            self._reply(cmd.cmd_seq, code, msg)
+        else:
+            self._reject(cmd.cmd_seq, code, msg)
+
+    def _apply(self, cmd: wire.ActuatorCommand) -> tuple[ReplyCode, str]:
+        """Validate and apply one command; returns the reply code and message."""
+        kind = cmd.kind
+        if kind == CommandKind.KEEPALIVE:
+            return ReplyCode.OK, "keepalive"
+        if kind == CommandKind.STOP:
+            self._stop("STOP command from " + (cmd.sender or "?"))
+            return ReplyCode.OK, "stopped"
+        if kind == CommandKind.RESUME:
+            if self.mode == Mode.STOPPED:
+                self.mode = Mode.IDLE
+                self.controller = None
+            return ReplyCode.OK, "resumed (idle)"
+        if kind not in (CommandKind.SETPOINT, CommandKind.TRAJECTORY):
+            return ReplyCode.UNKNOWN_MODE, f"unknown command kind {kind}"
+        if self.mode == Mode.STOPPED:
+            return ReplyCode.STOPPED, "actuator is stopped: send RESUME first"
+        try:
+            mode, fb = Mode(cmd.mode), Feedback(cmd.feedback)
+        except ValueError:
+            return ReplyCode.UNKNOWN_MODE, f"unknown mode {cmd.mode} or feedback {cmd.feedback}"
+        if mode == Mode.STOPPED:
+            return ReplyCode.UNKNOWN_MODE, "use a STOP command to stop"
+        values = (cmd.setpoint, cmd.frequency_hz, cmd.amplitude)
+        if mode != Mode.IDLE and not all(math.isfinite(v) for v in values):
+            return ReplyCode.BAD_VALUE, "setpoint, frequency and amplitude must be finite"
+        shape = cmd.shape if kind == CommandKind.TRAJECTORY else wire.TrajectoryShape.NONE
+        if shape not in set(wire.TrajectoryShape):
+            return ReplyCode.UNKNOWN_MODE, f"unknown trajectory shape {shape}"
+        if mode != Mode.IDLE:
+            lo_hi = self._setpoint_range(mode)
+            lo = cmd.setpoint - (abs(cmd.amplitude) if shape else 0.0)
+            hi = cmd.setpoint + (abs(cmd.amplitude) if shape else 0.0)
+            if lo < lo_hi[0] - 1e-9 or hi > lo_hi[1] + 1e-9:
+                unit = {Mode.PRESSURE: "MPa", Mode.FORCE: "N", Mode.LENGTH: "mm"}[mode]
+                return ReplyCode.BAD_VALUE, (f"setpoint range [{lo:g}, {hi:g}] {unit} outside "
+                                             f"[{lo_hi[0]:g}, {lo_hi[1]:g}] {unit}")
+            if not (0 <= cmd.frequency_hz <= 10):
+                return ReplyCode.BAD_VALUE, "trajectory frequency must be within [0, 10] Hz"
+            if fb == Feedback.SELF_SENSING and mode in (Mode.FORCE, Mode.LENGTH) and self.observer is None:
+                return ReplyCode.NOT_CALIBRATED, "self-sensing needs --params"
+        if (mode, fb) != (self.mode, self.feedback) or self.controller is None:
+            self.controller = self._make_controller(mode, fb)
+        self.mode, self.feedback, self.setpoint = mode, fb, cmd.setpoint
+        self.traj = (shape, cmd.frequency_hz, cmd.amplitude)
+        self.traj_t0 = self._t_rig()
+        return ReplyCode.OK, f"{mode.name} {fb.name} {cmd.setpoint:g}"
+
+    def _make_controller(self, mode: Mode, fb: Feedback) -> Controller | None:
+        if mode not in (Mode.FORCE, Mode.LENGTH):
+            return None
+        cmode = ControlMode.FORCE if mode == Mode.FORCE else ControlMode.LENGTH
+        cfb = {Feedback.OPEN_LOOP: CtlFeedback.OPEN_LOOP, Feedback.SENSOR: CtlFeedback.SENSOR,
+               Feedback.SELF_SENSING: CtlFeedback.SELF_SENSING}[fb]
+        limit = self.cfg.pressure_limit_mpa
+        if self.cfg.controller is None:
+            cc = ControllerConfig.matched(cmode, self.dynamic, rate_hz=self.cfg.control_rate_hz,
+                                          pressure_max_mpa=limit, feedback=cfb)
+        else:
+            cc = self.cfg.controller.with_(mode=cmode, feedback=cfb, dynamic=self.dynamic,
+                                           rate_hz=self.cfg.control_rate_hz,
+                                           pressure_max_mpa=min(limit, self.cfg.controller.pressure_max_mpa))
+        return Controller(cc)
+
+    def _tick_due(self, t_rig: float) -> bool:
+        """The node's own schedule at control_rate_hz of rig time (resynchronises after gaps)."""
+        period = 1.0 / self.cfg.control_rate_hz
+        if self.next_tick is None or t_rig < self.next_tick - period or t_rig >= self.next_tick + period:
+            self.next_tick = t_rig + period
+            return True
+        if t_rig >= self.next_tick:
+            self.next_tick += period
+            return True
+        return False
+
+    def _setpoint_range(self, mode: Mode) -> tuple[float, float]:
+        if mode == Mode.PRESSURE:
+            return (0.0, self.cfg.pressure_limit_mpa)
+        r = self.params.ranges if self.params else None
+        if mode == Mode.FORCE:
+            return r.force_n if r else (0.0, 4.6)
+        return r.length_mm if r else (0.0, 1000.0)
+
+    def _stop(self, why: str) -> None:
+        self.mode = Mode.STOPPED
+        self.setpoint = math.nan
+        self._send_pressure(0.0)
+        self.controller = None
+
+    def _poll_zenoh(self) -> None:
+        for _ in range(256):  # bounded per loop pass: a flood cannot starve the rig
+            s = self.sub_cmd.try_recv()
+            if s is None:
+                break
+            self._handle_command(s.payload.to_bytes())
+        while (s := self.sub_stop.try_recv()) is not None:
+            try:
+                why = wire.decode(s.payload.to_bytes(), expect=wire.Stop).reason
+            except wire.WireError:
+                why = "malformed stop (treated as stop)"
+            self._stop("global stop: " + why)
+        while (q := self.queryable.try_recv()) is not None:
+            try:
+                q.reply(q.key_expr, json.dumps(self.info(), default=str))
+            except Exception:  # noqa: BLE001 — the querier left before the reply; nothing to do
+                pass
+
+    def info(self) -> dict[str, Any]:
+        """Parameters, configuration, status and counters (answered on ``.../info``)."""
+        rig = self.rig.info
+        st = self.transport.stats
+        return {
+            "id": self.cfg.act_id,
+            "robot": self.cfg.robot,
+            "pid": os.getpid(),
+            "config": {k: v for k, v in asdict(self.cfg).items() if k != "controller"},
+            "controller": None if self.controller is None else {
+                k: (v.value if hasattr(v, "value") else v) for k, v in asdict(self.controller.config).items()
+                if k != "dynamic"},
+            "params": self.params.to_json_dict() if self.params else None,
+            "rig": None if rig is None else {
+                "rig_id": rig.rig_id, "firmware": rig.firmware_version, "sample_rate_hz": rig.sample_rate_hz,
+                "boot_id": rig.boot_id, "capabilities": int(rig.capabilities),
+                "pressure_limit_mpa": rig.pressure_limit_mpa},
+            "status": {
+                "connected": self.connected, "mode": self.mode.name, "feedback": self.feedback.name,
+                "setpoint": self.setpoint, "command_mpa": self.command_mpa, "timed_out": self.timed_out,
+                "recording": self.cfg.record_path, "record_error": self.record_error},
+            "counters": {
+                "samples": self.samples, "published": self.seq, "lost_frames": self.lost_frames,
+                "accepted_cmds": self.accepted_cmds, "rejected_cmds": self.rejected_cmds,
+                "rig_reboots": self.rig.reboots, "reconnects": st.reopens, "bad_crc": st.decoder.bad_crc,
+                "garbage_bytes": st.decoder.garbage_bytes,
+                "observer_rejected": self.observer.stats.rejected if self.observer else 0},
+        }
+
+    # ------------------------------------------------------------------------------ rig side
+    def _t_rig(self) -> float:
+        return (self.t_unwrap.value or 0) * 1e-6
+
+    def _send_pressure(self, mpa: float) -> None:
+        # The one place a pressure goes to the rig: finite and within [0, limit], always.
+        if not math.isfinite(mpa):
+            mpa = 0.0
+        mpa = min(max(mpa, 0.0), self.cfg.pressure_limit_mpa)
+        self.command_mpa = mpa
+        if self.connected:
+            try:
+                self.rig.set_pressure(mpa)
+            except TransportError:
+                self._lost_link()
+
+    def _connect(self) -> bool:
+        try:
+            if self.transport.is_open:
+                info = self.rig.reconnect()
+            else:
+                info = self.rig.connect()
+        except (TransportError, OSError) as exc:
+            self.transport.stats.last_error = str(exc)
+            return False
+        if self.boot_id is not None and info.boot_id != self.boot_id:
+            self._rig_rebooted()
+        self.boot_id = info.boot_id
+        if self.params is not None and (self.observer is None or
+                                        self.observer.sample_rate_hz != float(info.sample_rate_hz)):
+            f0 = self.last_est.force_n if self.last_est is not None else self.cfg.initial_force_n
+            rate = float(info.sample_rate_hz) if info.sample_rate_hz > 0 else None
+            self.observer = HybridObserver(self.params, initial_force_n=f0, sample_rate_hz=rate)
+        self.connected = True
+        self._send_pressure(self.command_mpa if self.mode != Mode.STOPPED else 0.0)
+        return True
+
+    def _rig_rebooted(self) -> None:
+        # Rig time restarts; keep the force estimate (and so the branch) across the discontinuity.
+        self.t_unwrap = proto.Unwrapper(32)
+        self.rig_seq_unwrap = proto.Unwrapper(16)
+        self.last_rig_seq = None
+        if self.observer is not None:
+            f0 = self.last_est.force_n if self.last_est is not None else self.cfg.initial_force_n
+            self.observer.reset(initial_force_n=f0)
+        self.next_tick = None
+        if self.controller is not None:
+            self.controller.reset()
+
+    def _lost_link(self) -> None:
+        self.connected = False
+
+    def _on_sample(self, s: proto.Sample, t_host_ns: int) -> None:
+        if self.rig.info is not None and self.boot_id is not None and self.rig.info.boot_id != self.boot_id:
+            self.boot_id = self.rig.info.boot_id
+            self._rig_rebooted()
+        t_rig = self.t_unwrap(s.t_us) * 1e-6
+        rig_seq = self.rig_seq_unwrap(s.seq)
+        lost = 0
+        if self.last_rig_seq is not None and rig_seq > self.last_rig_seq + 1:
+            lost = rig_seq - self.last_rig_seq - 1
+            self.lost_frames += lost
+        self.last_rig_seq = rig_seq
+        self.samples += 1
+        self.last_sample = s
+        ind = s.inductance_uh
+        if not math.isfinite(ind) and self.rig.info is not None:
+            ind = self.rig.info.inductance_uh(s.ldc_code)
+        est = None
+        if self.observer is not None:
+            est = self.observer.step(ind, s.pressure_mpa, t_rig)
+            self.last_est = est
+        health = Health.OK
+        if lost:
+            health |= Health.SEQ_GAP
+        if s.status & proto.SampleStatus.WATCHDOG_TRIPPED:
+            health |= Health.RIG_WATCHDOG
+        if est is not None and est.rejected:
+            health |= Health.OBSERVER_REJECTED
+        if est is not None and est.confidence < 0.2:
+            health |= Health.OBSERVER_LOW_CONFIDENCE
+        # command timeout → safe mode
+        active = self.mode in (Mode.PRESSURE, Mode.FORCE, Mode.LENGTH)
+        if (active and self.cfg.command_timeout_s > 0 and not self.timed_out
+                and time.monotonic() - self.last_cmd_time > self.cfg.command_timeout_s):
+            # Safe mode: stop controlling (IDLE holds the pressure command) or vent; the flag stays
+            # until the next accepted command, which must then set a mode again.
+            self.timed_out = True
+            self.mode = Mode.IDLE
+            self.controller = None
+            if self.cfg.safe_mode == "vent":
+                self._send_pressure(0.0)
+        if self.timed_out:
+            health |= Health.COMMAND_TIMEOUT
+        if self.mode == Mode.STOPPED:
+            health |= Health.STOPPED
+        if self._tick_due(t_rig):
+            self._control(t_rig, est, s)
+        if self.command_mpa >= self.cfg.pressure_limit_mpa - 1e-9 and active:
+            health |= Health.PRESSURE_LIMITED
+        if self.record_error:
+            health |= Health.RECORDING_ERROR
+        health |= self.health_extra
+        setpoint = self._current_setpoint(t_rig)
+        if self.recorder is not None:
+            self._record(t_rig, ind, s, est, setpoint, rig_seq, lost, health, t_host_ns)
+        if self.samples % self.cfg.publish_every == 0:
+            self._publish(t_rig, rig_seq, ind, s, est, setpoint, health, t_host_ns)
+
+    def _current_setpoint(self, t_rig: float) -> float:
+        if self.mode in (Mode.IDLE, Mode.STOPPED):
+            return math.nan
+        shape, f, a = self.traj
+        return _trajectory(shape, t_rig - self.traj_t0, f, a, self.setpoint)
+
+    def _control(self, t_rig: float, est: Estimate | None, s: proto.Sample) -> None:
+        if self.mode in (Mode.IDLE, Mode.STOPPED) or self.timed_out:
+            if self.mode == Mode.STOPPED:
+                self._send_pressure(0.0)
+            elif self.connected:
+                self._send_pressure(self.command_mpa)  # keeps the rig's setpoint fresh
+            return
+        sp = self._current_setpoint(t_rig)
+        if self.mode == Mode.PRESSURE:
+            self._send_pressure(sp)
+            return
+        force_mode = self.mode == Mode.FORCE
+        if self.feedback == Feedback.SELF_SENSING:
+            measured = (est.force_n if force_mode else est.length_mm) if est else math.nan
+        elif self.feedback == Feedback.SENSOR:
+            measured = s.force_n if force_mode else s.length_mm
+        else:
+            measured = math.nan
+        # Feedforward inputs: the fixture length (force mode) or the load (length mode), measured
+        # when the rig has the sensor, else estimated.
+        length = s.length_mm if math.isfinite(s.length_mm) else (est.length_mm if est else math.nan)
+        load = s.force_n if math.isfinite(s.force_n) else (est.force_n if est else math.nan)
+        if self.controller is None:
+            self.controller = self._make_controller(self.mode, self.feedback)
+        out = self.controller.update(t_rig, sp, measured, length_mm=length, load_n=load)
+        self._send_pressure(out)
+
+    def _publish(self, t_rig, rig_seq, ind, s, est, setpoint, health, t_host_ns) -> None:
+        nan = math.nan
+        msg = wire.ActuatorState(
+            seq=self.seq & 0xFFFFFFFF, rig_seq=rig_seq & 0xFFFFFFFF, t_rig_s=t_rig, t_host_ns=t_host_ns,
+            t_pub_ns=time.time_ns(),
+            force_est_n=est.force_n if est else nan, dforce_est_n_per_s=est.dforce_n_per_s if est else nan,
+            force_std_n=est.force_std_n if est else nan, length_est_mm=est.length_mm if est else nan,
+            inductance_uh=ind, inductance_filtered_uh=est.filtered_inductance_uh if est else nan,
+            pressure_mpa=s.pressure_mpa, command_mpa=self.command_mpa, setpoint=setpoint,
+            force_sensor_n=s.force_n, length_sensor_mm=s.length_mm,
+            confidence=est.confidence if est else 0.0, nis=est.nis if est else nan,
+            mode=int(self.mode), feedback=int(self.feedback), branch=int(est.branch) if est else 0,
+            health=int(health), lost_frames=self.lost_frames & 0xFFFFFFFF,
+            rejected_cmds=self.rejected_cmds & 0xFFFFFFFF)
+        self.seq += 1
+        self.pub_state.put(wire.encode(msg))
+
+    def _record(self, t_rig, ind, s, est, setpoint, rig_seq, lost, health, t_host_ns) -> None:
+        nan = math.nan
+        row = (t_rig, ind, s.pressure_mpa, s.force_n, s.length_mm,
+               est.force_n if est else nan, est.length_mm if est else nan, est.force_std_n if est else nan,
+               self.command_mpa, setpoint, int(self.mode), int(self.feedback), rig_seq, lost, int(health),
+               t_host_ns)
+        try:
+            self.recorder.append(row)
+        except OSError as exc:
+            # Disk full or gone: say so once, go safe, keep what was written readable.
+            self.record_error = f"recording stopped: {exc.strerror or exc}"
+            self._close_recorder()
+            self._stop(self.record_error)
+
+    def _close_recorder(self) -> None:
+        if self.recorder is not None:
+            try:
+                self.recorder.close()
+            except OSError:
+                pass
+            self.recorder = None
+
+    def _publish_disconnected(self) -> None:
+        nan = math.nan
+        msg = wire.ActuatorState(
+            seq=self.seq & 0xFFFFFFFF, rig_seq=(self.last_rig_seq or 0) & 0xFFFFFFFF, t_rig_s=self._t_rig(),
+            t_host_ns=time.time_ns(), t_pub_ns=time.time_ns(), force_est_n=nan, dforce_est_n_per_s=nan,
+            force_std_n=nan, length_est_mm=nan, inductance_uh=nan, inductance_filtered_uh=nan,
+            pressure_mpa=nan, command_mpa=self.command_mpa, setpoint=nan, force_sensor_n=nan,
+            length_sensor_mm=nan, confidence=0.0, nis=nan, mode=int(self.mode), feedback=int(self.feedback),
+            branch=0, health=int(Health.RIG_DISCONNECTED | (Health.STOPPED if self.mode == Mode.STOPPED else 0)),
+            lost_frames=self.lost_frames & 0xFFFFFFFF, rejected_cmds=self.rejected_cmds & 0xFFFFFFFF)
+        self.seq += 1
+        self.pub_state.put(wire.encode(msg))
+
+    # ------------------------------------------------------------------------------ the loop
+    def run(self) -> int:
+        self._declare()
+        if self.cfg.record_path:
+            try:
+                self.recorder = RecordingWriter(self.cfg.record_path, RECORD_COLUMNS)
+            except OSError as exc:
+                raise PtcaError(f"{self.cfg.record_path}: cannot record: {exc.strerror or exc}") from None
+        next_try = 0.0
+        last_disc_pub = 0.0
+        try:
+            while not self.stop_event.is_set():
+                if not self.connected:
+                    now = time.monotonic()
+                    if now >= next_try:
+                        next_try = now + self.cfg.reconnect_period_s
+                        if self._connect():
+                            continue
+                    if now - last_disc_pub > 0.2:
+                        last_disc_pub = now
+                        self._publish_disconnected()
+                    self._poll_zenoh()
+                    self.stop_event.wait(0.02)
+                    continue
+                try:
+                    frame = self.rig.recv(0.02)
+                except (Disconnected, TransportError):
+                    self._lost_link()
+                    continue
+                while frame is not None:
+                    if isinstance(frame, proto.Sample):
+                        self._on_sample(frame, time.time_ns())
+                    try:
+                        frame = self.rig.recv(0.0)
+                    except (Disconnected, TransportError):
+                        self._lost_link()
+                        frame = None
+                self._poll_zenoh()
+        finally:
+            self.shutdown()
+        return 0
+
+    def shutdown(self) -> None:
+        """Vent, close the rig, the recording and the Zenoh declarations (idempotent)."""
+        try:
+            if self.connected:
+                self.rig.set_pressure(0.0)
+        except (TransportError, OSError):
+            pass
+        try:
+            self.rig.close()
+        except (TransportError, OSError):
+            pass
+        self.connected = False
+        self._close_recorder()
+        for name in ("queryable", "sub_stop", "sub_cmd", "pub_reply", "pub_state", "token"):
+            obj = getattr(self, name, None)
+            if obj is not None:
+                try:
+                    obj.undeclare()
+                except Exception:  # already closed with the session
+                    pass
+                setattr(self, name, None)
+
+
+def main(config: NodeConfig) -> int:
+    """Run one actuator process until SIGINT/SIGTERM."""
+    import faulthandler
+
+    faulthandler.register(signal.SIGUSR1)  # `kill -USR1 PID` prints every thread's stack (debugging)
+    with open_session(config.zenoh_config) as session:
+        node = ActuatorNode(config, session)
+
+        def _terminate(signum, frame):  # noqa: ARG001 — signal handler signature
+            node.stop_event.set()
+
+        signal.signal(signal.SIGTERM, _terminate)
+        signal.signal(signal.SIGINT, _terminate)
+        print(f"ptca actuator {config.act_id}: rig {config.port}, Zenoh key {node.keys.state(config.act_id)}",
+              flush=True)
+        return node.run()
+
