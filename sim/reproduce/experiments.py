@@ -26,7 +26,7 @@ import numpy as np
 from actuator.calibration import CalibrationOptions, calibrate
 from actuator.control import Controller, ControllerConfig, ControlMode, Feedback, make_trajectory
 from actuator.model import inductance_uh
-from actuator.observer import HybridObserver, run_observer
+from actuator.observer import HybridObserver, peak_force_n, run_observer
 from actuator.params import ActuatorParams
 from actuator.recording import Recording
 from sim import datasets
@@ -105,6 +105,8 @@ def metrics(estimate, truth) -> dict[str, float]:
     ok = np.isfinite(e)
     e = e[ok]
     t = np.asarray(truth, float)[ok]
+    if e.size == 0:
+        return {"rmse": math.nan, "mae": math.nan, "max_abs": math.nan, "nrmse_pct": math.nan, "n": 0}
     rmse = float(np.sqrt(np.mean(e**2)))
     rng = float(np.ptp(t)) if t.size else math.nan
     return {"rmse": rmse, "mae": float(np.mean(np.abs(e))), "max_abs": float(np.max(np.abs(e))),
@@ -188,7 +190,25 @@ def fig7(s: Settings, params: ActuatorParams, pi_model, progress: Progress = _no
     pi_true = np.array([le.update(f, p) for f, p in zip(c["true_force_N"].tolist(), c["pressure_MPa"].tolist(),
                                                           strict=True)])
     progress(1.0)
+    # Where the error comes from: in each cycle (one pressure level), the samples before the true force
+    # first passes the peak of the fitted L(F) at that pressure, and the samples from then on (past the
+    # peak the inductance barely changes with force).
+    lam = params.inductance.lambdas(c["pressure_MPa"])
+    fpk = np.array([peak_force_n(a, b, g) for a, b, g in zip(lam[1], lam[2], lam[3], strict=True)])
+    levels = np.asarray(ds.meta["levels_mpa"], float)
+    cyc = np.argmin(np.abs(c["pressure_MPa"][:, None] - levels[None, :]), axis=1)
+    cyc = np.maximum.accumulate(cyc)  # the protocol only steps up
+    over = c["true_force_N"] >= fpk
+    past = np.zeros(ds.n_rows, bool)
+    for k in np.unique(cyc):
+        idx = np.flatnonzero(cyc == k)
+        hit = idx[over[idx]]
+        if hit.size:
+            past[hit[0]:idx[-1] + 1] = True
     return {
+        "force_before_peak": metrics(est["force_n"][~past], c["true_force_N"][~past]),
+        "force_after_peak": metrics(est["force_n"][past], c["true_force_N"][past]),
+        "after_peak_fraction": float(np.mean(past)),
         "t_s": c["t_s"], "true_force_n": c["true_force_N"], "true_length_mm": c["true_length_mm"],
         "pressure_mpa": c["pressure_MPa"], "force_est_n": est["force_n"], "length_est_mm": est["length_mm"],
         "length_pi_mm": est_pi["length_mm"], "loadcell_n": c["force_N"],
@@ -344,9 +364,11 @@ def fig11(s: Settings, params: ActuatorParams, progress: Progress = _noop) -> di
         run = closed_loop(params, rig, ctl, lambda _t: s.fig11_length_mm, s.fig11_duration_s,
                           masses_kg=s.fig11_weights_kg)
         settle = run["t_s"] >= 2.0
+        lm = metrics(run["true_length_mm"][settle], run["reference"][settle])
+        lm.pop("nrmse_pct")  # constant reference: no range to normalise by
         trials.append({"name": name, "feedback": fb.value,
                        "force": metrics(run["force_est_n"][settle], run["true_force_n"][settle]),
-                       "length": metrics(run["true_length_mm"][settle], run["reference"][settle]),
+                       "length": lm,
                        "events": run["events"],
                        "trace": {k2: run[k2] for k2 in ("t_s", "true_force_n", "force_est_n", "true_length_mm",
                                                         "inductance_uh", "pressure_mpa")}})

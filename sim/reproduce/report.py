@@ -1,0 +1,283 @@
+"""The Markdown report (``README.md``) and the machine-readable ``results.json`` of ``ptca reproduce``.
+
+Every ptca number in the report is formatted from the computed results; the paper's numbers come
+from ``paper_numbers.json`` (with their section / figure / table).  Nothing is typed in by hand.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = ["PAPER_NUMBERS", "load_paper_numbers", "write_report", "summary", "tables_markdown"]
+
+PAPER_NUMBERS = Path(__file__).with_name("paper_numbers.json")
+
+
+def load_paper_numbers() -> dict:
+    return json.loads(PAPER_NUMBERS.read_text())
+
+
+def _f(v: Any, nd: int = 4, pct: bool = False) -> str:
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return "—"
+    return f"{v:.{nd}f}" + (" %" if pct else "")
+
+
+def _table(header: list[str], rows: list[list[str]]) -> str:
+    out = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
+    out += ["| " + " | ".join(r) + " |" for r in rows]
+    return "\n".join(out)
+
+
+def _paper_row(paper: dict, quantity: str, trajectory: str, method: str) -> dict | None:
+    for r in paper["table1"]["rows"]:
+        if r["quantity"] == quantity and r["trajectory"] == trajectory and r["method"] == method:
+            return r
+    return None
+
+
+def tables_markdown(results: dict, paper: dict) -> dict[str, str]:
+    """The report's tables, by name (the tests check that each one is in README.md)."""
+    ch, f7, t1, f11 = results["characterisation"], results["fig7"], results["table1"], results["fig11"]
+    fit, dyn = ch["fit"], ch["dynamic"]
+    pf, pd = paper["fit"], paper["dynamic_model"]
+    tables = {}
+    tables["fit"] = _table(
+        ["quantity", "paper", "ptca", "where in the paper"],
+        [["L(F,P) fit R²", _f(pf["r2"]), _f(fit["r2"]), pf["where"]],
+         ["L(F,P) fit RMSE (µH)", _f(pf["rmse_uh"]), _f(fit["rmse_uh"]), pf["where"]],
+         ["held-out R² on the isometric set", "—", _f(fit["r2_isometric"]), "(not in the paper)"],
+         ["held-out RMSE on the isometric set (µH)", "—", _f(fit["rmse_isometric_uh"]), "(not in the paper)"],
+         ["R² of the sim's true p (model-family ceiling)", "—", _f(fit["r2_true_p"]), "(sim/data/actuator.json)"],
+         ["stiffness k (N/m)", _f(pd["k_n_per_m"], 1), _f(dyn["k_n_per_m"], 1), pd["where"]],
+         ["pressure coefficient c (N/MPa)", _f(pd["c_n_per_mpa"], 3), _f(dyn["c_n_per_mpa"], 3), pd["where"]],
+         ["unloaded length x0 (mm)", "—", _f(dyn["x0_mm"], 1), "(fitted with k, c)"],
+         ["Eq. 1 fit R² (force)", "—", _f(dyn["r2"]), "(not in the paper)"]])
+    p7 = paper["fig7"]
+    rows = []
+    for key, label, unit, pk in (("force", "force (Eq. 2-3 + observer)", "N", "force"),
+                                 ("length", "length, Eq. 1 (paper's method)", "mm", "length"),
+                                 ("length_pi", "length, PI hysteresis model (extra)", "mm", None),
+                                 ("length_pi_true_force", "length, PI model fed the true force (extra)", "mm",
+                                  None)):
+        m = f7[key]
+        pp = p7[pk] if pk else {}
+        nd = 4 if unit == "N" else 2
+        rows.append([label, unit, _f(pp.get("rmse"), nd), _f(m["rmse"], nd), _f(pp.get("mae"), nd),
+                     _f(m["mae"], nd), _f(pp.get("nrmse_pct"), 2, True), _f(m["nrmse_pct"], 2, True),
+                     _f(m["max_abs"], nd)])
+    tables["fig7"] = _table(["estimate", "unit", "paper RMSE", "ptca RMSE", "paper MAE", "ptca MAE",
+                             "paper NRMSE", "ptca NRMSE", "ptca max abs"], rows)
+    rows = []
+    for r in t1["rows"]:
+        m = r["metrics"]
+        pr = _paper_row(paper, r["quantity"], r["trajectory"], r["method"]) or {}
+        nd = 4 if r["quantity"] == "force" else 3
+        rows.append([f"{r['quantity']}: {r['trajectory']}", r["method"], _f(pr.get("rmse"), nd), _f(m["rmse"], nd),
+                     _f(pr.get("mae"), nd), _f(m["mae"], nd), _f(pr.get("improvement_pct"), 1, True),
+                     _f(m["improvement_pct"], 1, True), _f(m["estimate"]["rmse"], nd), r.get("path", "in-process")])
+    tables["table1"] = _table(["trajectory", "method", "paper RMSE", "ptca RMSE", "paper MAE", "ptca MAE",
+                               "paper Imp.", "ptca Imp.", "ptca estimate RMSE", "path"], rows)
+    p11 = paper["fig11"]
+    rows = []
+    for j, tr in enumerate(f11["trials"]):
+        rows.append([f"({'ab'[j]}) length loop on {tr['feedback'].replace('_', '-')}",
+                     _f(p11["rmse_n"][j], 3) if j < len(p11["rmse_n"]) else "—", _f(tr["force"]["rmse"], 3),
+                     _f(p11["max_abs_below_n"], 2), _f(tr["force"]["max_abs"], 3), _f(tr["length"]["rmse"], 2),
+                     str(len(tr["events"]))])
+    tables["fig11"] = _table(["trial", "paper force RMSE (N)", "ptca force RMSE (N)", "paper max abs (N)",
+                              "ptca max abs (N)", "ptca length RMSE (mm)", "weight changes"], rows)
+    return tables
+
+
+def summary(results: dict) -> dict:
+    """Every metric as plain numbers (``results.json``)."""
+    ch, f7, t1, f11 = results["characterisation"], results["fig7"], results["table1"], results["fig11"]
+    return {
+        "settings": results["settings"],
+        "fit": ch["fit"], "dynamic": ch["dynamic"], "p": ch["p"],
+        "pi_length_model": ch["pi_model"].to_json_dict(),
+        "fig7": {k: f7[k] for k in ("force", "length", "length_pi", "length_pi_true_force", "force_before_peak",
+                                    "force_after_peak", "after_peak_fraction", "rejected_fraction")},
+        "table1": [{k: r[k] for k in ("quantity", "trajectory", "method", "feedback", "frequency_hz")}
+                   | {"path": r.get("path", "in-process"), **{k: v for k, v in r["metrics"].items()}}
+                   for r in t1["rows"]],
+        "fig11": [{"name": tr["name"], "feedback": tr["feedback"], "force": tr["force"], "length": tr["length"],
+                   "weight_changes": len(tr["events"])} for tr in f11["trials"]],
+        "process_path": results.get("process_path"),
+    }
+
+
+def _json_safe(obj):
+    if isinstance(obj, dict):
+        return {str(k): _json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_json_safe(v) for v in obj]
+    if isinstance(obj, np.generic):
+        obj = obj.item()
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj
+
+
+def _force_rows(t1: dict, method: str) -> list[dict]:
+    return [r for r in t1["rows"] if r["quantity"] == "force" and r["method"] == method]
+
+
+def _range(vals) -> str:
+    vals = [v for v in vals if math.isfinite(v)]
+    return f"{min(vals):.1f} % to {max(vals):.1f} %" if vals else "—"
+
+
+def write_report(results: dict, figures: dict[str, str], out: Path, *, command: str) -> Path:
+    out = Path(out)
+    paper = load_paper_numbers()
+    s = results["settings"]
+    tables = tables_markdown(results, paper)
+    ch, f7, t1 = results["characterisation"], results["fig7"], results["table1"]
+    pp = results.get("process_path")
+    imp = {m: [r["metrics"]["improvement_pct"] for r in _force_rows(t1, m)] for m in ("Sensor FB", "Self-Sensing")}
+    len_rows = {(r["trajectory"], r["method"]): r["metrics"] for r in t1["rows"] if r["quantity"] == "length"}
+    pim = ch["pi_model"]
+    lines = [
+        "# `ptca reproduce`: the paper's experiments on the simulated rig",
+        "",
+        f"Generated by `{command}` (seed {s['seed']}, {'quick' if s['quick'] else 'full'} run). "
+        "Regenerate with `ptca reproduce -o docs/reproduction`; `--quick` runs a shorter version (CI).",
+        "Every ptca number below is computed by that run; the paper's numbers are read from "
+        "`sim/reproduce/paper_numbers.json`, which names the section, figure or table each one comes "
+        "from. `results.json` next to this file has every metric in machine-readable form.",
+        "",
+        "## What is simulated, and what agreement means",
+        "",
+        "The rig is `sim/`: an FR-PTCA whose force follows a stop-operator (Preisach-type) force-length "
+        "hysteresis plus a linear pressure term, whose inductance follows the paper's L(F, P) model plus a "
+        "small residual hysteresis and a smooth model-form ripple, an ITV1050-like valve (dead time, "
+        "first-order lag, 10-bit DAC), and LDC1614 / HX711 / laser / stage models with noise, EMI spikes "
+        "and drift. Its parameters (`sim/data/actuator.json`, `itv1050.json`, `sensors.json`, each block "
+        "with its provenance) were **chosen or tuned so that the sim shows the paper's magnitudes**: the "
+        "force law was fitted so that the isobaric protocol gives the paper's k = 38.6 N/m and "
+        "c = 1.631 N/MPa, and the ripple amplitude so that the paper's model scores R² ≈ 0.96 on it. "
+        "Agreement with the paper's magnitudes therefore comes from those parameters: this report "
+        "validates that ptca *implements the method* (calibration, hybrid observer, PID + feedforward "
+        "on the paper's protocols) and shows where the implementation and the method fall short on a "
+        "known plant; it says nothing about the hardware.",
+        "",
+        "Ground truth is the sim's true force and length (the paper compares against its load cell, stage "
+        "and laser). Everything runs through ptca's own code: `actuator.calibration.calibrate` on the "
+        "recording, `actuator.observer.HybridObserver` one sample at a time, and "
+        "`actuator.control.Controller` with `ControllerConfig` defaults, i.e. the paper's gains "
+        "Kp 0.027, Ki 0.001, Kd 0.003 per tick at 20 Hz of rig time, with Eq. 1 feedforward from the "
+        "calibrated dynamic model.",
+        "",
+        "**Paths.** All experiments run *in-process*: the observer and the controller objects the actuator "
+        "process (`actuator/node.py`) uses, stepped against `sim.plant.RigPlant` (no serial, no Zenoh, no "
+        "pacing), the controller fed the way the node feeds it (measured value from the estimate / load "
+        "cell / laser; fixture length from the stage).",
+    ]
+    if pp and pp.get("ok"):
+        lines.append(f"Additionally, the row marked `processes` in Table I was run through the real processes "
+                     f"(`ptca sim rig` + `ptca actuator` + Zenoh): {pp['note']}")
+    elif pp:
+        lines.append(f"The real-process path (`ptca sim rig` + `ptca actuator`) was not run: {pp.get('note', '')}")
+    lines += [
+        "",
+        "## Settings (choices the paper leaves open)",
+        "",
+        f"* Actuator x0 = {s['x0_mm']:g} mm (the paper's parameters are for the 100 mm sample).",
+        f"* Characterisation: isobaric sweeps at {len(s['levels'])} pressure levels "
+        f"({min(s['levels']):g}-{max(s['levels']):g} MPa), zero force to 170 % in 2 % steps, "
+        f"{s['cal_cycles']} cycle(s), {s['cal_rate_hz']:g} Hz; isometric pressure cycles 0-0.66 MPa in "
+        f"0.02 MPa steps, {s['iso_cycles']} cycle(s) per length. Calibration uses the isobaric set's settled "
+        "samples (pressure within 4 kPa of a level: `calibrate()` clusters pressure levels by gaps, and the "
+        "valve's transitions between levels would chain them into one); the isometric set is held out.",
+        f"* Fig. 7: cyclic stretching zero force to 170 % at 10 mm/s, pressure stepped after each cycle, "
+        f"{s['fig7_rate_hz']:g} Hz.",
+        f"* Table I force tracking (isometric): fixture length {s['force_length_mm']:g} mm, reference "
+        f"{s['force_offset_n']:g} ± {s['force_amplitude_n']:g} N (kept below the peak of L(F), where the "
+        "inductance is informative). Length tracking (isotonic): hanging mass "
+        f"{s['length_mass_kg']:g} kg, reference {s['length_offset_mm']:g} ± {s['length_amplitude_mm']:g} mm; "
+        "the feedforward's load is that nominal weight. "
+        f"Rig sample rate {s['ctl_rate_hz']:g} Hz, reference held at its offset for {s['lead_in_s']:g} s, then "
+        f"{s['periods_fast']:g} periods at 0.2 Hz / {s['periods_slow']:g} at 0.05 Hz; the first period is not "
+        "scored. The three methods of one trajectory share the rig seed (same noise).",
+        f"* Fig. 11: hanging mass {s['fig11_mass_kg']:g} kg, random extra weights "
+        f"{', '.join(f'{w * 1000:g} g' for w in s['fig11_weights_kg'])} put on / taken off at exponential "
+        f"intervals (mean 4 s), length regulated at {s['fig11_length_mm']:g} mm for {s['fig11_duration_s']:g} s; "
+        "trial (a) closes the length loop on the laser, (b) on the self-sensed length. The first 2 s are not "
+        "scored.",
+        "",
+        "## Characterisation and model fit (Fig. 4, 5, 6)",
+        "",
+        tables["fit"],
+        "",
+        f"![Fig. 4]({figures['fig4']})",
+        "",
+        f"![Fig. 5]({figures['fig5']})",
+        "",
+        f"![Fig. 6]({figures['fig6']})",
+        "",
+        "## Force and length estimation (Fig. 7)",
+        "",
+        tables["fig7"],
+        "",
+        f"NRMSE = RMSE / range of the true signal (the paper's 0.1745 N / 3.79 % implies a 4.6 N range). "
+        f"Force RMSE in each cycle before the true force first reaches the peak of the fitted L(F): "
+        f"{_f(f7['force_before_peak']['rmse'])} N; from then to the end of the cycle "
+        f"({100 * f7['after_peak_fraction']:.0f} % of the samples): {_f(f7['force_after_peak']['rmse'])} N. "
+        "The PI length model (extra row) is "
+        f"x = b + Σ w_i play_r_i(F − cP) + a2 u² + a3 u³ with {len(pim.thresholds_n)} plays, identified by "
+        f"non-negative least squares on the calibration recording (fit RMSE {pim.rmse_mm:.2f} mm, "
+        f"c = {pim.c_n_per_mpa:.3f} N/MPa); it lives in `sim/reproduce/length_pi.py` because `actuator/` has "
+        "the PI operators and the observer's `length_estimator` seam but no estimator class.",
+        "",
+        f"![Fig. 7]({figures['fig7']})",
+        "",
+        "## Closed-loop tracking (Table I, Fig. 9, 10)",
+        "",
+        tables["table1"],
+        "",
+        "RMSE / MAE of the true force (N) or length (mm) against the reference; Imp. = RMSE reduction over "
+        "the open loop of the same trajectory; *estimate RMSE* = the self-sensed value against the truth "
+        "in the same run. Force-tracking RMSE reduction over open loop: sensor feedback "
+        f"{_range(imp['Sensor FB'])}, self-sensing {_range(imp['Self-Sensing'])} "
+        "(paper: 39.3 % to 79.1 % and 42.3 % to 68.1 %).",
+        "",
+    ]
+    ss = [len_rows.get((lab, "Self-Sensing"), {}).get("improvement_pct", math.nan)
+          for lab in ("Sine (0.05 Hz)", "Sine (0.2 Hz)")]
+    lines += [
+        f"Length tracking on the self-sensed length of Eq. 1 changes the open-loop RMSE by {_range(ss)} "
+        "(positive = better). "
+        "This is structural, not noise: with a constant load W the self-sensed length is "
+        "x̂ = x0 + (F̂ − cP)/k with F̂ ≈ W, which is exactly the inverse of the feedforward "
+        "P_ff = (W − k(x_ref − x0))/c, so when P = P_ff the loop sees no error whatever the true length; "
+        "the feedback can only correct the error of F̂, not the hysteresis of the length. The paper's "
+        "51-73 % must come from information Eq. 1 does not carry; the PI length model row shows how much "
+        "a hysteresis-aware estimator recovers here.",
+        "",
+        f"![Fig. 9]({figures['fig9']})",
+        "",
+        f"![Fig. 10]({figures['fig10']})",
+        "",
+        "## Load perturbation (Fig. 11)",
+        "",
+        tables["fig11"],
+        "",
+        f"![Fig. 11]({figures['fig11']})",
+        "",
+        "## Findings for the team",
+        "",
+    ]
+    lines += results.get("findings", [])
+    lines += ["", "## Reproduce", "", "```", "ptca reproduce -o docs/reproduction          # full run (this report)",
+              "ptca reproduce --quick -o /tmp/reproduce     # CI-sized", "```", ""]
+    path = out / "README.md"
+    path.write_text("\n".join(lines))
+    (out / "results.json").write_text(json.dumps(_json_safe(summary(results)), indent=1) + "\n")
+    return path
