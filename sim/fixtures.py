@@ -4,6 +4,9 @@
   (isobaric stretching, Fig. 3a); with ``movable=False`` it is the isometric fixture (length fixed).
 * :class:`Isotonic` — a hanging mass (Fig. 3b, Fig. 11): damped second-order dynamics
   ``m ẍ = m g − F − b ẋ`` (semi-implicit Euler, stable at the sim step), optional random extra weights.
+* :class:`Tendon` — the actuator pulls a robot's tendon: its length is set from outside
+  (:meth:`Tendon.set_length`, by :mod:`sim.robot_plant`) and held between updates; alone it is a
+  fixed clamp.
 
 A fixture exposes ``length_mm`` (the actuator length during the current step) and
 ``advance(dt, force_n)`` (move to the next step given the actuator's force).
@@ -15,7 +18,7 @@ import math
 
 from sim.sensors import NoiseStream
 
-__all__ = ["Stage", "Isotonic", "STAGE_TRAVEL"]
+__all__ = ["Stage", "Isotonic", "Tendon", "STAGE_TRAVEL"]
 
 #: Stage / hard-stop travel as multiples of x0.
 STAGE_TRAVEL = (0.5, 2.0)
@@ -137,3 +140,33 @@ class Isotonic:
             v = 0.0
         self.velocity_mm_s = v * 1e3
         self.length_mm = x
+
+
+class Tendon:
+    """The actuator in series with a robot tendon: the length is set externally and held.
+
+    :mod:`sim.robot_plant` calls :meth:`set_length` at every plant update (the robot's statics decide
+    the length); between updates, and without a robot, the length stays where it is.  Lengths are
+    clamped to the stage travel (``STAGE_TRAVEL`` × x0); ``clamped`` counts clamped updates.
+    """
+
+    has_stage = False
+    kind = "tendon"
+
+    def __init__(self, x0_mm: float, length_mm: float) -> None:
+        self.x0_mm = x0_mm
+        self.min_mm = STAGE_TRAVEL[0] * x0_mm
+        self.max_mm = STAGE_TRAVEL[1] * x0_mm
+        self.length_mm = min(max(float(length_mm), self.min_mm), self.max_mm)
+        self.clamped = 0
+
+    def set_length(self, length_mm: float) -> float:
+        """Set the length for the next steps; returns the (clamped) length used."""
+        x = min(max(float(length_mm), self.min_mm), self.max_mm)
+        if x != length_mm:
+            self.clamped += 1
+        self.length_mm = x
+        return x
+
+    def advance(self, dt_s: float, force_n: float) -> None:
+        pass

@@ -251,6 +251,19 @@ class Actuator:
                               + self._ra * math.sin(self._rk * f))
         return f
 
+    def force_at(self, length_mm: float, pressure_mpa: float | None = None) -> float:
+        """The force (N, ≥ 0) :meth:`step` would return at ``length_mm`` (and ``pressure_mpa``, default
+        the current pressure), without changing the hysteresis state (fixed-point iterations)."""
+        p = self.pressure_mpa if pressure_mpa is None else pressure_mpa
+        x0 = self.x0_mm
+        e = (length_mm - x0) / x0
+        fel = (self._kw + self._a3 * e * e) * e
+        op = self._op
+        if op is not None:  # a copy of the stops' state takes the step
+            fel -= PIOperator(op.model, x_init=op.x, z0=op.z).update(e)
+        f = fel + self._c * p + self._c2 * p * p
+        return f if f > 0.0 else 0.0
+
     def relaxed_length_mm(self, force_n: float, pressure_mpa: float) -> float:
         """Length where a relaxed (virgin) actuator at this pressure pulls ``force_n`` (bisection).
 

@@ -19,13 +19,14 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from sim.fixtures import Isotonic, Stage
+from sim.fixtures import Isotonic, Stage, Tendon
 from sim.physics import Actuator, SimParams, Valve, load_params
 from sim.sensors import HX711, LDC1614, Laser, NoiseStream, PressureSensor
 
 __all__ = ["FIXTURES", "RigConfig", "Reading", "RigPlant", "PlantGroup"]
 
-FIXTURES = ("isometric", "isobaric", "isotonic")
+#: ``tendon``: the length is set externally (the robot plant, :mod:`sim.robot_plant`); alone it is fixed.
+FIXTURES = ("isometric", "isobaric", "isotonic", "tendon")
 
 
 @dataclass(frozen=True)
@@ -154,6 +155,8 @@ class RigPlant:
                                     masses_kg=iso.get("perturbation_masses_kg", (0.02, 0.05, 0.1)),
                                     mean_interval_s=float(iso.get("perturbation_mean_interval_s", 4.0)),
                                     noise=streams[4])
+        elif cfg.fixture == "tendon":
+            self.fixture = Tendon(x0, cfg.length_mm if cfg.length_mm is not None else x0)
         else:
             x_init = cfg.length_mm if cfg.length_mm is not None else x0
             self.fixture = Stage(x0, x_init, float(stage_cfg.get("max_speed_mm_s", 20.0)),
