@@ -142,6 +142,13 @@ class ActuatorNode:
         self.last_rig_seq: int | None = None
         self.rig_seq_unwrap = proto.Unwrapper(16)
         self.t_unwrap = proto.Unwrapper(32)
+        self.t_base_s = 0.0
+        self.seq_base = 0
+        self.last_t_rig: float | None = None
+        self.rebase_pending = False
+        self.host_seen = False
+        self.awaiting_boot = False
+        self.reboots_seen = 0
         self.boot_id: int | None = None
         self.last_est: Estimate | None = None
         self.last_sample: proto.Sample | None = None
@@ -326,14 +333,14 @@ class ActuatorNode:
             "counters": {
                 "samples": self.samples, "published": self.seq, "lost_frames": self.lost_frames,
                 "accepted_cmds": self.accepted_cmds, "rejected_cmds": self.rejected_cmds,
-                "rig_reboots": self.rig.reboots, "reconnects": st.reopens, "bad_crc": st.decoder.bad_crc,
+                "rig_reboots": self.reboots_seen, "reconnects": st.reopens, "bad_crc": st.decoder.bad_crc,
                 "garbage_bytes": st.decoder.garbage_bytes,
                 "observer_rejected": self.observer.stats.rejected if self.observer else 0},
         }
 
     # ------------------------------------------------------------------------------ rig side
     def _t_rig(self) -> float:
-        return (self.t_unwrap.value or 0) * 1e-6
+        return self.last_t_rig if self.last_t_rig is not None else 0.0
 
     def _send_pressure(self, mpa: float) -> None:
         # The one place a pressure goes to the rig: finite and within [0, limit], always.
@@ -356,9 +363,10 @@ class ActuatorNode:
         except (TransportError, OSError) as exc:
             self.transport.stats.last_error = str(exc)
             return False
-        if self.boot_id is not None and info.boot_id != self.boot_id:
-            self._rig_rebooted()
+        if self.boot_id is not None and info.boot_id != self.boot_id and not self.awaiting_boot:
+            self._rig_rebooted()  # rebooted while we were away
         self.boot_id = info.boot_id
+        self.awaiting_boot = False
         if self.params is not None and (self.observer is None or
                                         self.observer.sample_rate_hz != float(info.sample_rate_hz)):
             f0 = self.last_est.force_n if self.last_est is not None else self.cfg.initial_force_n
@@ -369,10 +377,13 @@ class ActuatorNode:
         return True
 
     def _rig_rebooted(self) -> None:
-        # Rig time restarts; keep the force estimate (and so the branch) across the discontinuity.
+        # Rig time and sequence restart: rebase both so the recording's t_s and rig_seq stay
+        # monotonic (the CSV contract), mark the boundary, and keep the force estimate (so the branch)
+        # across the discontinuity.
+        self.reboots_seen += 1
         self.t_unwrap = proto.Unwrapper(32)
         self.rig_seq_unwrap = proto.Unwrapper(16)
-        self.last_rig_seq = None
+        self.rebase_pending = True
         if self.observer is not None:
             f0 = self.last_est.force_n if self.last_est is not None else self.cfg.initial_force_n
             self.observer.reset(initial_force_n=f0)
@@ -384,11 +395,31 @@ class ActuatorNode:
         self.connected = False
 
     def _on_sample(self, s: proto.Sample, t_host_ns: int) -> None:
-        if self.rig.info is not None and self.boot_id is not None and self.rig.info.boot_id != self.boot_id:
-            self.boot_id = self.rig.info.boot_id
+        info = self.rig.info
+        host_seen = bool(s.status & proto.SampleStatus.HOST_SEEN)
+        if host_seen:
+            self.host_seen = True
+            if info is not None and self.boot_id is not None and info.boot_id != self.boot_id:
+                if not self.awaiting_boot:  # a reboot not yet seen in the samples
+                    self._rig_rebooted()
+                self.boot_id = info.boot_id
+            self.awaiting_boot = False
+        elif self.host_seen and not self.awaiting_boot:
+            # The rig forgot our session: it rebooted (RigClient is already sending HELLO again).
+            self.awaiting_boot = True
             self._rig_rebooted()
-        t_rig = self.t_unwrap(s.t_us) * 1e-6
-        rig_seq = self.rig_seq_unwrap(s.seq)
+        t_raw = self.t_unwrap(s.t_us) * 1e-6
+        seq_raw = self.rig_seq_unwrap(s.seq)
+        boundary = False
+        if self.rebase_pending:
+            self.rebase_pending = False
+            boundary = self.last_rig_seq is not None
+            period = 1.0 / info.sample_rate_hz if info is not None and info.sample_rate_hz > 0 else 1e-3
+            self.t_base_s = (self.last_t_rig + period - t_raw) if self.last_t_rig is not None else 0.0
+            self.seq_base = (self.last_rig_seq + 1 - seq_raw) if self.last_rig_seq is not None else 0
+        t_rig = self.t_base_s + t_raw
+        self.last_t_rig = t_rig
+        rig_seq = self.seq_base + seq_raw
         lost = 0
         if self.last_rig_seq is not None and rig_seq > self.last_rig_seq + 1:
             lost = rig_seq - self.last_rig_seq - 1
@@ -404,7 +435,7 @@ class ActuatorNode:
             est = self.observer.step(ind, s.pressure_mpa, t_rig)
             self.last_est = est
         health = Health.OK
-        if lost:
+        if lost or boundary:
             health |= Health.SEQ_GAP
         if s.status & proto.SampleStatus.WATCHDOG_TRIPPED:
             health |= Health.RIG_WATCHDOG

@@ -1,0 +1,187 @@
+"""Faults on a live actuator process: garbage, truncated and corrupted frames, an unplugged and
+replugged port, a rig reboot mid-stream, and a commander that is killed.
+
+The simulated rig runs in this test process (sim.rig.VirtualRig on a real pseudo-terminal, paced to
+wall time) so the test can inject faults into its byte stream; `ptca actuator` is a real separate
+process reading it with pyserial through a stable symlink (as a udev rule gives a real rig a stable
+name), so closing and reopening the pty looks to it exactly like unplugging a USB rig.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import signal
+import sys
+import textwrap
+
+import pytest
+import zenoh
+
+from actuator import protocol as proto
+from actuator import wire
+from actuator.session import load_config
+from actuator.wire import CommandKind, Health, Keys, Mode
+from sim.plant import RigConfig
+from sim.rig import Pacer, RigBench
+from tests.proc_util import Proc, poll, ptca
+from tests.test_actuator_node import PARAMS, ROBOT, Commander
+from tests.zenoh_util import hub_and_spoke
+
+
+class LocalRig:
+    """A paced in-process virtual rig behind a pty, reachable at a stable symlink."""
+
+    def __init__(self, link) -> None:
+        self.link = link
+        self.bench = RigBench([RigConfig(id="a1", fixture="isometric", length_mm=140.0, seed=1)])
+        self.rig = self.bench.rig("a1")
+        self.pacer: Pacer | None = None
+        self.plug()
+
+    def plug(self) -> None:
+        path = self.rig.open_pty()
+        tmp = self.link.with_suffix(".new")
+        tmp.unlink(missing_ok=True)
+        tmp.symlink_to(path)
+        os.replace(tmp, self.link)
+        self.pacer = Pacer([self.bench]).start()
+
+    def unplug(self) -> None:
+        self.pacer.stop()
+        self.rig.close()
+
+    def inject(self, data: bytes) -> None:
+        os.write(self.rig.fileno, data)
+
+    def close(self) -> None:
+        if self.pacer is not None:
+            self.pacer.stop()
+        self.rig.close()
+
+
+@pytest.fixture
+def live(tmp_path):
+    hub, spokes = hub_and_spoke(tmp_path, 2)
+    session = zenoh.open(load_config(hub))
+    rig = LocalRig(tmp_path / "a1.tty")
+    rec = tmp_path / "a1.csv"
+    act = ptca("actuator", "--port", str(rig.link), "--id", "a1", "--params", str(PARAMS), "--robot", ROBOT,
+               "--zenoh-config", str(spokes[0]), "--record", str(rec), "--command-timeout", "0")
+    cmd = Commander(session)
+    try:
+        cmd.state_where(lambda s: not s.health & Health.RIG_DISCONNECTED, 20, "a connected state")
+        yield {"cmd": cmd, "rig": rig, "act": act, "session": session, "rec": rec, "spokes": spokes}
+    finally:
+        act.stop()
+        rig.close()
+        session.close()
+
+
+def _info(session) -> dict:
+    replies = [r.ok for r in session.get(Keys(ROBOT).info("a1"), timeout=5.0) if r.ok]
+    return json.loads(replies[0].payload.to_bytes())
+
+
+def test_garbage_truncated_and_bad_crc_frames_are_counted_and_survived(live):
+    cmd, rig, session = live["cmd"], live["rig"], live["session"]
+    good = proto.encode(proto.Sample(seq=1, t_us=1, pressure_mpa=0.1))
+    bad_crc = bytearray(good)
+    bad_crc[5] ^= 0x55
+    before = cmd.state_where(lambda s: True)
+    for _ in range(20):
+        rig.inject(os.urandom(97))  # random garbage (may contain 0x00 delimiters)
+        rig.inject(b"\x00" + good[: len(good) // 2] + b"\x00")  # truncated frame
+        rig.inject(bytes(bad_crc))  # bad CRC
+    after = cmd.state_where(lambda s: s.rig_seq > before.rig_seq + 500, what="samples keep flowing")
+    counters = _info(session)["counters"]
+    assert counters["bad_crc"] + counters["garbage_bytes"] > 0
+    assert counters["garbage_bytes"] >= 20 * 97 // 2
+    assert live["act"].p.poll() is None  # still running
+    # Garbage glued to a real frame may cost that frame (counted as lost, never mis-decoded): at most
+    # one per injection.
+    assert after.lost_frames - before.lost_frames <= 60
+
+
+def test_unplug_and_replug_reconnects_and_reports_the_gap(live):
+    cmd, rig = live["cmd"], live["rig"]
+    cmd.state_where(lambda s: s.rig_seq > 200, what="running")
+    rig.unplug()
+    cmd.state_where(lambda s: s.health & Health.RIG_DISCONNECTED, 5, "disconnect reported")
+    rig.plug()
+    t0 = len(cmd.all_states)
+    st = cmd.state_where(lambda s: not s.health & Health.RIG_DISCONNECTED and s.rig_seq > 0, 5, "reconnected")
+    assert len(cmd.all_states) > t0
+    last = st.rig_seq
+    cmd.state_where(lambda s: s.rig_seq > last + 200, 5, "samples after the replug")
+    live["act"].stop()
+    rows = list(csv.DictReader(open(live["rec"], newline="")))
+    seqs = [int(r["rig_seq"]) for r in rows]
+    lost = sum(int(r["lost_before"]) for r in rows)
+    assert lost > 0  # the frames sent while unplugged are reported as a gap …
+    assert seqs[-1] - seqs[0] + 1 == len(rows) + lost  # … and every frame is accounted for
+    assert any(int(r["health"]) & Health.SEQ_GAP for r in rows)
+
+
+def test_rig_reboot_mid_stream(live):
+    cmd, rig, session = live["cmd"], live["rig"], live["session"]
+    assert cmd.reply_to(cmd.send(kind=CommandKind.SETPOINT, mode=Mode.PRESSURE, setpoint=0.3)).code == 0
+    cmd.state_where(lambda s: s.pressure_mpa > 0.25, what="pressure up")
+    before = cmd.state_where(lambda s: True)
+    with rig.rig._lock:
+        rig.rig.reboot()  # new boot id, seq and clock restart, valve vented, HOST_SEEN clear
+    # The process notices, re-handshakes and restores its pressure command.
+    poll(lambda: _info(session)["counters"]["rig_reboots"] >= 1, 5, what="reboot seen")
+    cmd.state_where(lambda s: s.rig_seq > before.rig_seq + 300 and s.pressure_mpa > 0.25, 10,
+                    "pressure restored after the reboot")
+    live["act"].stop()
+    rows = list(csv.DictReader(open(live["rec"], newline="")))
+    t = [float(r["t_s"]) for r in rows]
+    assert all(b > a for a, b in zip(t, t[1:], strict=False))  # still a valid recording
+    from actuator.recording import read_recording
+
+    assert read_recording(live["rec"]).n_rows == len(rows)
+
+
+COMMANDER = textwrap.dedent("""
+    import sys, time, zenoh
+    from actuator import wire
+    from actuator.session import load_config
+    s = zenoh.open(load_config(sys.argv[1]))
+    pub = s.declare_publisher(wire.Keys(sys.argv[2]).cmd("a1"))
+    seq = 0
+    print("commanding", flush=True)
+    while True:
+        seq += 1
+        kind = wire.CommandKind.SETPOINT if seq == 1 or seq % 10 == 0 else wire.CommandKind.KEEPALIVE
+        pub.put(wire.encode(wire.ActuatorCommand(cmd_seq=seq, kind=kind, mode=wire.Mode.PRESSURE,
+                                                 feedback=wire.Feedback.OPEN_LOOP, setpoint=0.35)))
+        time.sleep(0.05)
+""")
+
+
+def test_commander_killed_leads_to_safe_mode(tmp_path):
+    hub, spokes = hub_and_spoke(tmp_path, 2)
+    session = zenoh.open(load_config(hub))
+    rig = LocalRig(tmp_path / "a1.tty")
+    act = ptca("actuator", "--port", str(rig.link), "--id", "a1", "--params", str(PARAMS), "--robot", ROBOT,
+               "--zenoh-config", str(spokes[0]), "--command-timeout", "0.4", "--safe-mode", "vent")
+    commander = None
+    try:
+        cmd = Commander(session)
+        cmd.state_where(lambda s: not s.health & Health.RIG_DISCONNECTED, 20, "connected")
+        commander = Proc([sys.executable, "-c", COMMANDER, str(spokes[1]), ROBOT])
+        commander.wait_line("commanding")
+        cmd.state_where(lambda s: s.mode == Mode.PRESSURE and s.pressure_mpa > 0.3, 10, "commanded pressure")
+        commander.signal(signal.SIGKILL)
+        st = cmd.state_where(lambda s: s.health & Health.COMMAND_TIMEOUT, 5, "safe mode after the kill")
+        assert st.command_mpa == 0.0 and st.mode == Mode.IDLE
+        cmd.state_where(lambda s: s.pressure_mpa < 0.05, 5, "vented")
+        assert wire.Health(st.health) & Health.COMMAND_TIMEOUT
+    finally:
+        if commander is not None:
+            commander.stop()
+        act.stop()
+        rig.close()
+        session.close()
