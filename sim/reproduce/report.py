@@ -11,7 +11,7 @@ import math
 from pathlib import Path
 from typing import Any
 
-import numpy as np
+from actuator.calibration import _json_safe
 
 __all__ = ["PAPER_NUMBERS", "load_paper_numbers", "write_report", "summary", "tables_markdown"]
 
@@ -111,18 +111,6 @@ def summary(results: dict) -> dict:
                    "weight_changes": len(tr["events"])} for tr in f11["trials"]],
         "process_path": results.get("process_path"),
     }
-
-
-def _json_safe(obj):
-    if isinstance(obj, dict):
-        return {str(k): _json_safe(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [_json_safe(v) for v in obj]
-    if isinstance(obj, np.generic):
-        obj = obj.item()
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    return obj
 
 
 def _force_rows(t1: dict, method: str) -> list[dict]:
