@@ -94,6 +94,19 @@ class NodeConfig:
             raise PtcaError(f"--control-rate must be in (0, 500] Hz, got {self.control_rate_hz}")
 
 
+def _fresh_path(path: str) -> str:
+    """``path`` if it does not exist yet, else ``stem.2.csv``, ``stem.3.csv``, … (never overwrite data)."""
+    import pathlib
+
+    p = pathlib.Path(path)
+    if not p.exists() or p.stat().st_size == 0:
+        return str(p)
+    n = 2
+    while (q := p.with_name(f"{p.stem}.{n}{p.suffix}")).exists():
+        n += 1
+    return str(q)
+
+
 def _trajectory(shape: int, t: float, freq: float, amp: float, offset: float) -> float:
     if shape == wire.TrajectoryShape.NONE or freq == 0.0:
         return offset
@@ -120,6 +133,7 @@ class ActuatorNode:
         self.dynamic = self.params.dynamic if self.params else DynamicModel()
         self.controller: Controller | None = None
         self.next_tick: float | None = None
+        self.ff_load_n: float | None = None
         self.keys = wire.Keys(config.robot)
         self.stop_event = threading.Event()
         # control state
@@ -245,6 +259,7 @@ class ActuatorNode:
                 return ReplyCode.NOT_CALIBRATED, "self-sensing needs --params"
         if (mode, fb) != (self.mode, self.feedback) or self.controller is None:
             self.controller = self._make_controller(mode, fb)
+            self.ff_load_n = None
         self.mode, self.feedback, self.setpoint = mode, fb, cmd.setpoint
         self.traj = (shape, cmd.frequency_hz, cmd.amplitude)
         self.traj_t0 = self._t_rig()
@@ -329,7 +344,7 @@ class ActuatorNode:
             "status": {
                 "connected": self.connected, "mode": self.mode.name, "feedback": self.feedback.name,
                 "setpoint": self.setpoint, "command_mpa": self.command_mpa, "timed_out": self.timed_out,
-                "recording": self.cfg.record_path, "record_error": self.record_error},
+                "recording": getattr(self, "record_file", None), "record_error": self.record_error},
             "counters": {
                 "samples": self.samples, "published": self.seq, "lost_frames": self.lost_frames,
                 "accepted_cmds": self.accepted_cmds, "rejected_cmds": self.rejected_cmds,
@@ -498,7 +513,15 @@ class ActuatorNode:
         # Feedforward inputs: the fixture length (force mode) or the load (length mode), measured
         # when the rig has the sensor, else estimated.
         length = s.length_mm if math.isfinite(s.length_mm) else (est.length_mm if est else math.nan)
-        load = s.force_n if math.isfinite(s.force_n) else (est.force_n if est else math.nan)
+        if math.isfinite(s.force_n):
+            load = s.force_n
+        else:
+            # No load cell: the load for the length-mode feedforward is the estimate taken when the
+            # mode was entered.  Feeding the live estimate back into the feedforward closes a second,
+            # unintended loop (P → estimated F → P) that limit-cycles between the pressure limits.
+            if self.ff_load_n is None or not math.isfinite(self.ff_load_n):
+                self.ff_load_n = est.force_n if est else math.nan
+            load = self.ff_load_n
         if self.controller is None:
             self.controller = self._make_controller(self.mode, self.feedback)
         out = self.controller.update(t_rig, sp, measured, length_mm=length, load_n=load)
@@ -560,8 +583,9 @@ class ActuatorNode:
     def run(self) -> int:
         self._declare()
         if self.cfg.record_path:
+            self.record_file = _fresh_path(self.cfg.record_path)
             try:
-                self.recorder = RecordingWriter(self.cfg.record_path, RECORD_COLUMNS)
+                self.recorder = RecordingWriter(self.record_file, RECORD_COLUMNS)
             except OSError as exc:
                 raise PtcaError(f"{self.cfg.record_path}: cannot record: {exc.strerror or exc}") from None
         next_try = 0.0

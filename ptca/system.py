@@ -1,9 +1,234 @@
-"""Subcommands of this package (none yet)."""
+"""``ptca up ROBOT.toml`` and ``ptca demo``: start and supervise a whole robot.
+
+``ptca up`` starts, from one robot file (docs/robot-file.md):
+
+1. a Zenoh router on loopback (unless ``--zenoh-config`` names a deployment config: then every
+   process uses that file and no router is started here — see docs/deploy.md);
+2. the simulated robot plant (``ptca sim-robot``) when any actuator has ``sim = true``: it prints the
+   pseudo-terminal of each simulated rig;
+3. one ``ptca actuator`` per actuator, on its real port or on its simulated rig;
+4. the coordinator (``ptca coordinator``) and the dashboard (``ptca gateway``).
+
+Every process gets one log file under ``RUN_DIR/logs`` and is restarted with back-off when it exits
+(ptca.supervisor).  Ctrl-C or SIGTERM stops them in reverse order — the dashboard and coordinator
+first, then the actuators (each vents its valve), then the rigs and the router.  Recordings go to
+``RUN_DIR/recordings/<id>.csv`` (a restarted actuator continues in ``<id>.2.csv`` and so on).
+"""
 
 from __future__ import annotations
 
 import argparse
+import json
+import os
+import signal
+import sys
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from actuator.errors import PtcaError
+
+__all__ = ["UpConfig", "up", "register", "DEMO_ROBOT"]
+
+_REPO = Path(__file__).resolve().parent.parent
+#: The shipped demo robot: 3 tendons, simulated rigs, calibrated parameter files.
+DEMO_ROBOT = _REPO / "examples" / "robots" / "tdcr3.toml"
+
+
+@dataclass(frozen=True)
+class UpConfig:
+    robot_file: Path
+    run_dir: Path
+    zenoh_config: Path | None = None
+    gateway_host: str = "127.0.0.1"
+    gateway_port: int = 8080
+    zenoh_port: int = 0  # 0: pick a free loopback port
+    duration_s: float | None = None
+    gateway: bool = True
+    speed: float = 1.0
+    seed: int = 0
+    crosstalk: float = 0.0
+    restart: bool = True
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _write_zenoh_configs(run_dir: Path, port: int) -> tuple[Path, Path]:
+    """Router config and the peers' config for a single-host run (Zenoh's own JSON5 format)."""
+    router = {"mode": "router", "listen": {"endpoints": [f"tcp/127.0.0.1:{port}"]},
+              "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": True}}}
+    peer = {"mode": "peer", "listen": {"endpoints": ["tcp/127.0.0.1:0"]},
+            "connect": {"endpoints": [f"tcp/127.0.0.1:{port}"],
+                        "retry": {"period_init_ms": 100, "period_max_ms": 1000, "period_increase_factor": 2}},
+            "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": True}}}
+    rp, pp = run_dir / "zenoh-router.json5", run_dir / "zenoh-peer.json5"
+    rp.write_text(json.dumps(router, indent=2) + "\n")
+    pp.write_text(json.dumps(peer, indent=2) + "\n")
+    return rp, pp
+
+
+def up(cfg: UpConfig, *, stop_event: threading.Event | None = None, echo=None) -> int:
+    """Start everything the robot file names and supervise it until stopped."""
+    from ptca.supervisor import ChildSpec, Supervisor
+    from robot.description import load_robot
+
+    echo = echo or (lambda msg: print(msg, flush=True))
+    desc = load_robot(cfg.robot_file)  # InputError → one line, exit 2
+    for a in desc.actuators:
+        if a.params_path is not None and not Path(a.params_path).is_file():
+            raise PtcaError(f"{cfg.robot_file}: actuator {a.id}: parameter file {a.params_path} not found")
+    run_dir = cfg.run_dir
+    (run_dir / "recordings").mkdir(parents=True, exist_ok=True)
+    ptca = [sys.executable, "-m", "ptca"]
+    sup = Supervisor(run_dir / "logs", echo=echo)
+    stop_event = stop_event or threading.Event()
+
+    if cfg.zenoh_config is None:
+        port = cfg.zenoh_port or _free_port()
+        router_cfg, zcfg = _write_zenoh_configs(run_dir, port)
+        ready = threading.Event()
+        sup.add(ChildSpec("router", (*ptca, "router", "--zenoh-config", str(router_cfg)),
+                          on_line=lambda line: ready.set() if line.strip().endswith("ready") else None))
+        if not ready.wait(30):
+            sup.shutdown()
+            raise PtcaError(f"the Zenoh router did not start (log: {run_dir / 'logs' / 'router.log'})")
+    else:
+        zcfg = Path(cfg.zenoh_config)
+    zarg = ("--zenoh-config", str(zcfg))
+
+    ports: dict[str, str] = {a.id: a.port for a in desc.actuators if a.port}
+    sim_ids = [a.id for a in desc.actuators if a.sim]
+    if sim_ids:
+        seen: dict[str, str] = {}
+        sim_ready = threading.Event()
+
+        def on_sim_line(line: str) -> None:
+            parts = line.split()
+            if len(parts) == 2 and parts[0] in sim_ids and parts[1].startswith("/dev/"):
+                seen[parts[0]] = parts[1]
+            if line.strip().endswith("ready"):
+                sim_ready.set()
+
+        sim_argv = [*ptca, "sim-robot", str(cfg.robot_file), *zarg, "--speed", str(cfg.speed), "--seed", str(cfg.seed)]
+        if cfg.crosstalk:
+            sim_argv += ["--crosstalk", str(cfg.crosstalk)]
+        # A restarted plant gets new pseudo-terminals; the actuators would keep the old paths, so the
+        # plant is not restarted alone: if it dies, `ptca up` stops (the rigs are the ground truth).
+        sup.add(ChildSpec("sim-robot", tuple(sim_argv), restart=False, on_line=on_sim_line))
+        if not sim_ready.wait(60) or set(seen) != set(sim_ids):
+            sup.shutdown()
+            raise PtcaError(f"the simulated robot did not start (log: {run_dir / 'logs' / 'sim-robot.log'})")
+        ports.update(seen)
+
+    for a in desc.actuators:
+        argv = [*ptca, "actuator", "--port", ports[a.id], "--id", a.id, "--robot", desc.name, *zarg,
+                "--record", str(run_dir / "recordings" / f"{a.id}.csv")]
+        if a.params_path is not None:
+            argv += ["--params", str(a.params_path)]
+        sup.add(ChildSpec(f"actuator-{a.id}", tuple(argv), restart=cfg.restart))
+    sup.add(ChildSpec("coordinator", (*ptca, "coordinator", "--robot", str(cfg.robot_file), *zarg),
+                      restart=cfg.restart))
+    if cfg.gateway:
+        gw = [*ptca, "gateway", "--robot", desc.name, *zarg, "--host", cfg.gateway_host,
+              "--port", str(cfg.gateway_port), "--robot-file", str(cfg.robot_file)]
+        sup.add(ChildSpec("gateway", tuple(gw), restart=cfg.restart))
+        echo(f"dashboard: http://{cfg.gateway_host}:{cfg.gateway_port}")
+    echo(f"robot {desc.name}: {len(desc.actuators)} actuators; logs and recordings in {run_dir}")
+    echo("press Ctrl-C to stop (valves are vented)")
+
+    deadline = None if cfg.duration_s is None else time.monotonic() + cfg.duration_s
+
+    def done() -> bool:
+        if stop_event.is_set():
+            return True
+        if deadline is not None and time.monotonic() >= deadline:
+            return True
+        plant = sup.children.get("sim-robot")
+        if plant is not None and plant.proc is None and plant.exits:
+            echo("the simulated robot exited: stopping")
+            return True
+        return False
+
+    sup.run(until=done)
+    echo("stopped")
+    return 0
+
+
+# -------------------------------------------------------------------------------------------- CLI
+def _add_common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--run-dir", metavar="DIR", default=None,
+                   help="where logs and recordings go (default: runs/<robot>-<date>-<time>)")
+    p.add_argument("--zenoh-config", metavar="FILE", default=None,
+                   help="Zenoh JSON5 config for every process (deployments, docs/deploy.md); "
+                   "default: a loopback router started here")
+    p.add_argument("--host", default="127.0.0.1", help="dashboard bind address (default loopback only)")
+    p.add_argument("--port", type=int, default=8080, help="dashboard port (default 8080)")
+    p.add_argument("--no-gateway", action="store_true", help="do not start the dashboard")
+    p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds")
+    p.add_argument("--speed", type=float, default=1.0, help="simulated rigs: time scale (default 1)")
+    p.add_argument("--seed", type=int, default=0, help="simulated rigs: noise seed (default 0)")
+    p.add_argument("--crosstalk", type=float, default=0.0, metavar="M",
+                   help="simulated rigs: inductance crosstalk between neighbours (default 0)")
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    """Add this package's subcommands to ``ptca``."""
+    """Add ``ptca up`` and ``ptca demo``."""
+    p = subparsers.add_parser(
+        "up", help="start and supervise every process of a robot (rigs, actuators, coordinator, dashboard)",
+        description="Start every process ROBOT.toml names — simulated rigs for 'sim = true' actuators, one "
+        "actuator process per actuator, the coordinator and the dashboard — supervise them (restart with "
+        "back-off, one log each), and stop them cleanly on Ctrl-C or SIGTERM, valves vented.")
+    p.add_argument("robot", metavar="ROBOT.toml", help="robot file (docs/robot-file.md)")
+    _add_common(p)
+    p.set_defaults(func=_run_up)
+    d = subparsers.add_parser(
+        "demo", help="the demo: a simulated 3-tendon robot with calibrated actuators and the dashboard",
+        description=f"Run 'ptca up' on the shipped demo robot ({DEMO_ROBOT.relative_to(_REPO)}): three "
+        "simulated FR-PTCAs with calibrated parameter files pull the tendons of a continuum robot; open "
+        "the printed dashboard address and drag the target. Nothing else to install.")
+    _add_common(d)
+    d.set_defaults(func=_run_demo)
+
+
+def _config(args: argparse.Namespace, robot_file: Path) -> UpConfig:
+    if not robot_file.is_file():
+        raise PtcaError(f"{robot_file}: robot file not found")
+    if not 1 <= args.port <= 65535:
+        raise PtcaError(f"--port must be in 1..65535, got {args.port}")
+    if args.duration is not None and not args.duration > 0:
+        raise PtcaError("--duration must be > 0")
+    if args.zenoh_config is not None and not Path(args.zenoh_config).is_file():
+        raise PtcaError(f"{args.zenoh_config}: Zenoh config file not found")
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    run_dir = Path(args.run_dir) if args.run_dir else Path("runs") / f"{robot_file.stem}-{stamp}"
+    return UpConfig(robot_file=robot_file.resolve(), run_dir=run_dir.resolve(),
+                    zenoh_config=Path(args.zenoh_config).resolve() if args.zenoh_config else None,
+                    gateway_host=args.host, gateway_port=args.port, duration_s=args.duration,
+                    gateway=not args.no_gateway, speed=args.speed, seed=args.seed, crosstalk=args.crosstalk)
+
+
+def _run(cfg: UpConfig) -> int:
+    stop = threading.Event()
+
+    def handler(signum, frame):  # noqa: ARG001
+        stop.set()
+
+    signal.signal(signal.SIGINT, handler)
+    signal.signal(signal.SIGTERM, handler)
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # children: one BLAS thread each on small machines
+    return up(cfg, stop_event=stop)
+
+
+def _run_up(args: argparse.Namespace) -> int:
+    return _run(_config(args, Path(args.robot)))
+
+
+def _run_demo(args: argparse.Namespace) -> int:
+    return _run(_config(args, DEMO_ROBOT))
