@@ -289,35 +289,41 @@ def _global_argmin(lo: float, hi: float, fhat: float, ell: float, lam: tuple[flo
     width = b - a
     if width <= tol:
         return fc, j0
-    n = int(math.ceil(width / h_max))
-    if n < 2:
-        n = 2
-    h = width / n
-    # ---- grid over the trust interval
-    best_j = math.inf
-    best_i = 0
-    js = [0.0] * (n + 1)
-    for i in range(n + 1):
-        x = a + i * h if i < n else b
-        d = x - fhat
-        r = ind(x, l1, l2, l3, l4, l5) - ell
-        gd = gam * d * d
-        jx = w1 * r * r + w2 * d * d + w3 * gd / (1.0 + gd)
-        js[i] = jx
-        if jx < best_j:
-            best_j = jx
-            best_i = i
-    xg = a + best_i * h if best_i < n else b
-    xa = a + (best_i - 1) * h if best_i > 0 else a
-    xb = a + (best_i + 1) * h if best_i < n - 1 else b
-    x = xg
-    if 0 < best_i < n:  # parabolic vertex through the three grid values as the Newton start
-        jm, j1, jp = js[best_i - 1], best_j, js[best_i + 1]
-        den = jm - 2.0 * j1 + jp
-        if den > 0.0:
-            xv = xg + 0.5 * h * (jm - jp) / den
-            if xa < xv < xb:
-                x = xv
+    if width <= h_max:
+        # the whole trust interval is within one grid cell: no grid, Newton from the clipped prior
+        best_j = j0
+        xg = x = fc
+        xa, xb = a, b
+    else:
+        n = int(math.ceil(width / h_max))
+        if n < 2:
+            n = 2
+        h = width / n
+        # ---- grid over the trust interval
+        best_j = math.inf
+        best_i = 0
+        js = [0.0] * (n + 1)
+        for i in range(n + 1):
+            x = a + i * h if i < n else b
+            d = x - fhat
+            r = ind(x, l1, l2, l3, l4, l5) - ell
+            gd = gam * d * d
+            jx = w1 * r * r + w2 * d * d + w3 * gd / (1.0 + gd)
+            js[i] = jx
+            if jx < best_j:
+                best_j = jx
+                best_i = i
+        xg = a + best_i * h if best_i < n else b
+        xa = a + (best_i - 1) * h if best_i > 0 else a
+        xb = a + (best_i + 1) * h if best_i < n - 1 else b
+        x = xg
+        if 0 < best_i < n:  # parabolic vertex through the three grid values as the Newton start
+            jm, j1, jp = js[best_i - 1], best_j, js[best_i + 1]
+            den = jm - 2.0 * j1 + jp
+            if den > 0.0:
+                xv = xg + 0.5 * h * (jm - jp) / den
+                if xa < xv < xb:
+                    x = xv
     # ---- safeguarded Newton on J' inside [xa, xb]
     best_x = xg
     for _ in range(30):
@@ -505,10 +511,12 @@ class HybridObserver:
     # ------------------------------------------------------------------ outputs
     def _estimate(self, t: float, pres: float, pseudo: float, lfilt: float, innov: float, nis: float,
                   rejected: bool, gap: bool, nis_l: float, z: float | None = None,
-                  r: float = 0.0) -> Estimate:
+                  r: float = 0.0, lam: tuple[float, ...] | None = None,
+                  slope: float | None = None) -> Estimate:
         f = self._F
-        l1, l2, l3, l4, l5 = _lams(self._p, pres)
-        slope = _ind3(f, l1, l2, l3, l4, l5)[1]
+        l1, l2, l3, l4, l5 = _lams(self._p, pres) if lam is None else lam
+        if slope is None:
+            slope = _ind3(f, l1, l2, l3, l4, l5)[1]
         branch = 1 if f < peak_force_n(l2, l3, l4) else -1
         le = self.length_estimator
         length = le.update(f, pres) if le is not None else self._x0 + (f - self._c * pres) / self._k_mm
@@ -668,7 +676,7 @@ class HybridObserver:
         w2 = self.lambda_dyn if self.lambda_dyn is not None else 1.0 / p00
         fs, _ = _global_argmin(lo, hi, f, lf, lam, self.lambda_fit, w2, self.lambda_reg, self.gamma_per_n2,
                                self._h_max, self._tol)
-        lv, d1, _ = _ind3(fs, *lam)
+        lv, d1, d2 = _ind3(fs, *lam)
         e = lv - lf
         r = (self._sig2 + e * e) / max(d1 * d1, _SLOPE2_FLOOR)
         if r > self._rmax:
@@ -710,13 +718,24 @@ class HybridObserver:
         self._p11 = p11 - k1 * p01
         self._p01 = p01 * (1.0 - k0)
         self._p00 = p00 * (1.0 - k0)
-        self._F = lo if f < lo else (hi if f > hi else f)
+        self._F = f
         self._v = v
-        return self._estimate(t, pf, fs, lf, y, nis, False, gap, nis_l, z, r)
+        self._clip_state()
+        # ∂L/∂F at the estimate from the expansion about F* (the two differ by ~1e-3 N at most)
+        return self._estimate(t, pf, fs, lf, y, nis, False, gap, nis_l, z, r, lam,
+                              d1 + d2 * (self._F - fs))
 
     def _clip_state(self) -> None:
+        """Project onto Ω_F: clip F, and drop a velocity that points out of Ω_F at the bound."""
         f = self._F
-        self._F = self._lo if f < self._lo else (self._hi if f > self._hi else f)
+        if f <= self._lo:
+            self._F = self._lo
+            if self._v < 0.0:
+                self._v = 0.0
+        elif f >= self._hi:
+            self._F = self._hi
+            if self._v > 0.0:
+                self._v = 0.0
 
     def _uninitialised_estimate(self, t: float) -> Estimate:
         """Before the first valid sample: the start-up assumption, flagged rejected, no NaN."""

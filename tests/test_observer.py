@@ -31,6 +31,16 @@ def _peak(p, pres):
     return grid[np.argmax(inductance_uh(p, grid, pres))]
 
 
+def _project(x, lo, hi):
+    """The observer's projection onto Ω_F: clip F; zero a velocity pointing out of Ω_F at the bound."""
+    if x[0] <= lo:
+        x[0] = lo
+        x[1] = max(x[1], 0.0)
+    elif x[0] >= hi:
+        x[0] = hi
+        x[1] = min(x[1], 0.0)
+
+
 def _ref_argmin(cost, lo, hi, n=2000):
     """Dense grid over [lo, hi], then a bounded scalar minimisation around the best grid point."""
     grid = np.linspace(lo, hi, n)
@@ -124,7 +134,7 @@ def reference_observer(params: ActuatorParams, t, ind, pres, rate_hz: float, thr
                 rejected = True
             else:
                 kf.update(np.array([z]), R=r)
-        kf.x[0] = np.clip(kf.x[0], lo, hi)
+        _project(kf.x, lo, hi)
         out["force_n"].append(float(kf.x[0]))
         out["pseudo_force_n"].append(float(fs))
         out["rejected"].append(bool(rejected))
@@ -184,7 +194,7 @@ def test_ekf_equals_filterpy_on_the_same_pseudo_measurements():
         if not est.rejected:
             kf.update(np.array([est.measurement_n]), R=est.measurement_var_n2)
             n_upd += 1
-        kf.x[0] = np.clip(kf.x[0], *params.ranges.force_n)
+        _project(kf.x, *params.ranges.force_n)
         assert obs.stats.reacquisitions == 0, k
         np.testing.assert_allclose(kf.x, x, rtol=0, atol=1e-9)
         np.testing.assert_allclose(kf.P, pm, rtol=1e-9, atol=1e-12)

@@ -1,0 +1,221 @@
+"""Branch tracking, accuracy and recovery of the hybrid observer on synthetic Fig.-7-style data."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+import actuator.observer as obs_mod
+from actuator.model import inductance_uh
+from actuator.observer import HybridObserver, ObserverConfig, peak_force_n, run_observer, smooth_rts
+from tests.synthetic import DYN_DEMO, P_DEMO, fig7_trace
+from tests.test_observer import demo_params
+
+RATE = 500.0
+LEVELS = [0.0, 0.2, 0.45, 0.65]
+#: a wrong-branch episode must last this many samples to count as a flip (20 ms at 500 Hz) …
+FLIP_MIN_SAMPLES = 10
+#: … while the truth is this far from the peak (N): near the peak both sides are one and the same
+FLIP_MARGIN_N = 0.3
+
+
+def truth_branch(force, pres):
+    p = P_DEMO
+    fpk = np.array([peak_force_n(p[2] * q + p[3], p[4] * q + p[5], p[6] * q + p[7]) for q in pres])
+    return np.where(force < fpk, 1, -1), fpk
+
+
+def branch_flips(est_branch, force, pres) -> int:
+    """Episodes of > FLIP_MIN_SAMPLES consecutive samples on the wrong side while truth is away from the peak."""
+    tb, fpk = truth_branch(force, pres)
+    bad = (est_branch != tb) & (np.abs(force - fpk) > FLIP_MARGIN_N)
+    flips, run = 0, 0
+    for b in bad:
+        run = run + 1 if b else 0
+        if run == FLIP_MIN_SAMPLES + 1:
+            flips += 1
+    return flips
+
+
+def nrmse(est, truth) -> float:
+    return float(np.sqrt(np.mean((est - truth) ** 2)) / (truth.max() - truth.min()))
+
+
+@pytest.fixture(scope="module")
+def fig7():
+    return fig7_trace(rate_hz=RATE, levels_mpa=LEVELS, noise_uh=0.005, spike_prob=0.01, spike_uh=0.3, seed=11)
+
+
+@pytest.mark.slow
+def test_branch_tracking_and_accuracy_on_fig7(fig7):
+    tr = fig7
+    out = run_observer(demo_params(), tr.t_s, tr.inductance_uh, tr.pressure_mpa)
+    tb, fpk = truth_branch(tr.force_n, tr.pressure_mpa)
+    assert np.any((tb == -1) & (np.abs(tr.force_n - fpk) > FLIP_MARGIN_N))  # truth does go over the peak
+    assert branch_flips(out["branch"], tr.force_n, tr.pressure_mpa) == 0
+    assert nrmse(out["force_n"], tr.force_n) <= 0.02
+    assert nrmse(out["length_mm"], tr.length_mm) <= 0.05
+    assert out["rejected"].sum() >= 0.5 * 0.01 * tr.t_s.size  # spikes are caught …
+    assert np.all(np.isfinite(out["force_n"]))
+
+
+def _local_argmin(lo, hi, fhat, ell, lam, w1, w2, w3, gam, h_max, tol):
+    """The naive alternative: a local bounded (safeguarded Newton) search started in the middle of Ω_F."""
+    a, b = lo, hi
+    x = 0.5 * (lo + hi)
+    for _ in range(60):
+        lv, d1, d2 = obs_mod._ind3(x, *lam)
+        r, d = lv - ell, x - fhat
+        q = 1 + gam * d * d
+        g = w1 * r * d1 + w2 * d + w3 * gam * d / q**2
+        hs = w1 * (d1 * d1 + r * d2) + w2 + w3 * gam * (1 - 3 * gam * d * d) / q**3
+        if g > 0:
+            b = x
+        else:
+            a = x
+        xn = x - g / hs if hs > 0 else 0.5 * (a + b)
+        if not a < xn < b:
+            xn = 0.5 * (a + b)
+        if abs(xn - x) < 1e-9:
+            break
+        x = xn
+    return x, 0.0
+
+
+@pytest.mark.slow
+def test_local_search_from_mid_range_fails_on_the_same_data(monkeypatch):
+    """With a fixed, weaker continuity weight (λ2 = 10 /N², prior σ ≈ 0.3 N) J has one minimum per branch:
+    the global search still tracks, a local search started mid-Ω_F (near the peak) jumps branches.
+    (With the default λ2 = 1/P_{k|k-1}[0,0] J is nearly convex around the prediction.)"""
+    tr = fig7_trace(rate_hz=RATE, levels_mpa=[0.0, 0.45], noise_uh=0.005, spike_prob=0.01, seed=11)
+    cfg = ObserverConfig(lambda_dyn=10.0)
+    good = run_observer(demo_params(), tr.t_s, tr.inductance_uh, tr.pressure_mpa, cfg, initial_force_n=0.0)
+    assert branch_flips(good["branch"], tr.force_n, tr.pressure_mpa) == 0
+    assert nrmse(good["force_n"], tr.force_n) <= 0.02
+    monkeypatch.setattr(obs_mod, "_global_argmin", _local_argmin)
+    out = run_observer(demo_params(), tr.t_s, tr.inductance_uh, tr.pressure_mpa, cfg, initial_force_n=0.0)
+    assert branch_flips(out["branch"], tr.force_n, tr.pressure_mpa) > 0
+    assert nrmse(out["force_n"], tr.force_n) > 0.02
+
+
+def _isometric(pres_levels, t_step_s, length_mm=130.0, dur_s=2.0, noise=0.01, seed=0):
+    rng = np.random.default_rng(seed)
+    t = np.arange(int(dur_s * RATE)) / RATE
+    pres = np.where(t < t_step_s, pres_levels[0], pres_levels[1])
+    force = np.asarray(DYN_DEMO.force_n(length_mm, pres), float)
+    ind = inductance_uh(P_DEMO, force, pres) + rng.normal(0, noise, t.size)
+    return t, ind, pres, force
+
+
+def test_recovers_from_a_pressure_step():
+    t, ind, pres, force = _isometric((0.1, 0.6), 1.0)
+    out = run_observer(demo_params(), t, ind, pres)
+    after = t >= 1.0 + 0.3
+    before = (t > 0.5) & (t < 1.0)
+    assert np.abs(out["force_n"][before] - force[before]).max() < 0.06
+    assert np.abs(out["force_n"][after] - force[after]).max() < 0.06
+    assert force[-1] - force[0] > 0.75  # the step is large: 0.8 N
+
+
+def test_recovers_from_an_emi_burst():
+    t, ind, pres, force = _isometric((0.3, 0.3), 99.0)
+    burst = (t >= 1.0) & (t < 1.0 + 20 / RATE)  # 20 consecutive samples, alternating ±0.4 µH
+    ind = ind + burst * 0.4 * np.where(np.arange(t.size) % 2 == 0, 1.0, -1.0)
+    obs = HybridObserver(demo_params())
+    rows = [obs.step(a, b, c) for a, b, c in zip(ind, pres, t, strict=True)]
+    f = np.array([r.force_n for r in rows])
+    assert obs.stats.rejected >= 15
+    assert np.abs(f[burst] - force[burst]).max() < 0.1
+    after = t >= 1.0 + 0.2
+    assert np.abs(f[after] - force[after]).max() < 0.06
+
+
+@pytest.mark.slow
+def test_jittered_timestamps(fig7):
+    tr = fig7
+    rng = np.random.default_rng(5)
+    t = tr.t_s + rng.uniform(-0.3, 0.3, tr.t_s.size) / RATE
+    out = run_observer(demo_params(), t, tr.inductance_uh, tr.pressure_mpa)
+    assert out["gap"].sum() == 0
+    assert branch_flips(out["branch"], tr.force_n, tr.pressure_mpa) == 0
+    assert nrmse(out["force_n"], tr.force_n) <= 0.02
+
+
+def test_missing_samples_gap_flagged_and_recovered():
+    tr = fig7_trace(rate_hz=RATE, levels_mpa=[0.3], noise_uh=0.01, seed=3)
+    keep = np.ones(tr.t_s.size, bool)
+    keep[(tr.t_s > 4.0) & (tr.t_s < 4.3)] = False  # 300 ms missing while the force moves
+    obs = HybridObserver(demo_params())
+    rows = [obs.step(a, b, c) for a, b, c in zip(tr.inductance_uh[keep], tr.pressure_mpa[keep], tr.t_s[keep],
+                                                 strict=True)]
+    gaps = np.array([r.gap for r in rows])
+    assert gaps.sum() == 1 and obs.stats.gaps == 1 and rows[int(np.argmax(gaps))].t_s >= 4.3
+    f = np.array([r.force_n for r in rows])
+    ref = run_observer(demo_params(), tr.t_s, tr.inductance_uh, tr.pressure_mpa)["force_n"][keep]
+    tk = tr.t_s[keep]
+    after = tk > 4.3 + 0.3
+    assert np.abs(f[after] - ref[after]).max() < 0.03  # back to what the uninterrupted run estimates
+    assert np.abs(f[after] - tr.force_n[keep][after]).mean() < 0.03
+
+
+def test_nan_inductance_is_rejected_without_nan_out():
+    t, ind, pres, force = _isometric((0.3, 0.3), 99.0, dur_s=1.0)
+    ind = ind.copy()
+    ind[[100, 200, 201, 202]] = np.nan
+    pres = pres.copy()
+    pres[300] = np.inf
+    obs = HybridObserver(demo_params())
+    rows = [obs.step(a, b, c) for a, b, c in zip(ind, pres, t, strict=True)]
+    for r in rows:
+        for name in r.__slots__:
+            v = getattr(r, name)
+            assert not (isinstance(v, float) and math.isnan(v)), name
+    assert [k for k, r in enumerate(rows) if r.rejected] == [100, 200, 201, 202, 300]
+    assert obs.stats.invalid == 5
+    est = obs.step(0.5, 0.3, float("nan"))  # a NaN timestamp: rejected as well
+    assert est.rejected and math.isfinite(est.force_n)
+
+
+def test_sample_rate_estimated_when_not_given():
+    tr = fig7_trace(rate_hz=RATE, levels_mpa=[0.2], cycle_s=4.0, noise_uh=0.01, seed=4)
+    obs = HybridObserver(demo_params())
+    for a, b, c in zip(tr.inductance_uh[:20], tr.pressure_mpa[:20], tr.t_s[:20], strict=True):
+        obs.step(a, b, c)
+    assert obs.sample_rate_hz == pytest.approx(RATE)
+    np.testing.assert_allclose(obs.sos, obs_mod.design_lowpass_sos(10.0, RATE, 3))
+
+
+def test_start_up_branch_assumption():
+    t, ind, pres, force = _isometric((0.0, 0.0), 99.0, length_mm=168.0, dur_s=0.5)
+    assert force[0] > 2.22 + 0.3  # truth on the falling side of the peak
+    out = run_observer(demo_params(), t, ind, pres)
+    assert np.all(out["branch"] == 1)  # documented assumption: start on the rising side
+    out = run_observer(demo_params(), t, ind, pres, initial_force_n=float(force[0]))
+    assert np.all(out["branch"] == -1)
+    assert np.abs(out["force_n"][-100:] - force[-100:]).max() < 0.15
+
+
+def test_length_estimator_seam():
+    class Fixed:
+        def __init__(self):
+            self.calls = 0
+
+        def update(self, force_n, pressure_mpa):
+            self.calls += 1
+            return 123.0 + 0 * force_n
+
+    le = Fixed()
+    t, ind, pres, _ = _isometric((0.2, 0.2), 99.0, dur_s=0.2)
+    out = run_observer(demo_params(), t, ind, pres, length_estimator=le)
+    assert le.calls == t.size and np.all(out["length_mm"] == 123.0)
+
+
+def test_smooth_rts_improves_on_the_forward_pass():
+    tr = fig7_trace(rate_hz=RATE, levels_mpa=[0.0, 0.3], noise_uh=0.01, seed=6)
+    out = smooth_rts(demo_params(), tr.t_s, tr.inductance_uh, tr.pressure_mpa)
+    e_fwd = out["forward_force_n"] - tr.force_n
+    e_sm = out["force_n"] - tr.force_n
+    assert np.sqrt(np.mean(e_sm**2)) < np.sqrt(np.mean(e_fwd**2))
+    assert np.all(out["force_std_n"] <= out["forward_force_std_n"] + 1e-12)
