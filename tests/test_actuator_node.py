@@ -202,8 +202,8 @@ def test_command_timeout_goes_safe(tmp_path):
     try:
         cmd = Commander(session)
         cmd.state_where(lambda s: not s.health & Health.RIG_DISCONNECTED, 20, "connected")
+        t_cmd = time.monotonic()  # before sending: the node's timeout runs from its receipt, later
         assert cmd.reply_to(cmd.send(kind=CommandKind.SETPOINT, mode=Mode.PRESSURE, setpoint=0.4)).code == 0
-        t_cmd = time.monotonic()
         cmd.state_where(lambda s: s.command_mpa == pytest.approx(0.4, abs=1e-6), what="commanded")
         st = cmd.state_where(lambda s: s.health & Health.COMMAND_TIMEOUT, 5, "command timeout")
         assert time.monotonic() - t_cmd >= 0.5
