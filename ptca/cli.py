@@ -21,6 +21,7 @@ REGISTRARS = (
     "actuator.offline_cli",  # calibrate, estimate
     "actuator.node_cli",  # actuator
     "sim.cli",  # sim ...
+    "sim.robot_cli",  # sim-robot
     "sim.reproduce.cli",  # reproduce
     "robot.cli",  # robot ...
     "robot.coordinator_cli",  # coordinator, target

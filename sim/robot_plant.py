@@ -28,9 +28,10 @@ Coupling.  The rigs' physics and sensors run at ``sample_rate_hz`` with the leng
 2. the true actuator forces now, τ_k, go to :meth:`robot.statics.RobotModel.forward` (warm-started
    Newton, gravity from the robot file) → tendon lengths ℓ(τ_k) → x_{k+1} = C + 1000·(ℓ − ℓ_rest).
 
-The one-update delay lets the statics run in a worker thread (``threaded=True``, used by
-``ptca sim-robot``) while the rigs keep stepping, with bit-identical results to the synchronous
-in-process mode.  The loop gain is k_act·∂ℓ/∂τ ≈ 0.04 N/mm × 1.2 mm/N ≈ 0.05, so this fixed-point
+The one-update delay lets the statics run in a worker (``worker="process"``, used by
+``ptca sim-robot``, or ``"thread"``) while the rigs keep stepping, with bit-identical results to the
+synchronous in-process mode (``"inline"``, the default).  The loop gain is
+k_act·∂ℓ/∂τ ≈ 0.04 N/mm × 1.2 mm/N ≈ 0.05, so this fixed-point
 iteration in time converges by a factor ≈ 20 per update; :meth:`RobotPlant.settle` iterates it to
 the exact fixed point at the current pressures without advancing time.
 
@@ -46,6 +47,7 @@ from __future__ import annotations
 
 import math
 import queue
+import subprocess
 import threading
 import time
 import tomllib
@@ -120,7 +122,8 @@ class RobotPlant:
     off-diagonal entry) or an n×n matrix in tendon order.  ``gravity``: include the robot's weight.
     ``relaxation`` ∈ (0, 1]: under-relaxation of the length update.  ``rig_options``: extra
     :class:`sim.plant.RigConfig` fields for every rig (e.g. ``loadcell=False``, ``ldc_noise_uh``).
-    ``threaded``: run the statics in a worker thread (call :meth:`close`).  Rig seeds are
+    ``worker``: where the statics run: ``"inline"`` (in :meth:`step`), ``"thread"`` or ``"process"``
+    (a child process with its own model: no GIL shared with the rigs; call :meth:`close`).  Rig seeds are
     ``1000·seed + i + 1`` for the i-th simulated actuator.
     """
 
@@ -128,10 +131,12 @@ class RobotPlant:
                  plant_rate_hz: float = 50.0, crosstalk: float | Sequence[Sequence[float]] | None = None,
                  x0_mm: float | Mapping[str, float] | None = None, gravity: bool = True,
                  relaxation: float = 1.0, rig_options: Mapping[str, object] | None = None,
-                 threaded: bool = False) -> None:
+                 worker: str = "inline") -> None:
         from robot.statics import RobotModel
 
         self.description = desc = description
+        if worker not in ("inline", "thread", "process"):
+            raise PtcaError(f"worker must be inline, thread or process, got {worker!r}")
         if not 0.0 < relaxation <= 1.0:
             raise PtcaError(f"relaxation must be in (0, 1], got {relaxation}")
         if not 1.0 <= sample_rate_hz <= 5000.0:
@@ -204,15 +209,19 @@ class RobotPlant:
         shape, x0s, _ = self._solve(tau0)
         self.truth = self._make_truth(0, 0.0, tau0, shape, self.actuator_lengths_mm()[self._sim], 0.0)
         self._pending: tuple | None = (tau0, shape, x0s)
-        self._threaded = bool(threaded)
+        self.worker = worker
+        self._threaded = worker != "inline"
         self._jobs: queue.Queue | None = None
         self._results: queue.Queue | None = None
         self._worker: threading.Thread | None = None
+        self._proc = self._conn = None
         self._in_flight = False
-        if self._threaded:
+        if worker == "thread":
             self._jobs, self._results = queue.Queue(maxsize=1), queue.Queue(maxsize=1)
             self._worker = threading.Thread(target=self._work, name="ptca-sim-robot-statics", daemon=True)
             self._worker.start()
+        elif worker == "process":
+            self._proc, self._conn = _start_statics_process(desc, self.gravity, tau0)
 
     # ---- ground truth -----------------------------------------------------------------------------
     def rig(self, actuator_id: str) -> VirtualRig:
@@ -279,20 +288,15 @@ class RobotPlant:
     def _solve(self, tau: np.ndarray):
         """forward(τ) → (shape, new actuator lengths of the simulated tendons, seconds); (None, None, s)
         when the statics fail twice (cold restart included)."""
-        from robot.statics import StaticsError
+        shape, dt = _forward(self.model, tau, self.gravity)
+        if shape is None:
+            self.statics_failures += 1
+            return None, None, dt
+        return shape, self._lengths(shape), dt
 
-        t0 = time.perf_counter()
-        try:
-            shape = self.model.forward(tau, gravity=self.gravity)
-        except StaticsError:
-            try:
-                self.model.reset()
-                shape = self.model.forward(tau, gravity=self.gravity)
-            except StaticsError:
-                self.statics_failures += 1
-                return None, None, time.perf_counter() - t0
-        x = self._c_mm + (1000.0 * shape.tendon_lengths_m[self._sim] - self._l_rest_mm)
-        return shape, x, time.perf_counter() - t0
+    def _lengths(self, shape) -> np.ndarray:
+        """x = C + 1000·(ℓ − ℓ_rest) for the simulated tendons (mm)."""
+        return self._c_mm + (1000.0 * shape.tendon_lengths_m[self._sim] - self._l_rest_mm)
 
     def _submit(self, tau: np.ndarray) -> None:
         if not self._threaded:
@@ -300,18 +304,32 @@ class RobotPlant:
             self.solve_times_s.append(dt)
             self._pending = (tau, shape, x)
             return
-        self._jobs.put(tau)
+        if self._conn is not None:
+            self._conn.send(tau)
+        else:
+            self._jobs.put(tau)
         self._in_flight = True
 
     def _collect(self) -> tuple:
         if not self._threaded or not self._in_flight:
             out, self._pending = self._pending, None
             return out if out is not None else (None, None, None)
-        try:
-            out = self._results.get_nowait()
-        except queue.Empty:
-            self.late_updates += 1
-            out = self._results.get()
+        if self._conn is not None:
+            if not self._conn.poll():
+                self.late_updates += 1
+            shape, dt = self._conn.recv()
+            self.solve_times_s.append(dt)
+            if shape is None:
+                self.statics_failures += 1
+                out = (None, None, None)
+            else:
+                out = (shape.tensions_n, shape, self._lengths(shape))
+        else:
+            try:
+                out = self._results.get_nowait()
+            except queue.Empty:
+                self.late_updates += 1
+                out = self._results.get()
         self._in_flight = False
         return out
 
@@ -365,12 +383,24 @@ class RobotPlant:
         return {r.cfg.id: r.open_pty() for r in self.rigs}
 
     def close(self) -> None:
+        if self._in_flight:
+            self._collect()
         if self._worker is not None:
-            if self._in_flight:
-                self._collect()
             self._jobs.put(None)
             self._worker.join(timeout=5.0)
             self._worker = None
+        if self._proc is not None:
+            try:
+                self._conn.send(None)
+            except OSError:
+                pass
+            try:
+                self._proc.wait(timeout=5.0)
+            except subprocess.TimeoutExpired:
+                self._proc.kill()
+                self._proc.wait(timeout=5.0)
+            self._conn.close()
+            self._proc = self._conn = None
         self.bench.close()
 
     def stats(self) -> dict:
@@ -380,3 +410,71 @@ class RobotPlant:
                 "solve_p99_ms": float(np.percentile(t, 99) * 1e3), "solve_max_ms": float(t.max() * 1e3),
                 "late_updates": self.late_updates, "statics_failures": self.statics_failures,
                 "clamped": sum(f.clamped for f in self._fixtures)}
+
+
+def _forward(model, tau: np.ndarray, gravity: bool):
+    """model.forward(τ) with one cold restart on failure → (shape or None, seconds)."""
+    from robot.statics import StaticsError
+
+    t0 = time.perf_counter()
+    try:
+        shape = model.forward(tau, gravity=gravity)
+    except StaticsError:
+        try:
+            model.reset()
+            shape = model.forward(tau, gravity=gravity)
+        except StaticsError:
+            shape = None
+    return shape, time.perf_counter() - t0
+
+
+def _start_statics_process(desc: RobotDescription, gravity: bool, tau0: np.ndarray):
+    """A child ``python -c`` (no multiprocessing re-import of ``__main__``) on a socketpair;
+    returns (Popen, Connection) once it is ready."""
+    import os
+    import socket
+    import sys
+    from multiprocessing.connection import Connection
+
+    root = str(Path(__file__).resolve().parents[1])
+    ours, theirs = socket.socketpair()
+    fd = theirs.fileno()
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([root, *filter(None, [os.environ.get("PYTHONPATH")])]))
+    proc = subprocess.Popen([sys.executable, "-c", "import sys; from sim.robot_plant import _statics_main; "
+                             "_statics_main(int(sys.argv[1]))", str(fd)], pass_fds=[fd], cwd=root, env=env,
+                            stdin=subprocess.DEVNULL)
+    theirs.close()
+    conn = Connection(ours.detach())
+    try:
+        conn.send((desc, gravity, tau0))
+        ok = conn.recv() == "ready"
+    except (EOFError, OSError):
+        ok = False
+    if not ok:
+        proc.kill()
+        proc.wait()
+        raise PtcaError("the robot statics process did not start")
+    return proc, conn
+
+
+def _statics_main(fd: int) -> None:
+    """Child process of ``worker="process"``: the same warm-started solves as the inline mode."""
+    import signal
+    from multiprocessing.connection import Connection
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides when to stop (EOF or None)
+    from robot.statics import RobotModel
+
+    conn = Connection(fd)
+    desc, gravity, tau0 = conn.recv()
+    model = RobotModel(desc)
+    _forward(model, tau0, gravity)  # the parent's construction solve: same warm start
+    conn.send("ready")
+    while True:
+        try:
+            tau = conn.recv()
+        except (EOFError, OSError):
+            return
+        if tau is None:
+            return
+        conn.send(_forward(model, tau, gravity))

@@ -142,8 +142,8 @@ def test_fixed_point_converges(desc):
         pl.close()
 
 
-def _scenario(desc, seed, threaded=False):
-    plant = RobotPlant(desc, seed=seed, threaded=threaded, crosstalk=0.01)
+def _scenario(desc, seed, worker="inline"):
+    plant = RobotPlant(desc, seed=seed, worker=worker, crosstalk=0.01)
     try:
         codes = []
         plant.rigs[0].on_reading.append(lambda r: codes.append(r.ldc_code))
@@ -159,10 +159,11 @@ def _scenario(desc, seed, threaded=False):
 def test_deterministic_under_a_seed_and_threaded_equals_synchronous(desc):
     t1, c1 = _scenario(desc, 5)
     t2, c2 = _scenario(desc, 5)
-    t3, c3 = _scenario(desc, 5, threaded=True)
+    t3, c3 = _scenario(desc, 5, worker="thread")
+    t5, c5 = _scenario(desc, 5, worker="process")
     t4, c4 = _scenario(desc, 6)
-    assert c1 == c2 == c3 and c1 != c4  # sensor noise follows the seed
-    for t in (t2, t3, t4):  # the physics does not depend on the noise
+    assert c1 == c2 == c3 == c5 and c1 != c4  # sensor noise follows the seed
+    for t in (t2, t3, t4, t5):  # the physics does not depend on the noise
         assert t.update == t1.update == 50
         np.testing.assert_array_equal(t.points_m, t1.points_m)
         np.testing.assert_array_equal(t.actuator_lengths_mm, t1.actuator_lengths_mm)
@@ -205,3 +206,96 @@ def test_force_at_does_not_touch_the_hysteresis():
     f = a.force_at(128.0)
     assert a.force_at(128.0) == f and a.length_mm == 135.0
     assert b.step(128.0, 0.3) == f
+
+
+# ---- the real process: ptys + pyserial, ground truth on Zenoh -----------------------------------------
+def test_sim_robot_process_ptys_and_true_shape_on_zenoh(tmp_path):
+    import time
+
+    import serial
+    import zenoh
+
+    from actuator import wire
+    from tests.proc_util import poll, ptca
+    from tests.zenoh_util import hub_and_spoke
+
+    hub, (spoke,) = hub_and_spoke(tmp_path, 1)
+    proc = ptca("sim-robot", str(ROBOT), "--zenoh-config", str(hub), "--robot-name", "simr", "--stats",
+                "--truth-dir", str(tmp_path / "truth"))
+    session = ser = None
+    try:
+        paths = {}
+        for _ in range(3):
+            m = proc.wait_line(r"^(a\d) (/dev/\S+)$", timeout=30)
+            paths[m.group(1)] = m.group(2)
+        proc.wait_line(r"^ready$", timeout=30)
+        assert sorted(paths) == ["a1", "a2", "a3"] and len(set(paths.values())) == 3
+
+        session = zenoh.open(zenoh.Config.from_file(str(spoke)))
+        sub = session.declare_subscriber(wire.Keys("simr").true_shape, zenoh.handlers.RingChannel(64))
+
+        def newest():
+            last = None
+            while (s := sub.try_recv()) is not None:
+                last = wire.decode(s.payload.to_bytes(), wire.RobotShape)
+            return last
+
+        first = poll(newest, 15, what="a true shape on Zenoh")
+        assert first.points_m.shape == (21, 3) and not first.held
+        np.testing.assert_allclose(first.points_m[-1], [0.0, 0.0, 0.2], atol=1e-6)  # straight at rest
+
+        # A bare pyserial host on a1: hello, samples, then pressure (heartbeats keep the watchdog fed).
+        ser = serial.Serial(paths["a1"], p.DEFAULT_BAUD, timeout=0)
+        dec, enc = p.FrameDecoder(), p.FrameEncoder()
+        ser.write(enc.encode(p.Hello(nonce=99, sample_rate_hz=500)))
+        frames = []
+
+        def got(pred):
+            ser.timeout = 0.01
+            frames.extend(dec.feed(ser.read(4096)))
+            hit = next((f for f in frames if pred(f)), None)
+            return hit
+
+        info = poll(lambda: got(lambda f: isinstance(f, p.HelloReply) and f.nonce == 99), 5, what="HELLO_REPLY")
+        assert info.rig_id == "a1" and info.capabilities & p.Capability.SIMULATED
+        frames.clear()
+        poll(lambda: len([f for f in frames if isinstance(f, p.Sample)]) >= 50 or got(lambda f: False), 5,
+             what="50 samples")
+        assert all(f.status & p.SampleStatus.HOST_SEEN for f in frames if isinstance(f, p.Sample))
+        ser.write(enc.encode(p.SetPressure(pressure_mpa=0.5)))
+
+        def bent():
+            ser.write(enc.encode(p.Heartbeat()))
+            got(lambda f: False)
+            frames.clear()
+            s = newest()
+            return s if s is not None and s.points_m[-1][0] > 0.01 else None
+
+        shape = poll(bent, 15, period=0.05, what="the tip bending toward tendon t1 (+x)")
+        assert abs(shape.points_m[-1][1]) < 1e-3
+        np.testing.assert_array_equal(shape.true_points_m, shape.points_m)
+        t0 = time.monotonic()
+        assert poll(newest, 5) is not None and time.monotonic() - t0 < 2.0  # still streaming (~20 Hz)
+    finally:
+        if ser is not None:
+            ser.close()
+        if session is not None:
+            session.close()
+        rc = proc.stop()
+    assert rc == 0
+    assert "deadline misses" in proc.output() and "plant updates" in proc.output()
+    rows = (tmp_path / "truth" / "robot.csv").read_text().splitlines()
+    assert rows[0].startswith("t_s,update,tension_t1_N") and len(rows) > 10
+    assert (tmp_path / "truth" / "a1.csv").exists()
+
+
+def test_sim_robot_bad_file_is_one_line_exit_2(tmp_path):
+    from tests.proc_util import ptca
+
+    bad = tmp_path / "bad.toml"
+    bad.write_text('name = "x"\n')
+    proc = ptca("sim-robot", str(bad), "--no-publish")
+    assert proc.p.wait(30) == 2
+    proc._t.join(5)
+    out = [line for line in proc.lines if line.strip()]
+    assert len(out) == 1 and out[0].startswith("ptca sim-robot: error:") and "backbone" in out[0]
