@@ -53,9 +53,28 @@ def in_process_speed(robot: Path, seconds: float = 4.0) -> float:
 
 
 def run(robot: Path, worker: str, seconds: float) -> dict:
-    proc = subprocess.Popen([PTCA, "sim-robot", str(robot), "--stats", "--no-publish", "--worker", worker,
-                             "--duration", str(seconds + 3.0)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True)
+    """worker 'baseline': ``ptca sim rig`` with as many isometric rigs and no robot (the load floor)."""
+    if worker == "baseline":
+        import json
+        import tempfile
+
+        from robot.description import load_robot
+
+        n = len(load_robot(robot).actuators)
+        cfg = Path(tempfile.mkdtemp()) / "rigs.json"
+        cfg.write_text(json.dumps({"rigs": [{"id": f"a{i + 1}", "fixture": "isometric", "length_mm": 110}
+                                            for i in range(n)]}))
+        argv = [PTCA, "sim", "rig", str(cfg), "--stats", "--duration", str(seconds + 3.0)]
+    else:
+        argv = [PTCA, "sim-robot", str(robot), "--stats", "--no-publish", "--worker", worker,
+                "--duration", str(seconds + 3.0)]
+    proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    baseline = worker == "baseline"
+    want = None
+    if baseline:
+        from robot.description import load_robot
+
+        want = len(load_robot(robot).actuators)
     ports = {}
     while True:
         line = proc.stdout.readline()
@@ -66,6 +85,8 @@ def run(robot: Path, worker: str, seconds: float) -> dict:
         m = re.match(r"^(\S+) (/dev/\S+)$", line.strip())
         if m:
             ports[m.group(1)] = m.group(2)
+            if baseline and len(ports) == want:
+                break
     fds, decs, encs, arrivals = {}, {}, {}, {}
     for aid, path in ports.items():
         fd = os.open(path, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
@@ -94,6 +115,10 @@ def run(robot: Path, worker: str, seconds: float) -> dict:
     _, err = proc.communicate(timeout=30)
     m = re.search(r"(\d+) steps, (\d+) deadline misses, lateness p50 ([\d.]+) ms p99 ([\d.]+) ms max ([\d.]+) ms; "
                   r"(\d+) plant updates, statics p50 ([\d.]+) ms p99 ([\d.]+) ms max ([\d.]+) ms, (\d+) late", err)
+    if baseline:
+        b = re.search(r"(\d+) steps, (\d+) deadline misses, lateness p50 ([\d.]+) ms p99 ([\d.]+) ms max ([\d.]+) ms",
+                      err)
+        m = [None, *b.groups(), "0", "nan", "nan", "nan", "0"] if b else None
     if not m:
         raise RuntimeError(f"no stats from sim-robot: {err}")
     jit = np.concatenate([np.abs(np.diff(a) - 0.002) for a in arrivals.values() if len(a) > 2])
@@ -106,7 +131,8 @@ def run(robot: Path, worker: str, seconds: float) -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=10.0)
-    ap.add_argument("--workers", default="process,thread,inline")
+    ap.add_argument("--workers", default="baseline,process,thread,inline",
+                    help="baseline = 'ptca sim rig' with as many rigs and no robot")
     args = ap.parse_args()
     print(f"load average at start: {os.getloadavg()[0]:.1f} ({os.cpu_count()} cores)")
     for name, robot in ROBOTS.items():

@@ -315,9 +315,13 @@ class RobotPlant:
             out, self._pending = self._pending, None
             return out if out is not None else (None, None, None)
         if self._conn is not None:
-            if not self._conn.poll():
-                self.late_updates += 1
-            shape, dt = self._conn.recv()
+            try:
+                if not self._conn.poll():
+                    self.late_updates += 1
+                shape, dt = self._conn.recv()
+            except (EOFError, OSError):
+                self._in_flight = False
+                raise PtcaError("the robot statics process died") from None
             self.solve_times_s.append(dt)
             if shape is None:
                 self.statics_failures += 1
@@ -384,7 +388,10 @@ class RobotPlant:
 
     def close(self) -> None:
         if self._in_flight:
-            self._collect()
+            try:
+                self._collect()
+            except PtcaError:
+                pass
         if self._worker is not None:
             self._jobs.put(None)
             self._worker.join(timeout=5.0)
@@ -462,7 +469,8 @@ def _statics_main(fd: int) -> None:
     import signal
     from multiprocessing.connection import Connection
 
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides when to stop (EOF or None)
+    for sig in (signal.SIGINT, signal.SIGTERM):  # the parent decides when to stop (None, or EOF)
+        signal.signal(sig, signal.SIG_IGN)
     from robot.statics import RobotModel
 
     conn = Connection(fd)
