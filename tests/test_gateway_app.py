@@ -123,8 +123,12 @@ def test_decode_errors_are_counted_not_raised(rig):
         return gw.store.total_errors >= 3
 
     _poll(counted)
-    gw.tick()
-    assert "3 decode errors" in gw.header.content
+
+    def shown():  # the header is re-rendered about once a second of ticks
+        gw.tick()
+        return "3 decode errors" in gw.header.content
+
+    _poll(shown)
 
 
 def test_commands_target_and_stop_are_published(rig):
