@@ -114,21 +114,25 @@ def test_shape_target_and_crosstalk_reach_the_scene(rig):
 def test_decode_errors_are_counted_not_raised(rig):
     gw, peer = rig
     keys = Keys(ROBOT)
-    peer.put(keys.state("a1"), b"\x01\x01garbage")
-    peer.put(keys.shape, b"\x09")
-    peer.put(keys.crosstalk, b"not json")
 
     def counted():
+        # Re-publish until the gateway's subscriptions have reached the peer (a put before the
+        # route exists is dropped by Zenoh), then every bad payload is one counted error.
+        peer.put(keys.state("a1"), b"\x01\x01garbage")
+        peer.put(keys.shape, b"\x09")
+        peer.put(keys.crosstalk, b"not json")
         gw.tick()  # the GUI loop takes (and decodes) the latest state and shape from Zenoh's rings
-        return gw.store.total_errors >= 3
+        errs = gw.store.errors()
+        return len([k for k, v in errs.items() if v]) >= 3
 
     _poll(counted)
 
     def shown():  # the header is re-rendered about once a second of ticks
         gw.tick()
-        return "3 decode errors" in gw.header.content
+        return f"{gw.store.total_errors} decode errors" in gw.header.content
 
     _poll(shown)
+    assert gw.store.total_errors >= 3
 
 
 def test_commands_target_and_stop_are_published(rig):
