@@ -8,7 +8,8 @@ plant), and from this process drives every actuator over its pty with the real p
 then a 0.5 Hz sine of pressure (0.05–0.55 MPa, phase-shifted per actuator) sent at 20 Hz, so the
 robot keeps moving and the statics keep working.  Reported: the sim's own figures (step lateness
 p50/p99/max, deadline misses, statics time p50/p99/max, late plant updates) and, host side,
-SAMPLE counts per port and the inter-arrival jitter p99 |Δt − 2 ms|.  Also the in-process speed
+SAMPLE counts per port, the inter-arrival jitter p99 |Δt − 2 ms|, and the CPU the sim process (+ its
+statics child) used in % of one core (the figure the machine's load does not change much).  Also the in-process speed
 (× real time) of the plant stepped as fast as possible.
 """
 
@@ -50,6 +51,19 @@ def in_process_speed(robot: Path, seconds: float = 4.0) -> float:
     dt = time.perf_counter() - t0
     plant.close()
     return seconds / dt
+
+
+def _cpu_s(pid: int) -> float:
+    """utime + stime (s) of a process and its children (the statics child), from /proc."""
+    total = 0.0
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        total += (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+        for kid in Path(f"/proc/{pid}/task/{pid}/children").read_text().split():
+            total += _cpu_s(int(kid))
+    except (OSError, IndexError, ValueError):
+        pass
+    return total
 
 
 def run(robot: Path, worker: str, seconds: float) -> dict:
@@ -94,6 +108,7 @@ def run(robot: Path, worker: str, seconds: float) -> dict:
         fds[aid], decs[aid], encs[aid], arrivals[aid] = fd, p.FrameDecoder(), p.FrameEncoder(), []
         os.write(fd, encs[aid].encode(p.Hello(nonce=1, sample_rate_hz=500)))
     t0 = time.monotonic()
+    cpu0 = _cpu_s(proc.pid)
     next_cmd = t0
     while (now := time.monotonic()) < t0 + seconds:
         if now >= next_cmd:
@@ -109,6 +124,7 @@ def run(robot: Path, worker: str, seconds: float) -> dict:
             t = time.monotonic()
             arrivals[aid] += [t for f in decs[aid].feed(data) if isinstance(f, p.Sample)]
         time.sleep(0.0005)
+    cpu = (_cpu_s(proc.pid) - cpu0) / (time.monotonic() - t0)
     for fd in fds.values():
         os.close(fd)
     proc.send_signal(2)
@@ -125,7 +141,8 @@ def run(robot: Path, worker: str, seconds: float) -> dict:
     return {"steps": int(m[1]), "misses": int(m[2]), "late_p50": float(m[3]), "late_p99": float(m[4]),
             "late_max": float(m[5]), "updates": int(m[6]), "st_p50": float(m[7]), "st_p99": float(m[8]),
             "st_max": float(m[9]), "late_upd": int(m[10]),
-            "samples": min(len(a) for a in arrivals.values()), "jit_p99": float(np.percentile(jit, 99) * 1e3)}
+            "samples": min(len(a) for a in arrivals.values()), "cpu": cpu,
+            "jit_p99": float(np.percentile(jit, 99) * 1e3)}
 
 
 def main() -> None:
@@ -138,14 +155,14 @@ def main() -> None:
     for name, robot in ROBOTS.items():
         print(f"in-process speed, {name}: {in_process_speed(robot):.1f}x real time (500 Hz rigs, 50 Hz plant)")
     print(f"{'robot':12} {'worker':8} {'steps':>6} {'misses':>6} {'late p50/p99/max ms':>22} "
-          f"{'statics p50/p99/max ms':>24} {'late upd':>8} {'samples/port':>12} {'host jitter p99':>15}")
+          f"{'statics p50/p99/max ms':>24} {'late upd':>8} {'samples/port':>12} {'host jitter p99':>15} {'CPU':>6}")
     for name, robot in ROBOTS.items():
         for w in args.workers.split(","):
             r = run(robot, w, args.seconds)
             print(f"{name:12} {w:8} {r['steps']:6d} {r['misses']:6d} "
                   f"{r['late_p50']:6.2f}/{r['late_p99']:6.2f}/{r['late_max']:6.1f}   "
                   f"{r['st_p50']:6.2f}/{r['st_p99']:6.2f}/{r['st_max']:6.1f}   {r['late_upd']:8d} "
-                  f"{r['samples']:12d} {r['jit_p99']:12.2f} ms", flush=True)
+                  f"{r['samples']:12d} {r['jit_p99']:12.2f} ms {100 * r['cpu']:5.0f}%", flush=True)
     print(f"load average at end: {os.getloadavg()[0]:.1f}")
 
 
