@@ -202,7 +202,7 @@ class RobotPlant:
         self.updates = 0
         self.solve_times_s: deque[float] = deque(maxlen=100_000)
         self.statics_failures = 0
-        self.late_updates = 0  # threaded: the statics were not done when their update came
+        self.late_updates = 0  # worker thread/process: the statics were not done when their update came
         self.on_truth: list[Callable[[RobotTruth], None]] = []
         # Update 0: the rest state, consistent by construction (x = C, τ = pretension, q = 0).
         tau0 = self.tensions_n()
