@@ -137,9 +137,12 @@ class Gateway:
         # wildcard ring discovers actuators that have no liveliness token (a sample of recent keys).
         self._discover = s.declare_subscriber(k.state("*"), zenoh.handlers.RingChannel(32))
         self._shape_ring = s.declare_subscriber(k.shape, zenoh.handlers.RingChannel(1))
+        # Ground truth from a simulated robot plant (sim-robot), drawn beside the estimate.
+        self._true_ring = s.declare_subscriber(k.true_shape, zenoh.handlers.RingChannel(1))
         self._subs += [
             self._discover,
             self._shape_ring,
+            self._true_ring,
             s.declare_subscriber(k.reply("*"), self._cb(CommandReply, "reply")),
             s.declare_subscriber(k.target, self._cb(TipTarget, "target")),
             s.declare_subscriber(k.stop, self._cb(Stop, "stop")),
@@ -199,6 +202,9 @@ class Gateway:
         sample = self._shape_ring.try_recv()
         if sample is not None:
             self._put_sample("shape", RobotShape, sample, now)
+        sample = self._true_ring.try_recv()
+        if sample is not None:
+            self._put_sample("true_shape", RobotShape, sample, now)
 
     def _on_liveliness(self, sample: zenoh.Sample) -> None:
         try:
@@ -354,6 +360,11 @@ class Gateway:
             self.table.content = self._table_html(rows)
             if "shape" in changed:
                 self._update_shape(changed["shape"][0])
+            if "true_shape" in changed:
+                true_pts = np.asarray(changed["true_shape"][0].points_m, float)
+                if len(true_pts) >= 2:
+                    self.spline_true.points = true_pts
+                    self.spline_true.visible = True
             if "target" in changed:
                 tgt = changed["target"][0]
                 self.commanded.position = (tgt.x_m, tgt.y_m, tgt.z_m)

@@ -187,3 +187,17 @@ def test_state_type_is_checked(rig):
     _poll(lambda: gw.tick() or gw.store.errors().get("state", 0) >= 1)
     assert gw.store.get(("state", "a1")) is None
     assert isinstance(FakeActuator("a9", 0.0).state(0.0, np.random.default_rng(0)), ActuatorState)
+
+
+def test_true_shape_from_the_simulated_plant_is_drawn(rig):
+    gw, peer = rig
+    keys = Keys(ROBOT)
+    pts = np.linspace([0, 0, 0], [0.02, 0, 0.19], 21)
+
+    def drawn():
+        peer.put(keys.true_shape, encode(RobotShape(1, 0, pts, (1.0, 0.0, 0.0, 0.0), 0.0, False, pts)))
+        gw.tick()
+        return gw.spline_true.visible and np.allclose(np.asarray(gw.spline_true.points), pts, atol=1e-6)
+
+    _poll(drawn)
+    assert not gw.commanded.visible  # nothing else was touched
