@@ -1,0 +1,116 @@
+"""The whole stack under `ptca up`: simulated robot plant, three actuator processes, coordinator.
+
+A real `ptca up examples/robots/tdcr3.toml` (its own loopback Zenoh router, the simulated robot on
+pseudo-terminals, one `ptca actuator` per tendon, the coordinator); this test joins its Zenoh network
+with the peer config `ptca up` writes into its run directory.  Checked:
+
+* a tip target sent to the coordinator brings the simulated robot's TRUE tip (ground truth from the
+  plant, never an estimator input) to the target within 8 mm, with self-sensing feedback only (the
+  rigs of the demo robot have no load cell);
+* `kill -9` of one actuator process makes the coordinator hold the robot, and the supervisor restarts
+  the process, after which the robot is no longer held;
+* SIGTERM stops everything with exit 0 and leaves complete recordings (the restarted process records
+  into a new file; no file is overwritten).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import zenoh
+
+from actuator import wire
+from actuator.recording import read_recording
+from actuator.session import load_config
+from tests.proc_util import poll, ptca
+
+ROOT = Path(__file__).resolve().parent.parent
+ROBOT_FILE = ROOT / "examples" / "robots" / "tdcr3.toml"
+TOLERANCE_M = 0.008
+
+
+@pytest.fixture
+def system(tmp_path):
+    run = tmp_path / "run"
+    proc = ptca("up", str(ROBOT_FILE), "--no-gateway", "--run-dir", str(run))
+    try:
+        proc.wait_line(r"press Ctrl-C", 120)
+        session = zenoh.open(load_config(run / "zenoh-peer.json5"))
+        try:
+            yield proc, session, run
+        finally:
+            session.close()
+    finally:
+        proc.stop(30)
+
+
+class Watch:
+    def __init__(self, session: zenoh.Session, robot: str) -> None:
+        k = wire.Keys(robot)
+        self.status_sub = session.declare_subscriber(k.coordinator_status, zenoh.handlers.RingChannel(8))
+        self.true_sub = session.declare_subscriber(k.true_shape, zenoh.handlers.RingChannel(1))
+        self.a2_sub = session.declare_subscriber(k.state("a2"), zenoh.handlers.RingChannel(1))
+        self.a2: wire.ActuatorState | None = None
+        self.status: dict | None = None
+        self.true: wire.RobotShape | None = None
+
+    def drain(self) -> None:
+        while (s := self.status_sub.try_recv()) is not None:
+            self.status = json.loads(s.payload.to_bytes())
+        while (s := self.true_sub.try_recv()) is not None:
+            self.true = wire.decode(s.payload.to_bytes())
+        while (s := self.a2_sub.try_recv()) is not None:
+            self.a2 = wire.decode(s.payload.to_bytes())
+
+    def until(self, pred, timeout: float, what: str):
+        def ok():
+            self.drain()
+            return pred(self)
+
+        return poll(ok, timeout, 0.02, what)
+
+
+def test_target_reached_kill_restart_and_recordings(system):
+    proc, session, run = system
+    from robot.description import load_robot
+    from robot.statics import RobotModel
+
+    desc = load_robot(ROBOT_FILE)
+    w = Watch(session, desc.name)
+    w.until(lambda w: w.status and not w.status["held"] and len(w.status["alive"]) == 3, 60, "all alive")
+    # A reachable target: the tip of the model under a known force set (a one-segment robot's tip
+    # moves on a surface, so arbitrary 3-D points are not reachable).
+    target = RobotModel(desc).forward([1.6, 0.4, 0.4]).tip_position_m
+    pub = session.declare_publisher(wire.Keys(desc.name).target)
+    pub.put(wire.encode(wire.TipTarget(*map(float, target), seq=1, sender="test")))
+    w.until(lambda w: w.true is not None and np.linalg.norm(w.true.points_m[-1] - target) < TOLERANCE_M, 60,
+            f"true tip within {TOLERANCE_M * 1e3:.0f} mm of the target")
+
+    # kill -9 one actuator process: the coordinator holds, the supervisor restarts it.
+    info = [r.ok for r in session.get(wire.Keys(desc.name).info("a2"), timeout=5.0) if r.ok]
+    pid = json.loads(info[0].payload.to_bytes())["pid"]
+    t_kill = time.time_ns()
+    os.kill(pid, signal.SIGKILL)
+    w.until(lambda w: w.status["held"] and "a2" in w.status["missing"], 5, "robot held, a2 missing")
+    w.until(lambda w: not w.status["held"] and "a2" in w.status["alive"], 60, "a2 restarted, robot resumed")
+    # The new a2 process (its state counter restarts) is estimating again.
+    w.until(lambda w: w.a2 is not None and w.a2.seq > 500 and w.a2.seq < 100000
+            and not w.a2.health & wire.Health.RIG_DISCONNECTED and w.a2.t_pub_ns > t_kill, 60,
+            "the restarted a2 publishing estimates")
+    w.until(lambda w: np.linalg.norm(w.true.points_m[-1] - target) < TOLERANCE_M, 60, "target held again")
+
+    assert proc.stop(30) == 0
+    recs = sorted((run / "recordings").glob("*.csv"))
+    names = [p.name for p in recs]
+    assert {"a1.csv", "a2.csv", "a3.csv", "a2.2.csv"} <= set(names), names
+    for p in recs:
+        rec = read_recording(p)  # complete and valid: header, monotonic time, numbers
+        assert rec.n_rows > 100, p
+    logs = {p.name for p in (run / "logs").glob("*.log")}
+    assert {"router.log", "sim-robot.log", "actuator-a1.log", "coordinator.log"} <= logs
