@@ -9,6 +9,7 @@ but :class:`WireError`, whatever bytes arrive.
 Key space (``<robot>`` and ``<id>`` are single chunks: letters, digits, ``_`` and ``-``)::
 
     ptca/<robot>/act/<id>/state     actuator → all      ActuatorState, per sample or decimated
+    ptca/<robot>/act/<id>/raw       actuator → all      RawInductance (before crosstalk compensation)
     ptca/<robot>/act/<id>/cmd       anyone → actuator   ActuatorCommand
     ptca/<robot>/act/<id>/reply     actuator → sender   CommandReply (accepted / rejected + why)
     ptca/<robot>/act/<id>/info      queryable           JSON: parameters, configuration, status, counters
@@ -52,6 +53,7 @@ __all__ = [
     "TipTarget",
     "Stop",
     "RobotShape",
+    "RawInductance",
     "Keys",
     "encode",
     "decode",
@@ -82,6 +84,7 @@ class MsgType(IntEnum):
     TARGET = 4
     STOP = 5
     SHAPE = 6
+    RAW = 7
 
 
 class Mode(IntEnum):
@@ -228,6 +231,20 @@ class RobotShape:
     true_points_m: np.ndarray | None = None  # ground truth, simulation only
 
 
+@dataclass(frozen=True, slots=True)
+class RawInductance:
+    """One sample's raw inductance, before crosstalk compensation (for neighbours and monitors)."""
+
+    TYPE: ClassVar[MsgType] = MsgType.RAW
+    rig_seq: int  # rig frame sequence, unwrapped (u32)
+    t_rig_s: float  # rig timestamp (s)
+    t_host_ns: int  # host wall clock when the sample was read (ns): the staleness clock
+    inductance_uh: float  # raw measured inductance (µH), never compensated
+    pressure_mpa: float  # measured
+    command_mpa: float  # what the host commands the valve
+    force_sensor_n: float  # load cell, NaN if absent
+
+
 # Fixed layouts: field name → struct code, in dataclass order. 's' fields are length-prefixed.
 _LAYOUTS: dict[type, tuple[tuple[str, str], ...]] = {
     ActuatorState: (
@@ -245,6 +262,8 @@ _LAYOUTS: dict[type, tuple[tuple[str, str], ...]] = {
     CommandReply: (("cmd_seq", "I"), ("code", "B"), ("message", "s")),
     TipTarget: (("x_m", "d"), ("y_m", "d"), ("z_m", "d"), ("seq", "I"), ("sender", "s")),
     Stop: (("reason", "s"), ("sender", "s")),
+    RawInductance: (("rig_seq", "I"), ("t_rig_s", "d"), ("t_host_ns", "q"), ("inductance_uh", "d"),
+                    ("pressure_mpa", "f"), ("command_mpa", "f"), ("force_sensor_n", "f")),
 }
 _HEADER = struct.Struct("<BB")
 _BY_TYPE: dict[int, type] = {cls.TYPE: cls for cls in (*_LAYOUTS, RobotShape)}
@@ -405,6 +424,10 @@ class Keys:
 
     def state(self, act_id: str = "*") -> str:
         return f"{self.root}/act/{act_id}/state"
+
+    def raw(self, act_id: str = "*") -> str:
+        """Raw (uncompensated) inductance of one actuator (:class:`RawInductance`)."""
+        return f"{self.root}/act/{act_id}/raw"
 
     def cmd(self, act_id: str = "*") -> str:
         return f"{self.root}/act/{act_id}/cmd"

@@ -103,3 +103,14 @@ def test_docs_list_every_field():
         assert f"### {cls.__name__}" in doc
         for name, _ in layout:
             assert f"`{name}`" in doc, name
+
+
+def test_raw_inductance_round_trip_and_key():
+    m = wire.RawInductance(rig_seq=9, t_rig_s=2.5, t_host_ns=1234, inductance_uh=10.123456789, pressure_mpa=0.25,
+                           command_mpa=0.3, force_sensor_n=math.nan)
+    b = wire.decode(wire.encode(m), expect=wire.RawInductance)
+    assert b.inductance_uh == m.inductance_uh and b.t_host_ns == 1234 and math.isnan(b.force_sensor_n)
+    j = wire.from_json(wire.to_json(m))
+    assert j.rig_seq == 9 and math.isnan(j.force_sensor_n)
+    assert Keys("demo").raw("a1") == "ptca/demo/act/a1/raw"
+    assert Keys.actuator_id(Keys("demo").raw("a2")) == "a2"

@@ -1,0 +1,547 @@
+"""Inductive crosstalk between neighbouring actuators: model, identification, compensation, drift.
+
+Pure numpy (no I/O, no Zenoh); ``docs/crosstalk.md`` is the user-facing description.
+
+Model (the simulator's form, ``sim/plant.py``)::
+
+    m_i = l_i + Σ_{j≠i} M_ij · (l_j − r_j)         m = measured (raw), l = own inductance, r = reference
+
+``M`` is n×n, dimensionless, zero diagonal; ``r_j`` is actuator j's reference inductance (vented and
+unloaded: then its field is the one the neighbours were calibrated with).  In vector form
+``m − r = (I + M)(l − r)``, so the **exact** inverse, using the neighbours' *raw measured* values, is::
+
+    l = r + W (m − r),      W = (I + M)⁻¹
+
+and one actuator i needs only row i of W: ``l_i = r_i + Σ_j W_ij (m_j − r_j)`` (j over i and its
+neighbours).  Subtracting ``Σ M_ij (m_j − r_j)`` instead (the first-order shortcut) leaves an error of
+order M²·Δl, which this module avoids.  When some neighbours are unavailable the compensator uses
+``(I + M_SS)⁻¹`` of the available set S (exact if the missing neighbours are at their reference).
+
+If the reference used differs from the true rest inductance by δ, the correction is off by the
+constant ``−W M δ`` (an inductance offset of order M·δ, e.g. 0.02 × 0.3 µH = 6 nH).
+
+Identification: excite actuator j alone (the others held at a constant pressure).  Then for every
+held actuator i, ``Δm_i = M_ij Δl_j`` and ``Δm_j = Δl_j`` exactly, so M_ij is the slope of m_i on
+m_j.  :func:`fit_row` regresses with an intercept and a linear trend (sensor drift), plus the held
+actuator's own load cell F_i and F_i² when it has one (own-force changes, e.g. through a robot's
+tendons, are then separated from coupling).  Standard errors come from the residual covariance
+``σ² (XᵀX)⁻¹``, inflated for autocorrelated residuals by the AR(1) factor ``(1 + ρ_e ρ_x)/(1 − ρ_e ρ_x)``;
+optionally a moving-block bootstrap of the residuals.  Repeated excitations of the same actuator are
+combined by inverse-variance weighting.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import math
+import os
+import tempfile
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from actuator.errors import InputError, PtcaError
+
+__all__ = [
+    "FORMAT", "VERSION", "CrosstalkMatrix", "couple", "decouple", "Compensator", "NeighbourCache",
+    "RowFit", "fit_row", "despike", "Excitation", "identify", "DriftMonitor", "MonitorReport",
+]
+
+FORMAT = "ptca-crosstalk"
+VERSION = 1
+Z95 = 1.959963984540054
+
+
+# ------------------------------------------------------------------------------------ the file
+@dataclass(frozen=True)
+class CrosstalkMatrix:
+    """An identified matrix: ``matrix[i][j]`` = coupling of actuator j into actuator i's reading."""
+
+    ids: tuple[str, ...]
+    matrix: np.ndarray  # n×n, zero diagonal
+    ci95: np.ndarray  # n×n half-widths of the 95 % intervals (diagonal 0)
+    reference_uh: np.ndarray  # n reference inductances (µH)
+    provenance: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        n = len(self.ids)
+        if n < 1 or len(set(self.ids)) != n:
+            raise PtcaError("crosstalk: ids must be unique and not empty")
+        m = np.asarray(self.matrix, float)
+        ci = np.asarray(self.ci95, float)
+        ref = np.asarray(self.reference_uh, float)
+        if m.shape != (n, n) or ci.shape != (n, n) or ref.shape != (n,):
+            raise PtcaError(f"crosstalk: matrix and ci95 must be {n}×{n} and reference_uh {n} long")
+        if not (np.all(np.isfinite(m)) and np.all(np.isfinite(ref))):
+            raise PtcaError("crosstalk: matrix and reference_uh must be finite")
+        if np.any(np.diag(m) != 0):
+            raise PtcaError("crosstalk: the matrix diagonal must be zero")
+        if np.any(np.abs(m) >= 1):
+            raise PtcaError("crosstalk: coupling coefficients must be within (-1, 1)")
+        try:
+            np.linalg.inv(np.eye(n) + m)
+        except np.linalg.LinAlgError:
+            raise PtcaError("crosstalk: I + M is singular") from None
+        object.__setattr__(self, "ids", tuple(self.ids))
+        object.__setattr__(self, "matrix", m)
+        object.__setattr__(self, "ci95", ci)
+        object.__setattr__(self, "reference_uh", ref)
+
+    @property
+    def n(self) -> int:
+        return len(self.ids)
+
+    def index(self, act_id: str) -> int:
+        try:
+            return self.ids.index(act_id)
+        except ValueError:
+            raise PtcaError(f"crosstalk: actuator {act_id!r} is not in the matrix (ids {list(self.ids)})") from None
+
+    def to_json_dict(self) -> dict[str, Any]:
+        def clean(a):
+            return [[None if not math.isfinite(v) else float(v) for v in row] for row in np.asarray(a)]
+
+        return {"format": FORMAT, "version": VERSION, "ids": list(self.ids), "matrix": clean(self.matrix),
+                "ci95": clean(self.ci95), "reference_uh": [float(v) for v in self.reference_uh],
+                "provenance": self.provenance}
+
+    def save(self, path: str | Path) -> None:
+        """Write atomically (temp file + rename)."""
+        path = Path(path)
+        text = json.dumps(self.to_json_dict(), indent=2) + "\n"
+        fd, tmp = tempfile.mkstemp(prefix=path.name + ".", dir=path.parent or ".")
+        try:
+            with os.fdopen(fd, "w") as f:
+                f.write(text)
+            os.replace(tmp, path)
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
+
+    @classmethod
+    def from_json_dict(cls, d: Any, *, path: str = "<crosstalk>") -> CrosstalkMatrix:
+        if not isinstance(d, dict) or d.get("format") != FORMAT:
+            raise InputError(f"not a {FORMAT} file (format {d.get('format') if isinstance(d, dict) else d!r})",
+                             path=path)
+        if d.get("version") != VERSION:
+            raise InputError(f"{FORMAT} version {d.get('version')!r} is not supported (this ptca reads {VERSION})",
+                             path=path)
+        try:
+            ids = d["ids"]
+            if not isinstance(ids, list) or not all(isinstance(i, str) for i in ids):
+                raise InputError("'ids' must be a list of strings", path=path)
+            n = len(ids)
+
+            def arr(name, shape):
+                a = np.array([[math.nan if v is None else float(v) for v in row] for row in d[name]]
+                             if len(shape) == 2 else [float(v) for v in d[name]], float)
+                if a.shape != shape:
+                    raise InputError(f"'{name}' must have shape {shape}, got {a.shape}", path=path)
+                return a
+
+            return cls(tuple(ids), arr("matrix", (n, n)), arr("ci95", (n, n)), arr("reference_uh", (n,)),
+                       dict(d.get("provenance") or {}))
+        except KeyError as exc:
+            raise InputError(f"missing key {exc}", path=path) from None
+        except (TypeError, ValueError) as exc:
+            raise InputError(f"bad value: {exc}", path=path) from None
+        except PtcaError as exc:
+            if isinstance(exc, InputError):
+                raise
+            raise InputError(str(exc), path=path) from None
+
+    @classmethod
+    def load(cls, path: str | Path) -> CrosstalkMatrix:
+        try:
+            text = Path(path).read_text()
+        except OSError as exc:
+            raise PtcaError(f"{path}: cannot read: {exc.strerror or exc}") from None
+        try:
+            d = json.loads(text)
+        except ValueError as exc:
+            raise InputError(f"not JSON: {exc}", path=str(path)) from None
+        return cls.from_json_dict(d, path=str(path))
+
+
+# ------------------------------------------------------------------------------- model, inverse
+def couple(own_uh, matrix, reference_uh) -> np.ndarray:
+    """Forward model: measured = own + M (own − ref).  ``own_uh`` is (n,) or (n, T)."""
+    own = np.asarray(own_uh, float)
+    ref = np.asarray(reference_uh, float).reshape((-1,) + (1,) * (own.ndim - 1))
+    return own + np.asarray(matrix, float) @ (own - ref)
+
+
+def decouple(measured_uh, matrix, reference_uh) -> np.ndarray:
+    """Exact inverse of :func:`couple`: own = ref + (I + M)⁻¹ (measured − ref)."""
+    m = np.asarray(measured_uh, float)
+    mat = np.asarray(matrix, float)
+    ref = np.asarray(reference_uh, float).reshape((-1,) + (1,) * (m.ndim - 1))
+    return ref + np.linalg.solve(np.eye(mat.shape[0]) + mat, m - ref)
+
+
+class Compensator:
+    """Row ``own_id`` of the exact inverse, for one actuator process.
+
+    ``correct(own_raw, neighbours_raw)``: ``neighbours_raw`` is in the order of :attr:`neighbours`
+    (or a mapping id → value); NaN (or a missing key) means that neighbour is unavailable, and the
+    inverse of the available subsystem is used (cached per availability pattern).
+    """
+
+    def __init__(self, xt: CrosstalkMatrix, own_id: str) -> None:
+        self.xt = xt
+        self.own = xt.index(own_id)
+        self.neighbours = tuple(a for a in xt.ids if a != own_id)
+        self._nidx = [xt.index(a) for a in self.neighbours]
+        self._ref_own = float(xt.reference_uh[self.own])
+        self._ref_nb = xt.reference_uh[self._nidx].copy()
+        self._rows: dict[tuple[bool, ...], tuple[float, np.ndarray]] = {}
+
+    def _row(self, avail: tuple[bool, ...]) -> tuple[float, np.ndarray]:
+        row = self._rows.get(avail)
+        if row is None:
+            keep = [self.own] + [k for k, a in zip(self._nidx, avail, strict=True) if a]
+            sub = self.xt.matrix[np.ix_(keep, keep)]
+            w = np.linalg.inv(np.eye(len(keep)) + sub)[0]
+            full = np.zeros(len(self._nidx))
+            full[[n for n, a in enumerate(avail) if a]] = w[1:]
+            row = (float(w[0]), full)
+            self._rows[avail] = row
+        return row
+
+    def correct(self, own_raw: float, neighbours_raw: Sequence[float] | Mapping[str, float]) -> float:
+        if isinstance(neighbours_raw, Mapping):
+            vals = np.array([neighbours_raw.get(a, math.nan) for a in self.neighbours], float)
+        else:
+            vals = np.asarray(neighbours_raw, float)
+        avail = tuple(bool(v) for v in np.isfinite(vals))
+        w_own, w_nb = self._row(avail)
+        d = np.where(np.isfinite(vals), vals - self._ref_nb, 0.0)
+        return self._ref_own + w_own * (own_raw - self._ref_own) + float(w_nb @ d)
+
+
+# ----------------------------------------------------------------------------------- staleness
+class NeighbourCache:
+    """Latest raw value per neighbour with bounded staleness (host wall clock, ns).
+
+    * age ≤ ``max_age_s``: fresh;
+    * ``max_age_s`` < age ≤ ``hold_s``: the last value is still used (counted as *lagging*);
+    * older, never received, or NaN: dropped (NaN returned), ``stale`` is True.
+    """
+
+    def __init__(self, neighbours: Sequence[str], *, max_age_s: float = 0.05, hold_s: float = 0.5) -> None:
+        if not (0 < max_age_s <= hold_s):
+            raise PtcaError(f"crosstalk staleness: need 0 < max age ({max_age_s}) <= hold ({hold_s})")
+        self.neighbours = tuple(neighbours)
+        self.max_age_ns = int(max_age_s * 1e9)
+        self.hold_ns = int(hold_s * 1e9)
+        self._val = dict.fromkeys(self.neighbours, math.nan)
+        self._t = dict.fromkeys(self.neighbours, 0)
+        self.lagging = 0  # samples that used a lagging value
+        self.dropped = 0  # samples with at least one neighbour dropped
+
+    def put(self, act_id: str, t_ns: int, value: float) -> None:
+        if act_id in self._val and t_ns >= self._t[act_id]:
+            self._val[act_id] = float(value)
+            self._t[act_id] = int(t_ns)
+
+    def values(self, now_ns: int) -> tuple[list[float], bool]:
+        """Values in neighbour order (NaN = dropped) and whether any neighbour was dropped."""
+        out, stale, lag = [], False, False
+        for a in self.neighbours:
+            v, age = self._val[a], now_ns - self._t[a]
+            if not math.isfinite(v) or self._t[a] == 0 or age > self.hold_ns:
+                out.append(math.nan)
+                stale = True
+            else:
+                out.append(v)
+                lag |= age > self.max_age_ns
+        self.lagging += lag
+        self.dropped += stale
+        return out, stale
+
+    def ages_s(self, now_ns: int) -> dict[str, float | None]:
+        return {a: (None if self._t[a] == 0 else (now_ns - self._t[a]) * 1e-9) for a in self.neighbours}
+
+
+# ------------------------------------------------------------------------------- identification
+def despike(x: np.ndarray, k: float = 8.0) -> np.ndarray:
+    """Mask (True = keep) that drops isolated spikes (EMI): far from the median of their 5 neighbours."""
+    x = np.asarray(x, float)
+    keep = np.isfinite(x)
+    if x.size < 7:
+        return keep
+    from scipy.ndimage import median_filter
+
+    xf = np.where(keep, x, np.nanmedian(x) if keep.any() else 0.0)
+    dev = xf - median_filter(xf, size=5, mode="nearest")
+    s = 1.4826 * np.median(np.abs(dev[keep] - np.median(dev[keep]))) if keep.any() else 0.0
+    if s > 0:
+        keep &= np.abs(dev) <= k * s
+    return keep
+
+
+def _lag1(x: np.ndarray) -> float:
+    x = x - x.mean()
+    den = float(x @ x)
+    return float(x[1:] @ x[:-1]) / den if den > 0 else 0.0
+
+
+@dataclass(frozen=True)
+class RowFit:
+    """Coupling coefficients of one held actuator on k regressors, with standard errors."""
+
+    coef: np.ndarray  # (k,)
+    se: np.ndarray  # (k,)
+    resid_std_uh: float
+    n: int
+    inflation: np.ndarray  # AR(1) variance factors applied (k,)
+    dof: int
+
+
+def fit_row(y, x, t=None, force=None, *, bootstrap: int = 0, block: int = 0, eiv: bool = True,
+            rng: np.random.Generator | None = None) -> RowFit:
+    """Least squares ``y = a + b·(t − t̄) + Σ_k c_k x_k [+ d·F + e·F²]``; returns c and its SEs.
+
+    ``y`` (T,) held actuator's raw inductance; ``x`` (T,) or (T, k) the excited neighbours' raw
+    inductance; ``t`` (T,) seconds (trend term; None = no trend); ``force`` (T,) the held actuator's
+    load cell (NaN/None = absent).  Non-finite rows are dropped.  With ``bootstrap`` > 0 the SE is the
+    larger of the analytic one and a moving-block bootstrap of the residuals (block ≈ decorrelation).
+    ``eiv``: correct the attenuation by the regressors' own white noise (see the code).
+    """
+    y = np.asarray(y, float)
+    x = np.asarray(x, float).reshape(len(y), -1)
+    k = x.shape[1]
+    cols = [np.ones_like(y)]
+    if t is not None:
+        tt = np.asarray(t, float)
+        cols.append(tt - np.nanmean(tt))
+    cols.extend(x.T)
+    f = None if force is None else np.asarray(force, float)
+    if f is not None and np.isfinite(f).mean() > 0.5:
+        fc = f - np.nanmean(f)
+        if np.nanstd(fc) > 1e-9:
+            cols.extend([fc, fc**2])
+    a = np.column_stack(cols)
+    ok = np.all(np.isfinite(a), axis=1) & np.isfinite(y)
+    a, yy = a[ok], y[ok]
+    p = a.shape[1]
+    if len(yy) < p + 3:
+        raise PtcaError(f"crosstalk fit: {len(yy)} usable samples for {p} unknowns")
+    # scale the columns for conditioning
+    scale = np.maximum(np.abs(a).max(axis=0), 1e-12)
+    an = a / scale
+    off = 1 + (1 if t is not None else 0)  # intercept, trend, then the k regressors
+    idx = np.arange(off, off + k)
+    gram = an.T @ an
+    if eiv:
+        # Errors in variables: the regressors are measured with white noise σ², which attenuates
+        # the slope by σ²/var(x).  Subtract N·σ² from their Gram diagonal (corrected least squares);
+        # σ² from the first differences (robust MAD: spikes do not count).
+        for c in idx:
+            dx = np.diff(a[:, c])
+            s = 1.4826 * np.median(np.abs(dx - np.median(dx))) / math.sqrt(2.0)
+            corr = len(yy) * s * s / scale[c] ** 2
+            if corr < 0.5 * gram[c, c]:
+                gram[c, c] -= corr
+    gi = np.linalg.pinv(gram)
+    sol = gi @ (an.T @ yy)
+    resid = yy - an @ sol
+    dof = len(yy) - p
+    s2 = float(resid @ resid) / dof
+    cov = s2 * gi
+    coef = sol[idx] / scale[idx]
+    var = np.diag(cov)[idx] / scale[idx] ** 2
+    rho_e = _lag1(resid)
+    infl = np.empty(k)
+    for c in range(k):
+        r = rho_e * _lag1(an[:, idx[c]])
+        r = min(max(r, -0.999), 0.999)
+        infl[c] = max(1.0, (1 + r) / (1 - r))
+    se = np.sqrt(var * infl)
+    if bootstrap > 0:
+        rng = rng or np.random.default_rng(0)
+        blk = block or max(1, int(round(len(yy) ** (1 / 3))))
+        fitted = an @ sol
+        nb = int(math.ceil(len(yy) / blk))
+        pinv = gi @ an.T
+        draws = np.empty((bootstrap, k))
+        for b in range(bootstrap):
+            starts = rng.integers(0, len(yy) - blk + 1, nb)
+            e = np.concatenate([resid[s:s + blk] for s in starts])[: len(yy)]
+            draws[b] = (pinv @ (fitted + e))[idx] / scale[idx]
+        se = np.maximum(se, draws.std(axis=0, ddof=1))
+    return RowFit(coef, se, math.sqrt(s2), len(yy), infl, dof)
+
+
+@dataclass
+class Excitation:
+    """One experiment: ``excited`` driven, every other actuator held.
+
+    ``inductance_uh`` maps id → (T,) raw readings on the common time base ``t_s``; ``force_n``
+    optionally id → (T,) load cell (NaN when absent).
+    """
+
+    excited: str
+    t_s: np.ndarray
+    inductance_uh: dict[str, np.ndarray]
+    force_n: dict[str, np.ndarray] = field(default_factory=dict)
+
+
+def identify(experiments: Sequence[Excitation], ids: Sequence[str], reference_uh: Sequence[float] | Mapping,
+             *, bootstrap: int = 0, seed: int = 0, provenance: Mapping[str, Any] | None = None,
+             use_force: bool = True) -> CrosstalkMatrix:
+    """Estimate M with 95 % intervals from one-at-a-time excitations (module docstring)."""
+    ids = tuple(ids)
+    n = len(ids)
+    if isinstance(reference_uh, Mapping):
+        reference_uh = [reference_uh[a] for a in ids]
+    est = np.zeros((n, n))
+    w = np.zeros((n, n))
+    rng = np.random.default_rng(seed)
+    fits: list[dict[str, Any]] = []
+    for ex in experiments:
+        if ex.excited not in ids:
+            raise PtcaError(f"crosstalk: excited actuator {ex.excited!r} is not one of {list(ids)}")
+        j = ids.index(ex.excited)
+        xj = np.asarray(ex.inductance_uh[ex.excited], float)
+        kx = despike(xj)
+        for i, a in enumerate(ids):
+            if i == j:
+                continue
+            if a not in ex.inductance_uh:
+                raise PtcaError(f"crosstalk: no inductance of {a} while {ex.excited} was excited")
+            y = np.asarray(ex.inductance_uh[a], float)
+            keep = kx & despike(y)
+            f = ex.force_n.get(a) if use_force else None
+            r = fit_row(np.where(keep, y, np.nan), xj, ex.t_s, f, bootstrap=bootstrap, rng=rng)
+            c, s = float(r.coef[0]), float(r.se[0])
+            wt = 1.0 / max(s, 1e-15) ** 2
+            est[i, j] += wt * c
+            w[i, j] += wt
+            fits.append({"row": a, "col": ex.excited, "coef": c, "se": s, "n": r.n,
+                         "resid_std_uh": r.resid_std_uh, "ar1_inflation": float(r.inflation[0])})
+    missing = [ids[j] for j in range(n) if n > 1 and not np.all(w[np.arange(n) != j, j] > 0)]
+    if missing:
+        raise PtcaError(f"crosstalk: no excitation of {missing}: every actuator must be excited once")
+    with np.errstate(invalid="ignore", divide="ignore"):
+        m = np.where(w > 0, est / np.where(w > 0, w, 1), 0.0)
+        ci = np.where(w > 0, Z95 / np.sqrt(np.where(w > 0, w, 1)), 0.0)
+    np.fill_diagonal(m, 0.0)
+    np.fill_diagonal(ci, 0.0)
+    prov = {"method": "one-at-a-time excitation, OLS slope of held raw inductance on the excited one "
+                      "(intercept, linear trend" + (", own load cell F, F²" if use_force else "") + "), "
+                      "SE from residual covariance with AR(1) inflation"
+                      + (f", block bootstrap ({bootstrap})" if bootstrap else ""),
+            "date": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
+            "fits": fits}
+    prov.update(provenance or {})
+    return CrosstalkMatrix(ids, m, ci, np.asarray(reference_uh, float), prov)
+
+
+# ------------------------------------------------------------------------------------- monitor
+@dataclass(frozen=True)
+class MonitorReport:
+    """One evaluation of the drift monitor (see :class:`DriftMonitor`)."""
+
+    ids: tuple[str, ...]
+    observed: np.ndarray  # n×n coupling seen in the window (NaN where not observable)
+    observed_se: np.ndarray
+    residual_uh: dict[str, float]  # id → RMS µH the identified matrix fails to remove (window)
+    alarms: list[dict[str, Any]]
+    held: dict[str, bool]
+
+
+class DriftMonitor:
+    """Re-estimates coupling on a sliding window and compares it with the identified matrix.
+
+    Feed every actuator's raw samples with :meth:`put` (host time in s, raw µH, commanded MPa, load
+    cell N or NaN).  :meth:`evaluate` looks at the last ``window_s``: an actuator whose pressure
+    command did not change over the window is *held*; neighbours whose raw inductance moved (std >
+    ``min_excitation_uh``) are the regressors; :func:`fit_row` gives the observed coupling with its SE.
+    Alarm for (i, j) when ``|observed − M_ij| > k · 1.96 · sqrt(se_obs² + se_id²)``.  The residual of
+    actuator i is the RMS over the window of ``Σ_j (observed_ij − M_ij)(m_j − m̄_j)``: the µH that the
+    identified matrix leaves in i's compensated reading.
+    """
+
+    def __init__(self, xt: CrosstalkMatrix, *, window_s: float = 5.0, k: float = 3.0,
+                 min_excitation_uh: float = 0.02, min_samples: int = 50, max_samples: int = 20000) -> None:
+        self.xt = xt
+        self.window_s = window_s
+        self.k = k
+        self.min_exc = min_excitation_uh
+        self.min_samples = min_samples
+        from collections import deque
+
+        self._buf = {a: deque(maxlen=max_samples) for a in xt.ids}
+
+    def put(self, act_id: str, t_s: float, raw_uh: float, command_mpa: float = math.nan,
+            force_n: float = math.nan) -> None:
+        b = self._buf.get(act_id)
+        if b is not None:
+            b.append((t_s, raw_uh, command_mpa, force_n))
+
+    def _window(self, a: str, now: float) -> np.ndarray | None:
+        b = self._buf[a]
+        while b and b[0][0] < now - self.window_s:
+            b.popleft()
+        if len(b) < self.min_samples:
+            return None
+        return np.array(b, float)
+
+    def evaluate(self, now_s: float) -> MonitorReport:
+        ids, n = self.xt.ids, self.xt.n
+        obs = np.full((n, n), math.nan)
+        obs_se = np.full((n, n), math.nan)
+        wins = {a: self._window(a, now_s) for a in ids}
+        held = {}
+        moving = {}
+        for a, w in wins.items():
+            if w is None:
+                held[a], moving[a] = False, False
+                continue
+            cmd = w[:, 2]
+            cmd = cmd[np.isfinite(cmd)]
+            held[a] = bool(cmd.size and np.ptp(cmd) < 1e-4)
+            raw = w[:, 1][np.isfinite(w[:, 1])]
+            moving[a] = bool(raw.size > 2 and raw.std() > self.min_exc)
+        residual: dict[str, float] = {}
+        alarms: list[dict[str, Any]] = []
+        se_id = self.xt.ci95 / Z95
+        for i, a in enumerate(ids):
+            w = wins[a]
+            nb = [j for j, b in enumerate(ids) if j != i and moving[b] and not held[b]]
+            if w is None or not held[a] or not nb:
+                continue
+            t = w[:, 0]
+            x = np.column_stack([np.interp(t, wins[ids[j]][:, 0], wins[ids[j]][:, 1]) for j in nb])
+            keep = despike(w[:, 1])
+            try:
+                r = fit_row(np.where(keep, w[:, 1], np.nan), x, t, w[:, 3])
+            except PtcaError:
+                continue
+            d = np.zeros(len(t))
+            for c, j in enumerate(nb):
+                obs[i, j], obs_se[i, j] = r.coef[c], r.se[c]
+                drift = r.coef[c] - self.xt.matrix[i, j]
+                d += drift * (x[:, c] - x[:, c].mean())
+                lim = self.k * Z95 * math.hypot(r.se[c], se_id[i, j])
+                if abs(drift) > lim:
+                    alarms.append({"row": a, "col": ids[j], "identified": float(self.xt.matrix[i, j]),
+                                   "observed": float(r.coef[c]), "limit": float(lim)})
+            residual[a] = float(np.sqrt(np.mean(d**2)))
+        return MonitorReport(ids, obs, obs_se, residual, alarms, held)
+
+    def to_json(self, rep: MonitorReport, *, threshold_uh: float, t_ns: int) -> str:
+        """The gateway's crosstalk JSON (docs/gateway.md), extended with ``observed``, ``alarms``, ``k``."""
+        def clean(a):
+            return [[None if not math.isfinite(v) else float(v) for v in row] for row in a]
+
+        doc = {"ids": list(rep.ids), "matrix": self.xt.matrix.tolist(), "residual_uh": rep.residual_uh,
+               "threshold_uh": threshold_uh, "t_ns": int(t_ns), "ci95": clean(self.xt.ci95),
+               "observed": clean(rep.observed), "alarms": rep.alarms, "k": self.k,
+               "held": rep.held}
+        return json.dumps(doc)
