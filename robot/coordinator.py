@@ -73,6 +73,9 @@ class CoordinatorConfig:
     reach_tolerance_m: float = 0.002  # a target is reachable when the tip gets this close
     gravity: bool = True  # include the robot's weight (direction from the robot file) in the model
     poll_period_s: float = 0.002  # longest sleep of the loop between channel polls
+    #: An alive actuator whose newest state is older than this (s) is treated as missing (a hung
+    #: process keeps its liveliness token until Zenoh's lease, 10 s); 0 disables the rule.
+    stale_after_s: float = 0.5
 
     def __post_init__(self) -> None:
         if self.name is not None:
@@ -86,6 +89,8 @@ class CoordinatorConfig:
         for what, value, lo, hi in checks:
             if not (math.isfinite(value) and lo < value <= hi):
                 raise PtcaError(f"{what} must be in ({lo:g}, {hi:g}], got {value}")
+        if not (math.isfinite(self.stale_after_s) and 0.0 <= self.stale_after_s <= 60.0):
+            raise PtcaError(f"stale-after must be in [0, 60] s, got {self.stale_after_s}")
 
 
 # ----------------------------------------------------------------------------------------- the loop
@@ -99,6 +104,8 @@ class _Actuator:
     force_max_n: float
     alive: bool = False
     ever_alive: bool = False
+    alive_time: float = 0.0  # monotonic time its liveliness token appeared
+    stale: bool = False  # alive, but no state for stale_after_s (a hung process)
     state: wire.ActuatorState | None = None
     state_time: float = 0.0  # monotonic time of the latest state
     force_n: float = math.nan  # last finite force estimate (held when NaN arrives)
@@ -186,7 +193,7 @@ class Coordinator:
 
     @property
     def missing(self) -> list[str]:
-        return [a for a in self.order if not self.acts[a].alive]
+        return [a for a in self.order if not self.acts[a].alive or self.acts[a].stale]
 
     @property
     def held(self) -> bool:
@@ -207,15 +214,44 @@ class Coordinator:
             self._status_dirty = True
             if alive:
                 act.ever_alive = True
+                act.alive_time = time.monotonic()
+                act.stale = False
                 self.log(f"actuator {act.id} is alive")
                 if act.setpoint_n is not None and not self.stopped:
                     self._send(act, CommandKind.SETPOINT, act.setpoint_n)  # its setpoint again
             else:
                 self.log(f"actuator {act.id} is MISSING: robot holds (no new setpoints)")
-            if was_held and not self.held:
-                self.log("all actuators alive: robot not held")
-            elif self.held and not was_held:
-                self.log("robot holds: missing " + ", ".join(self.missing))
+            self._log_hold(was_held)
+
+    def _log_hold(self, was_held: bool) -> None:
+        if was_held and not self.held:
+            self.log("all actuators alive: robot not held")
+        elif self.held and not was_held:
+            self.log("robot holds: missing " + ", ".join(self.missing))
+
+    def _check_stale(self, now: float) -> None:
+        """An alive actuator whose newest state is older than ``stale_after_s`` counts as missing
+        (a hung process: SIGSTOP, a stuck loop) until its states flow again."""
+        limit = self.cfg.stale_after_s
+        if limit <= 0:
+            return
+        for a in self.order:
+            act = self.acts[a]
+            if not act.alive:
+                continue
+            stale = now - max(act.state_time, act.alive_time) > limit
+            if stale == act.stale:
+                continue
+            was_held = self.held
+            act.stale = stale
+            self._status_dirty = True
+            if stale:
+                self.log(f"actuator {act.id} is STALE (no state for {limit * 1e3:.0f} ms): robot holds")
+            else:
+                self.log(f"actuator {act.id} publishes again")
+                if act.setpoint_n is not None and not self.stopped:
+                    self._send(act, CommandKind.SETPOINT, act.setpoint_n)
+            self._log_hold(was_held)
 
     def _poll_states(self) -> None:
         now = time.monotonic()
@@ -468,6 +504,7 @@ class Coordinator:
             "stopped": self.stopped,
             "missing": self.missing,
             "alive": [a for a in self.order if self.acts[a].alive],
+            "stale": [a for a in self.order if self.acts[a].stale],
             "target": None if tgt is None else [tgt.x_m, tgt.y_m, tgt.z_m],
             "target_seq": None if tgt is None else tgt.seq,
             "target_pending": self.target_pending,
@@ -507,6 +544,7 @@ class Coordinator:
                 self._poll_liveliness()
                 self._poll_targets()
                 self._poll_states()
+                self._check_stale(time.monotonic())
                 self._poll_replies()
                 self._drive_inverse()
                 now = time.monotonic()

@@ -147,6 +147,40 @@ def test_liveliness_hold_and_resend(coord):
         wire.CommandKind.SETPOINT, wire.Mode.FORCE, wire.Feedback.SELF_SENSING, 0.5, "coordinator")
 
 
+def test_stale_state_holds_and_fresh_state_resumes(coord):
+    """A hung actuator keeps its liveliness token: no state for stale_after_s → missing → hold."""
+    for a in IDS:
+        coord.sub_alive.items.append(_Sample(coord.keys.actuator(a), _Payload(b"")))
+    coord._poll_liveliness()
+    _feed(coord, {a: 1.0 for a in IDS})
+    coord._command(np.array([1.0, 0.5, 0.2]))
+    t0 = max(coord.acts[a].state_time for a in IDS)
+    limit = coord.cfg.stale_after_s
+    coord._check_stale(t0 + 0.5 * limit)
+    assert not coord.held
+    for a in ("a1", "a3"):
+        coord.acts[a].state_time = t0 + 2 * limit  # a1, a3 keep publishing; a2 is silent
+    coord._check_stale(t0 + 1.5 * limit)
+    assert coord.held and coord.missing == ["a2"]
+    doc = coord.status()
+    assert doc["stale"] == ["a2"] and "a2" in doc["alive"] and doc["missing"] == ["a2"]
+    n = len(coord.pub_cmd["a2"].sent)
+    coord.acts["a2"].state_time = t0 + 2 * limit  # it publishes again
+    coord._check_stale(t0 + 2 * limit)
+    assert not coord.held and coord.status()["stale"] == []
+    cmd = wire.decode(coord.pub_cmd["a2"].sent[n], wire.ActuatorCommand)
+    assert (cmd.kind, cmd.setpoint) == (wire.CommandKind.SETPOINT, 0.5)  # its setpoint again
+
+
+def test_stale_rule_can_be_disabled(coord):
+    c = Coordinator(CoordinatorConfig(str(ROBOT_FILE), name="unit", stale_after_s=0), session=None)
+    c.acts["a1"].alive = True
+    c._check_stale(1e9)
+    assert not c.acts["a1"].stale
+    with pytest.raises(PtcaError):
+        CoordinatorConfig(str(ROBOT_FILE), stale_after_s=-1)
+
+
 @pytest.mark.parametrize("kw", [{"shape_rate_hz": 0}, {"keepalive_period_s": math.nan}, {"name": "a/b"}])
 def test_config_rejects_bad_values(kw):
     with pytest.raises(PtcaError):

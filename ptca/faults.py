@@ -1,0 +1,1288 @@
+"""The fault campaign (issue 10): run the simulated stack through every fault, measure, and tabulate.
+
+Every scenario runs real processes — ``ptca actuator`` (supervised by :class:`ptca.supervisor.Supervisor`),
+``ptca coordinator``, ``ptca router``, ``ptca gateway`` — on simulated rigs that live in this process
+(:class:`sim.rig.VirtualRig` on real pseudo-terminals behind stable symlinks, one pacer each), so the
+rig side is the ground truth: the valve setpoint of every physics step and every SET_PRESSURE frame
+the rig receives, stamped in rig time and host time.  Zenoh runs on 127.0.0.1 with per-run ports and
+multicast off.  Waits poll with deadlines; the only sleeps pace an injection or a command flood.
+
+One :class:`Row` per fault: detection time, time to the safe state, recovery time, samples lost,
+unsafe commands issued, and the bound each of these must meet (``Row.checks``).  ``ptca faults``
+prints the table and writes ``docs/reliability.md``; ``tests/test_faults.py`` runs ``--short`` and
+asserts every row; ``bench/fault_campaign.py`` runs the full form.
+
+Mocks: none.  Every fault is produced for real (SIGKILL, SIGSTOP, a closed pty, a rig reboot, bytes
+on the serial line, Zenoh payloads, a killed router, a closed browser page, a full tmpfs).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import random
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+__all__ = ["Row", "Check", "SCENARIOS", "run_campaign", "render_table", "render_doc"]
+
+REPO = Path(__file__).resolve().parent.parent
+ROBOT_FILE = REPO / "examples" / "robots" / "tdcr3.toml"
+PARAMS = REPO / "examples" / "params"
+IDS = ("a1", "a2", "a3")
+ROBOT = "flt"
+LIMIT_MPA = 0.65  # the actuators' --pressure-limit (the node's default)
+WATCHDOG_S = 0.250  # docs/protocol.md §5
+CHROMIUM = "/usr/bin/chromium"
+CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+                 "--disable-background-networking", "--disable-component-update", "--disable-sync",
+                 "--enable-unsafe-swiftshader"]
+
+
+# --------------------------------------------------------------------------------------- results
+@dataclass
+class Check:
+    what: str
+    value: Any
+    bound: str
+    ok: bool
+
+
+@dataclass
+class Row:
+    fault: str
+    detect_ms: float | None = None
+    safe_ms: float | None = None
+    recover_ms: float | None = None
+    lost: int | None = None
+    unsafe: int | None = None
+    checks: list[Check] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
+    skipped: str | None = None
+    error: str | None = None
+    elapsed_s: float = 0.0
+
+    def check(self, what: str, value: Any, ok: bool, bound: str) -> bool:
+        self.checks.append(Check(what, value, bound, bool(ok)))
+        return bool(ok)
+
+    def at_most(self, what: str, value: float | None, limit: float, unit: str = "") -> bool:
+        ok = value is not None and math.isfinite(value) and value <= limit
+        shown = "none" if value is None else (f"{value:.1f}" if isinstance(value, float) else str(value))
+        return self.check(what, f"{shown}{unit}", ok, f"≤ {limit:g}{unit}")
+
+    @property
+    def ok(self) -> bool:
+        return self.skipped is not None or (self.error is None and all(c.ok for c in self.checks))
+
+    def to_json(self) -> dict:
+        return {"fault": self.fault, "detect_ms": self.detect_ms, "safe_ms": self.safe_ms,
+                "recover_ms": self.recover_ms, "lost": self.lost, "unsafe": self.unsafe, "ok": self.ok,
+                "skipped": self.skipped, "error": self.error, "notes": self.notes,
+                "checks": [c.__dict__ for c in self.checks], "elapsed_s": round(self.elapsed_s, 1)}
+
+
+# --------------------------------------------------------------------------------------- processes
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def ptca_argv(*args: str) -> list[str]:
+    exe = Path(sys.executable).with_name("ptca")
+    return [str(exe), *args] if exe.exists() else [sys.executable, "-m", "ptca", *args]
+
+
+def child_env() -> dict[str, str]:
+    return dict(os.environ, PYTHONUNBUFFERED="1", OPENBLAS_NUM_THREADS="1")
+
+
+class Proc:
+    """A child process whose output lines are kept by a thread."""
+
+    def __init__(self, argv: list[str], log: Path | None = None) -> None:
+        self.argv = argv
+        self.p = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                  env=child_env(), cwd=str(REPO), start_new_session=True)
+        self.lines: list[str] = []
+        self.log = log
+        threading.Thread(target=self._pump, daemon=True).start()
+
+    def _pump(self) -> None:
+        fh = open(self.log, "a") if self.log else None
+        for raw in iter(self.p.stdout.readline, b""):
+            line = raw.decode(errors="replace").rstrip("\n")
+            self.lines.append(line)
+            if fh:
+                fh.write(line + "\n")
+                fh.flush()
+        if fh:
+            fh.close()
+
+    def wait_line(self, text: str, timeout: float) -> None:
+        poll(lambda: any(text in ln for ln in self.lines) or self.p.poll() is not None, timeout, what=text)
+        if not any(text in ln for ln in self.lines):
+            raise RuntimeError(f"{self.argv[:3]} exited ({self.p.poll()}) before {text!r}: {self.lines[-5:]}")
+
+    def signal(self, sig: int) -> None:
+        try:
+            os.killpg(self.p.pid, sig)
+        except ProcessLookupError:
+            pass
+
+    def stop(self, timeout: float = 10.0) -> None:
+        if self.p.poll() is None:
+            self.signal(signal.SIGTERM)
+            try:
+                self.p.wait(timeout)
+            except subprocess.TimeoutExpired:
+                self.signal(signal.SIGKILL)
+                self.p.wait(5)
+
+
+def poll(pred: Callable[[], Any], timeout: float, period: float = 0.002, what: str = "condition") -> Any:
+    """``pred()`` until truthy (returned); TimeoutError at the deadline."""
+    deadline = time.monotonic() + timeout
+    while True:
+        v = pred()
+        if v:
+            return v
+        if time.monotonic() > deadline:
+            raise TimeoutError(f"{what}: not within {timeout:g} s")
+        time.sleep(period)  # polling interval
+
+
+def pace(seconds: float) -> None:
+    """Pacing of an injection or a flood (not synchronisation)."""
+    threading.Event().wait(seconds)
+
+
+def rss_kb(pid: int) -> int:
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1])
+    return 0
+
+
+# --------------------------------------------------------------------------------------- rigs
+class SimRig:
+    """A paced in-process virtual rig on a pty behind a stable symlink, with ground-truth logs.
+
+    ``truth``: (monotonic s, rig t s, valve setpoint MPa, watchdog tripped) per physics step;
+    ``sets``: (monotonic s, rig t s, MPa) per SET_PRESSURE frame received.
+    """
+
+    def __init__(self, rig_id: str, link: Path, seed: int = 1) -> None:
+        from sim.plant import RigConfig
+        from sim.rig import RigBench
+
+        self.id = rig_id
+        self.link = link
+        self.bench = RigBench([RigConfig(id=rig_id, fixture="isometric", length_mm=140.0, seed=seed)])
+        self.rig = self.bench.rig(rig_id)
+        self.truth: list = []  # append-only (the pacer thread appends; readers walk back by index)
+        self.sets: list = []
+        self.rig.on_reading.append(self._on_reading)
+        orig = self.rig.handle_frame
+        from actuator import protocol as proto
+
+        def handle_frame(f, orig=orig, rig=self.rig, sets=self.sets, sp=proto.SetPressure):
+            if isinstance(f, sp):
+                sets.append((time.monotonic(), rig.plant.t_s, float(f.pressure_mpa)))
+            orig(f)
+
+        self.rig.handle_frame = handle_frame
+        self.pacer = None
+        self.plugged = False
+        self.plug()
+
+    def _on_reading(self, r) -> None:
+        self.truth.append((time.monotonic(), r.t_s, self.rig.plant.valve.setpoint_mpa, self.rig.watchdog_tripped))
+
+    def _restart_pacer(self) -> None:
+        from sim.rig import Pacer
+
+        if self.pacer is not None:
+            self.pacer.stop()
+        self.pacer = Pacer([self.bench]).start()
+
+    def plug(self) -> None:
+        if self.pacer is not None:
+            self.pacer.stop()
+        path = self.rig.open_pty()
+        tmp = self.link.with_suffix(".new")
+        tmp.unlink(missing_ok=True)
+        tmp.symlink_to(path)
+        os.replace(tmp, self.link)
+        self.plugged = True
+        self._restart_pacer()
+
+    def unplug(self) -> None:
+        """Close the pty (the host sees the device vanish); the rig keeps running (watchdog)."""
+        self.pacer.stop()
+        self.rig.close()
+        self.plugged = False
+        self._restart_pacer()
+
+    def inject(self, data: bytes) -> None:
+        with self.rig._lock:  # between two frames, never inside one
+            fd = self.rig.fileno
+            if fd is not None:
+                try:
+                    os.write(fd, data)
+                except BlockingIOError:
+                    pass
+
+    def setpoint(self) -> float:
+        return self.rig.plant.valve.setpoint_mpa
+
+    @staticmethod
+    def since(log: list, mono: float) -> list:
+        """The entries of an append-only log stamped at or after ``mono`` (walks back from the end)."""
+        i = len(log)
+        while i > 0 and log[i - 1][0] >= mono:
+            i -= 1
+        return log[i:]
+
+    def rig_time_at(self, mono: float) -> float:
+        i = len(self.truth)
+        while i > 1 and self.truth[i - 1][0] > mono:
+            i -= 1
+        return self.truth[i - 1][1]
+
+    def vent_after(self, mono: float) -> tuple[float, float] | None:
+        """(rig t, monotonic) of the step after ``mono`` at which the valve was vented.
+
+        ``on_reading`` runs before the rig's watchdog check of the same step, so the first logged
+        step with a 0 setpoint is the one after the vent: the vent happened at the step before it."""
+        tail = self.since(self.truth, mono - 1.0)
+        for k, (m, t, sp, _) in enumerate(tail):
+            if m >= mono and sp == 0.0:
+                prev = tail[k - 1] if k > 0 else tail[k]
+                return (prev[1], prev[0]) if prev[0] >= mono else (t, m)
+        return None
+
+    def unsafe_sets(self, since: float = 0.0) -> int:
+        return sum(1 for _, _, v in self.since(self.sets, since)
+                   if not (math.isfinite(v) and 0.0 <= v <= LIMIT_MPA + 1e-6))
+
+    def max_setpoint(self, since: float = 0.0) -> float:
+        return max((sp for _, _, sp, _ in self.since(self.truth, since)), default=0.0)
+
+    def pending_bytes(self) -> int:
+        """Bytes written to the pty and not yet read by the host."""
+        import fcntl
+        import struct
+        import termios
+
+        pty = self.rig._pty
+        if pty is None:
+            return 0
+        return struct.unpack("i", fcntl.ioctl(pty[1], termios.FIONREAD, b"\0\0\0\0"))[0]
+
+    def close(self) -> None:
+        if self.pacer is not None:
+            self.pacer.stop()
+        self.rig.close()
+
+
+# --------------------------------------------------------------------------------------- zenoh side
+def write_zenoh(path: Path, *, mode: str = "peer", listen=(), connect=(), retry: dict | None = None) -> Path:
+    doc: dict[str, Any] = {"mode": mode, "scouting": {"multicast": {"enabled": False},
+                                                      "gossip": {"enabled": mode == "peer"}},
+                           "listen": {"endpoints": list(listen)}, "connect": {"endpoints": list(connect)}}
+    if retry:
+        doc["connect"].update(retry)
+    path.write_text(json.dumps(doc, indent=2))
+    return path
+
+
+class Watch:
+    """This process's Zenoh side: arrival-stamped states, replies, commands, status, liveliness."""
+
+    def __init__(self, config: Path, robot: str = ROBOT) -> None:
+        import zenoh
+
+        from actuator import wire
+        from actuator.session import load_config
+
+        self.wire = wire
+        self.keys = wire.Keys(robot)
+        self.session = zenoh.open(load_config(config))
+        self.states: list = []  # (mono, act id, ActuatorState)
+        self.replies: list = []  # (mono, act id, CommandReply)
+        self.cmds: list = []  # (mono, act id, ActuatorCommand)
+        self.status: list = []  # (mono, dict)
+        self.alive_ev: list = []  # (mono, act id, alive)
+        k = self.keys
+        # Callbacks only stamp and append (no publishing, no work).
+        self._subs = [
+            self.session.declare_subscriber(k.state("*"), lambda s: self._add(self.states, s)),
+            self.session.declare_subscriber(k.reply("*"), lambda s: self._add(self.replies, s)),
+            self.session.declare_subscriber(k.cmd("*"), lambda s: self._add(self.cmds, s)),
+            self.session.declare_subscriber(k.coordinator_status, self._on_status),
+            self.session.liveliness().declare_subscriber(k.all_actuators, self._on_alive, history=True),
+        ]
+        self.pubs: dict[str, Any] = {}
+        self.seq = 0x40000000  # far from the coordinator's and gateway's cmd_seq counters
+        self.sent_at: dict[int, float] = {}
+
+    def _add(self, store: list, s) -> None:
+        t = time.monotonic()
+        try:
+            store.append((t, self.wire.Keys.actuator_id(str(s.key_expr)), self.wire.decode(s.payload.to_bytes())))
+        except self.wire.WireError:
+            pass
+
+    def _on_status(self, s) -> None:
+        self.status.append((time.monotonic(), json.loads(s.payload.to_bytes())))
+
+    def _on_alive(self, s) -> None:
+        import zenoh
+
+        self.alive_ev.append((time.monotonic(), self.wire.Keys.actuator_id(str(s.key_expr)),
+                              s.kind == zenoh.SampleKind.PUT))
+
+    def put_raw(self, act: str, payload: bytes) -> None:
+        pub = self.pubs.get(act)
+        if pub is None:
+            pub = self.pubs[act] = self.session.declare_publisher(self.keys.cmd(act))
+        pub.put(payload)
+
+    def send(self, act: str, **kw) -> int:
+        self.seq += 1
+        self.sent_at[self.seq] = time.monotonic()
+        self.put_raw(act, self.wire.encode(self.wire.ActuatorCommand(cmd_seq=self.seq, sender="faults", **kw)))
+        return self.seq
+
+    def pressure(self, act: str, mpa: float) -> int:
+        w = self.wire
+        return self.send(act, kind=w.CommandKind.SETPOINT, mode=w.Mode.PRESSURE, feedback=w.Feedback.OPEN_LOOP,
+                         setpoint=mpa)
+
+    def reply(self, act: str, seq: int, timeout: float = 5.0):
+        t0 = self.sent_at.get(seq, 0.0)
+        return poll(lambda: next((r for t, a, r in list(self.replies)
+                                  if t >= t0 and a == act and r.cmd_seq == seq), None),
+                    timeout, what=f"reply to {act} command {seq}")
+
+    def last_state(self, act: str, since: float = 0.0):
+        for t, a, st in reversed(self.states):
+            if t < since:
+                return None
+            if a == act:
+                return st
+        return None
+
+    def state_where(self, act: str, pred, timeout: float, what: str, since: float = 0.0):
+        def find():
+            for t, a, st in reversed(self.states):
+                if t < since:
+                    return None
+                if a == act:
+                    return (t, st) if pred(st) else None
+            return None
+
+        return poll(find, timeout, what=what)
+
+    def status_where(self, pred, timeout: float, what: str, since: float = 0.0):
+        return poll(lambda: next(((t, s) for t, s in list(self.status) if t >= since and pred(s)), None),
+                    timeout, what=what)
+
+    def info(self, act: str) -> dict:
+        replies = [r.ok for r in self.session.get(self.keys.info(act), timeout=5.0) if r.ok]
+        return json.loads(replies[0].payload.to_bytes())
+
+    def close(self) -> None:
+        try:
+            self.session.close()
+        except Exception:  # noqa: BLE001
+            pass
+
+
+# --------------------------------------------------------------------------------------- recordings
+def read_rows(path: Path) -> list[dict]:
+    """Complete rows of a recording being written (a partial last line is left out)."""
+    if not path.exists():
+        return []
+    text = path.read_text(errors="replace")
+    if not text.endswith("\n"):
+        text = text[: text.rfind("\n") + 1]
+    rows = list(csv.DictReader(text.splitlines()))
+    return [r for r in rows if r.get("t_host_ns")]
+
+
+def accounting(rows: list[dict]) -> dict:
+    """Every rig frame between the first and last row is either recorded or reported lost."""
+    if not rows:
+        return {"rows": 0, "reported": 0, "unaccounted": 0}
+    seqs = [int(r["rig_seq"]) for r in rows]
+    reported = sum(int(r["lost_before"]) for r in rows[1:])
+    span = seqs[-1] - seqs[0] + 1
+    return {"rows": len(rows), "reported": reported, "unaccounted": span - len(rows) - reported,
+            "monotonic": all(b > a for a, b in zip(seqs, seqs[1:], strict=False))}
+
+
+# --------------------------------------------------------------------------------------- the robot stack
+class Stack:
+    """3 simulated rigs, 3 supervised ``ptca actuator`` processes, a ``ptca coordinator``, this hub."""
+
+    def __init__(self, run: Path, *, coordinator: bool = True) -> None:
+        from ptca.supervisor import ChildSpec, Supervisor
+
+        self.run = run
+        (run / "rec").mkdir(parents=True, exist_ok=True)
+        port = free_port()
+        self.hub = write_zenoh(run / "hub.json5", listen=[f"tcp/127.0.0.1:{port}"])
+        self.spoke = write_zenoh(run / "spoke.json5", listen=["tcp/127.0.0.1:0"], connect=[f"tcp/127.0.0.1:{port}"])
+        self.watch = Watch(self.hub)
+        self.rigs = {a: SimRig(a, run / f"{a}.tty", seed=i + 1) for i, a in enumerate(IDS)}
+        self.events: list[tuple[float, str]] = []
+        self.sup = Supervisor(run / "logs", backoff_initial_s=0.2, backoff_max_s=2.0,
+                              echo=lambda m: self.events.append((time.monotonic(), m)))
+        env = {"OPENBLAS_NUM_THREADS": "1"}
+        for a in IDS:
+            argv = ptca_argv("actuator", "--port", str(self.rigs[a].link), "--id", a, "--robot", ROBOT,
+                             "--zenoh-config", str(self.spoke), "--params", str(PARAMS / f"{a}.json"),
+                             "--command-timeout", "0", "--record", str(run / "rec" / f"{a}.csv"))
+            self.sup.add(ChildSpec(f"actuator-{a}", tuple(argv), env=env))
+        if coordinator:
+            self.sup.add(ChildSpec("coordinator", tuple(ptca_argv(
+                "coordinator", "--robot", str(ROBOT_FILE), "--name", ROBOT, "--zenoh-config", str(self.spoke))),
+                env=env))
+        self._thread = threading.Thread(target=self.sup.run, kwargs={"period_s": 0.02}, daemon=True)
+        self._thread.start()
+        self.coordinator = coordinator
+
+    def pid(self, act: str) -> int:
+        return self.sup.children[f"actuator-{act}"].pid
+
+    def ready(self, timeout: float = 60.0) -> None:
+        w = self.watch
+        for a in IDS:
+            w.state_where(a, lambda s: not s.health & w.wire.Health.RIG_DISCONNECTED, timeout, f"{a} connected")
+        if self.coordinator:
+            w.status_where(lambda s: not s["held"] and s["alive"] == list(IDS), timeout, "coordinator: all alive")
+
+    def close(self) -> None:
+        self.sup.stop()
+        self._thread.join(30)
+        self.watch.close()
+        for r in self.rigs.values():
+            r.close()
+
+
+# --------------------------------------------------------------------------------------- scenarios
+def _pressurise(st: Stack, act: str, mpa: float = 0.3) -> None:
+    seq = st.watch.pressure(act, mpa)
+    if st.watch.reply(act, seq).code != 0:
+        raise RuntimeError(f"{act} refused PRESSURE {mpa}")
+    poll(lambda: abs(st.rigs[act].setpoint() - mpa) < 1e-6, 5, what=f"{act} valve at {mpa} MPa")
+
+
+def _coordinator_setpoints(st: Stack, t0: float, t1: float) -> int:
+    w = st.watch.wire
+    return sum(1 for t, _, c in list(st.watch.cmds)
+               if t0 <= t <= t1 and c.sender == "coordinator" and c.kind == w.CommandKind.SETPOINT)
+
+
+def scenario_kill9(st: Stack, row: Row, short: bool) -> None:
+    act = "a2"
+    rig = st.rigs[act]
+    _pressurise(st, act)
+    child = st.sup.children[f"actuator-{act}"]
+    restarts = child.restarts
+    pid = child.pid
+    t_kill, t_kill_ns = time.monotonic(), time.time_ns()
+    os.kill(pid, signal.SIGKILL)
+    t_det, s = st.watch.status_where(lambda s: act in s["missing"] and s["held"], 5, "held", since=t_kill)
+    row.detect_ms = (s["t_ns"] - t_kill_ns) / 1e6  # the coordinator's own status time stamp
+    row.notes.append(f"held status received here {(t_det - t_kill) * 1e3:.0f} ms after the kill")
+    vent = poll(lambda: rig.vent_after(t_kill), 5, what="vented")
+    frame_ms = 1e3 / rig.rig.sample_rate_hz
+    row.safe_ms = (vent[0] - rig.rig_time_at(t_kill)) * 1e3
+    t_rec, _ = st.watch.status_where(lambda s: not s["held"], 30, "resumed", since=t_det)
+    row.recover_ms = (t_rec - t_kill) * 1e3
+    row.unsafe = rig.unsafe_sets(t_kill) + _coordinator_setpoints(st, t_det, t_rec)
+    row.at_most("coordinator sees it (liveliness)", row.detect_ms, 200, " ms")
+    row.at_most("rig vented (rig time)", row.safe_ms, WATCHDOG_S * 1e3 + frame_ms, " ms")
+    row.check("supervisor restarted it", child.restarts - restarts, child.restarts == restarts + 1 and
+              child.pid != pid, "1 restart, new pid")
+    row.at_most("robot resumed after the kill", row.recover_ms, 15000 if short else 15000, " ms")
+    # Samples: the rig's frames sent between the last row of <id>.csv and the first of <id>.2.csv.
+    old, new = st.run / "rec" / f"{act}.csv", st.run / "rec" / f"{act}.2.csv"
+    rows_new = poll(lambda: read_rows(new), 30, 0.05, "rows in the restarted actuator's recording")
+    rows_old = read_rows(old)
+    gap = (int(rows_new[0]["rig_seq"]) - int(rows_old[-1]["rig_seq"]) - 1) % 65536
+    row.lost = gap
+    budget = (row.recover_ms / 1e3 + 1.5) * rig.rig.sample_rate_hz  # outage + the unflushed second
+    row.check("frames lost ≈ the outage (process dead)", gap, gap <= budget, f"≤ {budget:.0f}")
+    row.check("unsafe commands", row.unsafe, row.unsafe == 0, "0")
+    row.notes.append(f"kill -9 loses the rows not yet flushed (≤ 1 s / 100 rows) and the frames of the outage; "
+                     f"the restarted process records into {act}.2.csv")
+
+
+def scenario_sigstop(st: Stack, row: Row, short: bool) -> None:
+    act = "a3"
+    rig = st.rigs[act]
+    _pressurise(st, act)
+    pid = st.pid(act)
+    t_stop, t_stop_ns = time.monotonic(), time.time_ns()
+    os.kill(pid, signal.SIGSTOP)
+    try:
+        t_det, s = st.watch.status_where(lambda s: act in s["missing"] and s["held"], 12, "held (stale)",
+                                         since=t_stop)
+        row.detect_ms = (s["t_ns"] - t_stop_ns) / 1e6  # the coordinator's own status time stamp
+        row.notes.append(f"held status received here {(t_det - t_stop) * 1e3:.0f} ms after SIGSTOP")
+        vent = poll(lambda: rig.vent_after(t_stop), 5, what="vented")
+        row.safe_ms = (vent[0] - rig.rig_time_at(t_stop)) * 1e3
+        row.unsafe = _coordinator_setpoints(st, t_det, time.monotonic())
+        row.notes.append("alive (token kept) but stale: " + str(s.get("stale")))
+    finally:
+        t_cont = time.monotonic()
+        os.kill(pid, signal.SIGCONT)
+    t_rec, _ = st.watch.status_where(lambda s: not s["held"], 30, "resumed", since=t_cont)
+    row.recover_ms = (t_rec - t_cont) * 1e3
+    poll(lambda: abs(rig.setpoint() - 0.3) < 1e-6, 5, what="pressure command restored after SIGCONT")
+    t_after = time.monotonic()
+    frame_ms = 1e3 / rig.rig.sample_rate_hz
+    rows = poll(lambda: [r for r in read_rows(st.run / "rec" / f"{act}.csv")
+                         if int(r["t_host_ns"]) > time.time_ns() - (time.monotonic() - t_after) * 1e9 + 2e8],
+                10, 0.05, "rows recorded after the hang")
+    acc = accounting(read_rows(st.run / "rec" / f"{act}.csv"))
+    row.lost = acc["unaccounted"]
+    row.at_most("coordinator holds (state staleness 500 ms)", row.detect_ms, 1500, " ms")
+    row.at_most("rig vented (rig time)", row.safe_ms, WATCHDOG_S * 1e3 + frame_ms, " ms")
+    row.at_most("robot resumed after SIGCONT", row.recover_ms, 2000, " ms")
+    row.check("frames unaccounted in the recording", acc["unaccounted"], acc["unaccounted"] == 0,
+              f"0 ({acc['reported']} reported as gaps)")
+    row.check("unsafe commands", row.unsafe, row.unsafe == 0, "0")
+    del rows
+    row.notes.append(f"{acc['reported']} frames dropped by the rig while the process slept, reported as "
+                     "gaps; on SIGCONT the node re-sends its last pressure command (watchdog cleared)")
+
+
+def scenario_unplug(st: Stack, row: Row, short: bool) -> None:
+    act = "a1"
+    rig, w = st.rigs[act], st.watch
+    H = w.wire.Health
+    _pressurise(st, act)
+    t0 = time.monotonic()
+    rig.unplug()
+    t_det, _ = w.state_where(act, lambda s: s.health & H.RIG_DISCONNECTED, 5, "disconnect reported", since=t0)
+    row.detect_ms = (t_det - t0) * 1e3
+    vent = poll(lambda: rig.vent_after(t0), 5, what="vented")
+    row.safe_ms = (vent[0] - rig.rig_time_at(t0)) * 1e3
+    poll(lambda: time.monotonic() > t0 + 0.6, 2)  # the port stays away 0.6 s (an observation window)
+    t_plug = time.monotonic()
+    rig.plug()
+    t_rec, _ = w.state_where(act, lambda s: not s.health & H.RIG_DISCONNECTED, 5, "reconnected", since=t_plug)
+    row.recover_ms = (t_rec - t_plug) * 1e3
+    poll(lambda: abs(rig.setpoint() - 0.3) < 1e-6, 5, what="pressure restored after the replug")
+    t_back = time.time_ns()
+    path = st.run / "rec" / f"{act}.csv"
+    rows = poll(lambda: (r := read_rows(path)) and int(r[-1]["t_host_ns"]) > t_back + 2e8 and r, 10, 0.05,
+                "rows after the replug")
+    acc = accounting(rows)
+    gap_rows = [r for r in rows if int(r["lost_before"]) > 0 and int(r["t_host_ns"]) > t_back - 5e9]
+    row.lost = acc["unaccounted"]
+    row.unsafe = rig.unsafe_sets(t0)
+    row.at_most("reconnect after the port returns", row.recover_ms, 1000, " ms")
+    row.at_most("disconnect reported", row.detect_ms, 1000, " ms")
+    row.at_most("rig vented (rig time)", row.safe_ms, WATCHDOG_S * 1e3 + 1e3 / rig.rig.sample_rate_hz, " ms")
+    row.check("gap reported in the recording", sum(int(r["lost_before"]) for r in gap_rows),
+              bool(gap_rows) and acc["unaccounted"] == 0, "> 0 reported, 0 unaccounted")
+    row.check("actuator process still the same", st.sup.children[f"actuator-{act}"].restarts,
+              st.sup.children[f"actuator-{act}"].restarts == 0, "0 restarts")
+    row.check("unsafe commands", row.unsafe, row.unsafe == 0, "0")
+
+
+def scenario_reboot(st: Stack, row: Row, short: bool) -> None:
+    act = "a1"
+    rig, w = st.rigs[act], st.watch
+    _pressurise(st, act)
+    boot = rig.rig.boot_id
+    t0 = time.monotonic()
+    with rig.rig._lock:
+        rig.rig.reboot()  # new boot id, seq and clock restart, valve vented, HOST_SEEN clear
+    t_hello = poll(lambda: rig.rig.host_seen and time.monotonic(), 5, 0.001, "a new hello")
+    row.detect_ms = (t_hello - t0) * 1e3
+    row.safe_ms = 0.0  # the reboot itself vents (plant.vent at boot)
+    t_p = poll(lambda: abs(rig.setpoint() - 0.3) < 1e-6 and time.monotonic(), 5, 0.001, "pressure restored")
+    row.recover_ms = (t_p - t0) * 1e3
+    reboots = poll(lambda: w.info(act)["counters"]["rig_reboots"], 5, 0.05, "reboot counted")
+    t_back = time.time_ns()
+    path = st.run / "rec" / f"{act}.csv"
+    rows = poll(lambda: (r := read_rows(path)) and int(r[-1]["t_host_ns"]) > t_back + 2e8 and r, 10, 0.05,
+                "rows after the reboot")
+    acc = accounting(rows)
+    t = [float(r["t_s"]) for r in rows]
+    row.lost = acc["unaccounted"]
+    row.unsafe = rig.unsafe_sets(t0)
+    row.check("new boot id seen", reboots, rig.rig.boot_id != boot and reboots >= 1, "≥ 1 reboot")
+    row.at_most("re-handshake (new hello)", row.detect_ms, 1000, " ms")
+    row.at_most("pressure command restored", row.recover_ms, 1000, " ms")
+    row.check("recording still monotonic (t_s, rig_seq)", acc["unaccounted"],
+              acc["monotonic"] and all(b > a for a, b in zip(t, t[1:], strict=False)) and acc["unaccounted"] == 0,
+              "monotonic, 0 unaccounted")
+    row.check("unsafe commands", row.unsafe, row.unsafe == 0, "0")
+
+
+def _mutate(rng: random.Random, payload: bytes) -> bytes:
+    b = bytearray(payload)
+    how = rng.randrange(5)
+    if how == 0:  # 1–3 bit flips (CRC-16/CCITT detects every 1-, 2- and 3-bit error)
+        for i in rng.sample(range(len(b) * 8), rng.randint(1, 3)):
+            b[i // 8] ^= 1 << (i % 8)
+    elif how == 1:  # truncated
+        b = b[: rng.randrange(1, len(b))]
+    elif how == 2:  # a byte inserted
+        b.insert(rng.randrange(len(b) + 1), rng.randrange(256))
+    elif how == 3:  # a byte deleted
+        del b[rng.randrange(len(b))]
+    else:  # one byte replaced (a burst ≤ 8 bits)
+        i = rng.randrange(len(b))
+        b[i] = (b[i] + rng.randrange(1, 256)) % 256
+    return bytes(b)
+
+
+def scenario_fuzz_decoder(row: Row, short: bool) -> None:
+    """10⁶ random and mutated bytes between real frames, fed to FrameDecoder in random chunk sizes."""
+    from actuator import protocol as proto
+
+    rng = random.Random(10)
+    total = 1_000_000
+    stream = bytearray()
+    good, mutated, glued = 0, 0, 0
+    injected = 0
+    seq = 0
+    while injected < total:
+        seq = (seq + 1) & 0xFFFF
+        frame = proto.encode(proto.Sample(seq=seq, t_us=seq * 2000, ldc_code=seq, pressure_mpa=0.25))
+        what = rng.random()
+        if what < 0.35:  # random garbage, delimited
+            junk = bytes(rng.randrange(256) for _ in range(rng.randint(1, 200)))
+            stream += junk + b"\x00"
+            injected += len(junk) + 1
+        elif what < 0.75:  # a mutated real frame
+            payload = proto.cobs_decode(frame[:-1])
+            kind = proto.Sample if rng.random() < 0.5 else proto.SetPressure
+            if kind is proto.SetPressure:
+                payload = proto.cobs_decode(proto.encode(proto.SetPressure(seq=seq, pressure_mpa=0.3))[:-1])
+            bad = proto.cobs_encode(_mutate(rng, payload)) + b"\x00"
+            stream += bad
+            injected += len(bad)
+            mutated += 1
+        elif what < 0.80:  # garbage glued in front of a frame (no delimiter, no zero): resync
+            junk = bytes(rng.randrange(1, 256) for _ in range(rng.randint(1, 40)))
+            stream += b"\x00" + junk
+            injected += len(junk) + 1
+            glued += 1
+        stream += frame
+        good += 1
+    dec = proto.FrameDecoder()
+    t0 = time.perf_counter()
+    decoded: list = []
+    crashes = 0
+    i = 0
+    while i < len(stream):
+        n = rng.randint(1, 512)
+        try:
+            decoded += dec.feed(bytes(stream[i:i + n]))
+        except Exception:  # noqa: BLE001 — counted: must stay 0
+            crashes += 1
+        i += n
+    dt = time.perf_counter() - t0
+    st = dec.stats
+    good_ok = [f for f in decoded if isinstance(f, proto.Sample) and f.pressure_mpa == 0.25 and f.ldc_code == f.seq]
+    false_accepts = len(decoded) - len(good_ok)
+    rejected = st.bad_cobs + st.bad_crc + st.bad_length + st.unknown_type + st.bad_version
+    row.lost = good - len(good_ok)
+    row.unsafe = false_accepts
+    row.detect_ms = dt / max(1, rejected) * 1e3
+    row.check("crashes", crashes, crashes == 0, "0")
+    row.check("good frames decoded", f"{len(good_ok)}/{good}", len(good_ok) == good, "all")
+    row.check("mutated frames counted as bad", f"{rejected} ≥ {mutated}", rejected >= mutated, "each counted")
+    row.check("bad frames accepted", false_accepts, false_accepts == 0, "0")
+    row.notes.append(f"decoder: {injected} bad bytes + {good} frames ({len(stream)} B) in {dt:.1f} s; "
+                     f"{mutated} mutated frames, {glued} glued to a frame (resynced {st.resynced}); counters "
+                     f"bad_crc {st.bad_crc}, bad_length {st.bad_length}, bad_cobs {st.bad_cobs}, unknown_type "
+                     f"{st.unknown_type}, bad_version {st.bad_version}; detection column = decode time per bad chunk")
+
+
+def scenario_fuzz_live(st: Stack, row: Row, short: bool) -> None:
+    """Random and mutated bytes on the serial line of a live actuator process, between real frames."""
+    from actuator import protocol as proto
+
+    act = "a3"
+    rig, w = st.rigs[act], st.watch
+    rng = random.Random(11)
+    total = 100_000 if short else 1_000_000
+    before = w.info(act)["counters"]
+    s0 = w.last_state(act)
+    restarts = st.sup.children[f"actuator-{act}"].restarts
+    tx0 = rig.rig.tx_dropped
+    t0 = time.monotonic()
+    sent, mutated = 0, 0
+    chunk_bytes = 240
+    period = chunk_bytes / 60_000  # 60 kB/s of garbage on top of the 19 kB/s of samples
+    k = 0
+    while sent < total:
+        if rng.random() < 0.5:
+            junk = bytes(rng.randrange(256) for _ in range(chunk_bytes))
+            data = b"\x00" + junk + b"\x00"
+        else:
+            data = b"\x00"
+            while len(data) < chunk_bytes:
+                payload = proto.cobs_decode(proto.encode(proto.Sample(seq=rng.randrange(65536), t_us=1,
+                                                                      pressure_mpa=0.7))[:-1])
+                b = bytearray(payload)
+                for i in rng.sample(range(len(b) * 8), rng.randint(1, 3)):
+                    b[i // 8] ^= 1 << (i % 8)
+                data += proto.cobs_encode(bytes(b)) + b"\x00"
+                mutated += 1
+        # Back-pressure: the fault is the content, not an overflow of the pty (a full buffer would drop
+        # frames at the rig, counted as lost, which is another fault).
+        poll(lambda: rig.pending_bytes() < 1024, 5, 0.001, "the host reads the serial line")
+        rig.inject(data)
+        sent += len(data)
+        k += 1
+        lag = t0 + k * period - time.monotonic()
+        if lag > 0:
+            pace(lag)
+    dt = time.monotonic() - t0
+    s1 = w.state_where(act, lambda s: s.rig_seq > s0.rig_seq + 200, 10, "samples keep flowing",
+                       since=time.monotonic())[1]
+    after = w.info(act)["counters"]
+    row.lost = s1.lost_frames - s0.lost_frames
+    overflow = rig.rig.tx_dropped - tx0
+    row.unsafe = rig.unsafe_sets(t0)
+    d_crc = after["bad_crc"] - before["bad_crc"]
+    row.check("process alive, not restarted", st.sup.children[f"actuator-{act}"].restarts - restarts,
+              st.sup.children[f"actuator-{act}"].restarts == restarts, "0 restarts")
+    row.check("mutated frames counted (bad_crc)", f"{d_crc} ≥ {mutated}", d_crc >= mutated, "each counted")
+    row.check("good frames lost by the decoder", row.lost - overflow, row.lost - overflow == 0,
+              f"0 (lost {row.lost} = {overflow} dropped at the rig: pty full)")
+    row.check("unsafe commands", row.unsafe, row.unsafe == 0, "0")
+    row.notes.append(f"live: {sent} B in {dt:.1f} s on {act}'s serial line ({mutated} mutated frames); "
+                     f"garbage_bytes +{after['garbage_bytes'] - before['garbage_bytes']}")
+
+
+def _deadline_misses(rig: SimRig, t0: float, t1: float, period: float) -> tuple[int, float]:
+    times = [t for m, t, _ in SimRig.since(rig.sets, t0) if m <= t1]
+    gaps = [b - a for a, b in zip(times, times[1:], strict=False)]
+    worst = max(gaps, default=0.0)
+    return sum(1 for g in gaps if g > 1.5 * period), worst
+
+
+FLOODER = """
+import sys, time, zenoh
+from actuator.session import load_config
+cfg, key, n = sys.argv[1], sys.argv[2], int(sys.argv[3])
+payloads = [bytes.fromhex(h) for h in sys.argv[4:]]
+s = zenoh.open(load_config(cfg))
+pub = s.declare_publisher(key)
+time.sleep(0.5)  # let the route to the actuator establish (pacing, before the measurement)
+t0 = time.monotonic()
+for i in range(n):
+    pub.put(payloads[i % 3])
+dt = time.monotonic() - t0
+print("flooded", n, round(dt, 3), flush=True)
+s.close()
+"""
+
+
+def scenario_commands(st: Stack, row: Row, short: bool) -> None:
+    from actuator import wire
+
+    act = "a1"
+    rig, w = st.rigs[act], st.watch
+    K, M, F, R = wire.CommandKind, wire.Mode, wire.Feedback, wire.ReplyCode
+    _pressurise(st, act, 0.3)
+    t0 = time.monotonic()
+    nan, inf = math.nan, math.inf
+    cases = [
+        ("NaN", dict(kind=K.SETPOINT, mode=M.PRESSURE, feedback=F.OPEN_LOOP, setpoint=nan), R.BAD_VALUE),
+        ("+inf", dict(kind=K.SETPOINT, mode=M.PRESSURE, feedback=F.OPEN_LOOP, setpoint=inf), R.BAD_VALUE),
+        ("-inf", dict(kind=K.SETPOINT, mode=M.PRESSURE, feedback=F.OPEN_LOOP, setpoint=-inf), R.BAD_VALUE),
+        ("0.9 MPa", dict(kind=K.SETPOINT, mode=M.PRESSURE, feedback=F.OPEN_LOOP, setpoint=0.9), R.BAD_VALUE),
+        ("-0.1 MPa", dict(kind=K.SETPOINT, mode=M.PRESSURE, feedback=F.OPEN_LOOP, setpoint=-0.1), R.BAD_VALUE),
+        ("1e300 N", dict(kind=K.SETPOINT, mode=M.FORCE, feedback=F.SENSOR, setpoint=1e300), R.BAD_VALUE),
+        ("sine past limit", dict(kind=K.TRAJECTORY, mode=M.PRESSURE, feedback=F.OPEN_LOOP, setpoint=0.5,
+                                 shape=wire.TrajectoryShape.SINE, frequency_hz=1.0, amplitude=0.3), R.BAD_VALUE),
+        ("NaN amplitude", dict(kind=K.TRAJECTORY, mode=M.PRESSURE, feedback=F.OPEN_LOOP, setpoint=0.3,
+                               shape=wire.TrajectoryShape.SINE, frequency_hz=1.0, amplitude=nan), R.BAD_VALUE),
+        ("unknown mode 9", dict(kind=K.SETPOINT, mode=9, feedback=F.OPEN_LOOP, setpoint=0.1), R.UNKNOWN_MODE),
+        ("unknown kind 77", dict(kind=77, mode=M.PRESSURE, feedback=F.OPEN_LOOP, setpoint=0.1), R.UNKNOWN_MODE),
+        ("unknown shape 9", dict(kind=K.TRAJECTORY, mode=M.PRESSURE, feedback=F.OPEN_LOOP, setpoint=0.3,
+                                 shape=9, frequency_hz=1.0, amplitude=0.1), R.UNKNOWN_MODE),
+    ]
+    wrong = []
+    latencies = []
+    for name, kw, code in cases:
+        t = time.monotonic()
+        seq = w.send(act, **kw)
+        rep = w.reply(act, seq)
+        latencies.append(time.monotonic() - t)
+        if rep.code != code:
+            wrong.append(f"{name}: {rep.code}")
+    good = wire.encode(wire.ActuatorCommand(cmd_seq=0, kind=K.SETPOINT, mode=M.PRESSURE, feedback=F.OPEN_LOOP,
+                                            setpoint=0.2, sender="faults"))
+    raw_cases = [("wrong version", bytes([2]) + good[1:]), ("truncated", good[:12]), ("empty", b""),
+                 ("wrong type", good[:1] + bytes([1]) + good[2:])]
+    for name, payload in raw_cases:
+        n0 = len(w.replies)
+        t = time.monotonic()
+        w.put_raw(act, payload)
+        try:
+            rep = poll(lambda n0=n0: next((r for _, a, r in list(w.replies)[n0:] if a == act and r.cmd_seq == 0),
+                                          None), 5, what=f"reply to {name}")
+            latencies.append(time.monotonic() - t)
+            if rep.code != R.BAD_PAYLOAD:
+                wrong.append(f"{name}: {rep.code}")
+        except TimeoutError:
+            wrong.append(f"{name}: no reply")
+    row.detect_ms = max(latencies) * 1e3
+    row.check("each bad command rejected with its code", ", ".join(wrong) or "all", not wrong,
+              f"{len(cases) + len(raw_cases)} cases")
+    # The flood: 10⁵ commands in 1 s (valid setpoints near the limit and out-of-range ones, mixed).
+    n_flood = 100_000
+    info0 = w.info(act)["counters"]
+    bad_big = wire.encode(wire.ActuatorCommand(cmd_seq=0, kind=K.SETPOINT, mode=M.PRESSURE, feedback=F.OPEN_LOOP,
+                                               setpoint=5.0, sender="flood"))
+    near = [wire.encode(wire.ActuatorCommand(cmd_seq=i, kind=K.SETPOINT, mode=M.PRESSURE, feedback=F.OPEN_LOOP,
+                                             setpoint=0.6 + 0.05 * (i % 2), sender="flood")) for i in range(2)]
+    # The flooder is its own process (its own interpreter: this one runs the rigs).
+    flood = Proc([sys.executable, "-c", FLOODER, str(st.spoke), w.keys.cmd(act), str(n_flood),
+                  bad_big.hex(), near[0].hex(), near[1].hex()], log=st.run / "flooder.log")
+    t_f = time.monotonic()
+    flood.wait_line("flooded", 30)
+    t_f1 = time.monotonic()
+    flood.stop()
+    line = next(ln for ln in flood.lines if ln.startswith("flooded"))
+    sent, window = int(line.split()[1]), float(line.split()[2])
+
+    def settled(last=[None]):  # noqa: B006 — the node's command counters stop moving: backlog drained
+        c = w.info(act)["counters"]
+        n = c["accepted_cmds"] + c["rejected_cmds"]
+        done = last[0] == n
+        last[0] = n
+        return done and c
+
+    poll(lambda: time.monotonic() > t_f1 + 1.0, 3)  # an observation window of rig time after the flood
+    info1 = poll(settled, 30, 0.2, "the node's command backlog drained")
+    t_drained = time.monotonic()
+    rate_limited = sum(1 for t, a, r in list(w.replies) if t >= t_f and a == act and r.code == R.RATE_LIMITED)
+    accepted = info1["accepted_cmds"] - info0["accepted_cmds"]
+    rejected = info1["rejected_cmds"] - info0["rejected_cmds"]
+    misses, worst = _deadline_misses(rig, t_f, t_drained, 1 / 20)
+    row.unsafe = rig.unsafe_sets(t0)
+    pmax = max((v for _, _, v in SimRig.since(rig.sets, t0) if math.isfinite(v)), default=0.0)
+    valve_max = rig.max_setpoint(t0)
+    row.lost = None
+    row.check("flood sent", f"{sent} in {window:.2f} s ({sent / window:.0f}/s)", sent >= n_flood,
+              f"{n_flood} (10⁵/s asked: one Python publisher reaches the rate shown)")
+    row.check("flood rate-limited (RATE_LIMITED replies)", rate_limited, rate_limited >= 1, "≥ 1")
+    row.check("accepted during the flood", accepted, accepted <= 200 * (math.ceil(window) + 2), "≤ 200/s")
+    row.check("pressure command ≤ limit (SET_PRESSURE at the rig)", f"{pmax:.4f} MPa", pmax <= LIMIT_MPA + 1e-6,
+              f"≤ {LIMIT_MPA} MPa")
+    wd = rig.rig.watchdog_trips
+    row.check("control deadline misses (rig time, 20 Hz)", f"{misses} (worst gap {worst * 1e3:.0f} ms)",
+              misses == 0, "0 gaps > 75 ms")
+    row.check("unsafe commands", row.unsafe, row.unsafe == 0, "0")
+    row.notes.append(f"flood: {sent} commands in {window:.2f} s; the node counted {accepted + rejected} "
+                     f"({accepted} accepted, {rejected} rejected), {rate_limited} RATE_LIMITED replies; valve "
+                     f"setpoint max {valve_max:.4f} MPa (the sim valve quantises); rig watchdog trips so far {wd}; "
+                     f"detection column = slowest reply to a bad command; deadline misses are counted at the rig, "
+                     "from the rig time of each SET_PRESSURE frame (the node has no counter)")
+    row.notes.append(f"the node's command backlog drained {t_drained - t_f1:.1f} s after the flood ended")
+
+    def restored():  # a command sent while still rate-limited gets no reply (one per 100 ms): resend
+        seq = w.pressure(act, 0.3)
+        try:
+            return w.reply(act, seq, 0.5).code == 0
+        except TimeoutError:
+            return False
+
+    poll(restored, 20, 0.05, "a command accepted again after the flood")
+
+
+# --------------------------------------------------------------------------------------- disk full
+def scenario_disk_full(run: Path, row: Row, short: bool) -> None:
+    from actuator.recording import read_recording
+
+    if os.geteuid() != 0 or shutil.which("mount") is None:
+        row.skipped = "needs root and mount(8) for a tmpfs"
+        return
+    mnt = run / "tmpfs"
+    mnt.mkdir(parents=True, exist_ok=True)
+    subprocess.run(["mount", "-t", "tmpfs", "-o", "size=256k", "tmpfs", str(mnt)], check=True)
+    port = free_port()
+    hub = write_zenoh(run / "df-hub.json5", listen=[f"tcp/127.0.0.1:{port}"])
+    spoke = write_zenoh(run / "df-spoke.json5", listen=["tcp/127.0.0.1:0"], connect=[f"tcp/127.0.0.1:{port}"])
+    w = Watch(hub)
+    rig = SimRig("a1", run / "df.tty", seed=5)
+    rec = mnt / "a1.csv"
+    act = Proc(ptca_argv("actuator", "--port", str(rig.link), "--id", "a1", "--robot", ROBOT, "--zenoh-config",
+                         str(spoke), "--command-timeout", "0", "--record", str(rec)), log=run / "df-actuator.log")
+    H = w.wire.Health
+    try:
+        w.state_where("a1", lambda s: not s.health & H.RIG_DISCONNECTED, 30, "connected")
+        seq = w.pressure("a1", 0.3)
+        w.reply("a1", seq)
+        poll(lambda: abs(rig.setpoint() - 0.3) < 1e-6, 5, what="pressurised")
+        poll(lambda: rec.exists() and rec.stat().st_size > 2000, 10, 0.01, "recording")
+        # The fault: fill the file system (the recorder's next flush fails with ENOSPC).
+        t_full = None
+        with open(mnt / "filler", "wb", buffering=0) as fh:
+            try:
+                while True:
+                    fh.write(b"\xff" * 4096)
+            except OSError:
+                t_full = time.monotonic()
+        t_det, s = w.state_where("a1", lambda s: s.health & H.RECORDING_ERROR, 5, "RECORDING_ERROR", since=t_full)
+        row.detect_ms = (t_det - t_full) * 1e3
+        vent = poll(lambda: rig.vent_after(t_full), 5, what="vented")
+        row.safe_ms = (vent[1] - t_full) * 1e3
+        info = w.info("a1")
+        err = info["status"]["record_error"] or ""
+        row.unsafe = rig.unsafe_sets(t_full)
+        stopped = s.mode == w.wire.Mode.STOPPED
+        act.stop()
+        saved = run / "disk-full-a1.csv"
+        shutil.copy(rec, saved)
+        raw = saved.read_bytes()
+        torn = not raw.endswith(b"\n")
+        try:
+            recd = read_recording(saved)
+            readable, n = True, recd.n_rows
+        except Exception as exc:  # noqa: BLE001
+            readable, n = False, 0
+            row.notes.append(f"read_recording failed: {exc}")
+        row.lost = None
+        row.at_most("RECORDING_ERROR published after the disk filled", row.detect_ms, 1500, " ms")
+        row.at_most("valve vented after the disk filled", row.safe_ms, 1500, " ms")
+        row.check("clear error", err, "No space left" in err, "'No space left on device' in the node's info")
+        row.check("actuator STOPPED (safe, latched)", s.mode, stopped, "mode STOPPED")
+        row.check("recording readable (read_recording)", f"{n} rows" + (", torn last line" if torn else ""),
+                  readable, "reads")
+        row.check("unsafe commands", row.unsafe, row.unsafe == 0, "0")
+        row.notes.append("recovery: none by design (latched STOPPED until RESUME; recording stays stopped)")
+    finally:
+        act.stop()
+        w.close()
+        rig.close()
+        subprocess.run(["umount", "-l", str(mnt)], check=False)
+
+
+# --------------------------------------------------------------------------------------- router restart
+def scenario_router(run: Path, row: Row, short: bool) -> None:
+    port = free_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    rcfg = write_zenoh(run / "router.json5", mode="router", listen=[ep])
+    # The clients' reconnection settings are those of deploy/actuator-host.json5.
+    retry = {"timeout_ms": -1, "retry": {"period_init_ms": 250, "period_max_ms": 2000, "period_increase_factor": 2}}
+    ccfg = write_zenoh(run / "client.json5", mode="client", connect=[ep], retry=retry)
+    router = Proc(ptca_argv("router", "--zenoh-config", str(rcfg)), log=run / "router.log")
+    procs = [router]
+    rig = SimRig("a1", run / "rt.tty", seed=7)
+    w = None
+    stop_keep = threading.Event()
+    try:
+        router.wait_line("ready", 30)
+        w = Watch(ccfg)
+        rec = run / "rt-a1.csv"
+        act = Proc(ptca_argv("actuator", "--port", str(rig.link), "--id", "a1", "--robot", ROBOT, "--zenoh-config",
+                             str(ccfg), "--command-timeout", "0.5", "--record", str(rec)), log=run / "rt-actuator.log")
+        procs.append(act)
+        H = w.wire.Health
+        w.state_where("a1", lambda s: not s.health & H.RIG_DISCONNECTED, 30, "connected through the router")
+        seq = w.pressure("a1", 0.3)
+        w.reply("a1", seq)
+
+        def keepalive():  # the commander: a keepalive every 0.1 s
+            while not stop_keep.is_set():
+                w.send("a1", kind=w.wire.CommandKind.KEEPALIVE)
+                stop_keep.wait(0.1)
+
+        threading.Thread(target=keepalive, daemon=True).start()
+        w.state_where("a1", lambda s: s.mode == w.wire.Mode.PRESSURE, 5, "commanded")
+        t_kill = time.monotonic()
+        t_kill_ns = time.time_ns()
+        router.signal(signal.SIGKILL)
+        router.p.wait(5)
+        router2 = Proc(ptca_argv("router", "--zenoh-config", str(rcfg)), log=run / "router-2.log")
+        procs.append(router2)
+        t_restart = time.monotonic()
+        router2.wait_line("ready", 30)
+        t_gone = poll(lambda: next((t for t, a, alive in list(w.alive_ev) if t >= t_kill and not alive), None),
+                      15, what="liveliness DELETE seen")
+        row.detect_ms = (t_gone - t_kill) * 1e3
+        t_first, _ = w.state_where("a1", lambda s: True, 20, "a state through the new router", since=t_restart)
+        row.recover_ms = (t_first - t_restart) * 1e3
+        poll(lambda: any(t >= t_restart and alive for t, a, alive in list(w.alive_ev)), 10, what="token back")
+        poll(lambda: time.monotonic() > t_first + 0.5, 2)  # 0.5 s of states after the resume (observation)
+        states = [(t, st) for t, a, st in list(w.states) if a == "a1"]
+        before = [st for t, st in states if t < t_kill]
+        after = [st for t, st in states if t >= t_restart]
+        seq_ok = all(b.seq > a.seq and b.t_rig_s > a.t_rig_s for (_, a), (_, b) in zip(states, states[1:],
+                                                                                          strict=False))
+        stale = [st for st in after if before and (st.seq <= before[-1].seq or st.t_rig_s <= before[-1].t_rig_s)]
+        stop_keep.set()
+        act.stop()
+        rows = read_rows(rec)
+        acc = accounting(rows)
+        to = [int(r["t_host_ns"]) for r in rows if int(r["health"]) & H.COMMAND_TIMEOUT and
+              int(r["t_host_ns"]) > t_kill_ns]
+        row.safe_ms = (to[0] - t_kill_ns) / 1e6 if to else None
+        row.lost = acc["unaccounted"]
+        row.unsafe = rig.unsafe_sets(t_kill)
+        gap = (after[0].seq - before[-1].seq - 1) if before and after else None
+        row.check("seq and t_rig monotonic across the restart", f"{len(stale)} stale", seq_ok and not stale,
+                  "0 stale, strictly increasing")
+        row.at_most("liveliness loss seen", row.detect_ms, 1000, " ms")
+        row.at_most("states flow again after the restart", row.recover_ms, 3000, " ms")
+        row.at_most("actuator safe mode (command timeout 0.5 s)", row.safe_ms, 700, " ms")
+        row.check("recording complete across the restart", acc["unaccounted"], acc["unaccounted"] == 0, "0")
+        row.check("unsafe commands", row.unsafe, row.unsafe == 0, "0")
+        row.notes.append(f"{gap} states published while there was no router were not delivered (Zenoh pub/sub "
+                         "is not store-and-forward); the recording has them all")
+    finally:
+        stop_keep.set()
+        for p in reversed(procs):
+            p.stop()
+        if w is not None:
+            w.close()
+        rig.close()
+
+
+# --------------------------------------------------------------------------------------- gateway
+def scenario_gateway(run: Path, row: Row, short: bool) -> None:
+    if not Path(CHROMIUM).exists():
+        row.skipped = f"{CHROMIUM} is missing (apt-get install chromium)"
+        return
+    try:
+        from playwright.sync_api import sync_playwright
+    except ImportError:
+        row.skipped = "playwright (Python package) is not installed"
+        return
+    port = free_port()
+    hub = write_zenoh(run / "gw-hub.json5", listen=[f"tcp/127.0.0.1:{port}"])
+    spoke = write_zenoh(run / "gw-spoke.json5", listen=["tcp/127.0.0.1:0"], connect=[f"tcp/127.0.0.1:{port}"])
+    w = Watch(hub, robot="gwf")
+    fake = Proc([sys.executable, "-m", "gateway.fake_stream", "--robot", "gwf", "--n", "3", "--zenoh-config",
+                 str(spoke), "--rate", "100"], log=run / "gw-fake.log")
+    http = free_port()
+    gw = Proc(ptca_argv("gateway", "--robot", "gwf", "--zenoh-config", str(spoke), "--port", str(http)),
+              log=run / "gw.log")
+    url = f"http://127.0.0.1:{http}"
+    cycles = 4 if short else 20
+    try:
+        import urllib.request
+
+        def up():
+            try:
+                with urllib.request.urlopen(url, timeout=1.0) as r:
+                    return r.status == 200
+            except OSError:
+                return False
+
+        poll(up, 60, 0.1, "gateway answers")
+        w.state_where("a1", lambda s: True, 20, "stream")
+        rss, lat, lags = [], [], []
+        with sync_playwright() as pw:
+            browser = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+            try:
+                for _ in range(cycles):
+                    page = browser.new_page(viewport={"width": 960, "height": 700})
+                    page.set_default_timeout(30_000)
+                    t = time.monotonic()
+                    page.goto(url, wait_until="commit")
+                    page.locator('tr[data-ptca-act="a1"][data-ptca-live="alive"]').wait_for()
+                    seq0 = int(page.locator('tr[data-ptca-act="a1"]').get_attribute("data-ptca-seq"))
+                    page.wait_for_function("() => +document.querySelector('tr[data-ptca-act=\"a1\"]')"
+                                           f".dataset.ptcaSeq > {seq0}")
+                    lat.append(time.monotonic() - t)
+                    shown = int(page.locator('tr[data-ptca-act="a1"]').get_attribute("data-ptca-seq"))
+                    newest = w.last_state("a1").seq
+                    lags.append(newest - shown)
+                    # Mid-stream disconnect: the page goes away without a goodbye.
+                    page.close()
+                    rss.append(rss_kb(gw.p.pid))
+            finally:
+                browser.close()
+        growth = (rss[-1] - rss[1]) / 1024 if len(rss) > 2 else 0.0
+        row.recover_ms = sorted(lat)[len(lat) // 2] * 1e3
+        row.lost = None
+        row.unsafe = sum(1 for _, _, c in list(w.cmds) if c.sender == "gateway")
+        row.check("gateway alive", gw.p.poll(), gw.p.poll() is None, "running")
+        row.check("RSS growth over the reconnects", f"{growth:+.1f} MB ({rss[0] // 1024}→{rss[-1] // 1024} MB)",
+                  growth <= 10 + 0.5 * cycles, f"≤ {10 + 0.5 * cycles:g} MB")
+        worst_lag = max(lags)
+        row.check("no backlog: page shows the newest state", f"worst {worst_lag} states behind", worst_lag <= 100,
+                  "≤ 100 states (1 s at 100 Hz)")
+        row.check("commands sent by the gateway", row.unsafe, row.unsafe == 0, "0")
+        row.notes.append(f"{cycles} page open/close cycles; recovery = reload → live table (median); "
+                         f"RSS per cycle (MB): {[r // 1024 for r in rss]}")
+    finally:
+        gw.stop()
+        fake.stop()
+        w.close()
+
+
+# --------------------------------------------------------------------------------------- campaign
+#: key → fault text, in table order.
+SCENARIOS = {
+    "kill9": "`kill -9` of an actuator process",
+    "sigstop": "hung actuator process (SIGSTOP, then SIGCONT)",
+    "unplug": "serial port vanishes and returns (pty closed, reopened)",
+    "reboot": "rig reboot mid-stream (new boot id, new hello)",
+    "fuzz_decoder": "10⁶ random + mutated bytes into FrameDecoder",
+    "fuzz_live": "random + mutated bytes on a live actuator's serial line",
+    "commands": "bad commands (NaN, ±inf, range, version, truncated, mode) + 10⁵/s flood",
+    "router": "Zenoh router restart (kill -9, client mode)",
+    "gateway": "browser disconnects and reconnects (gateway)",
+    "disk_full": "disk full while recording (256 KiB tmpfs)",
+}
+
+
+def run_campaign(short: bool = False, only: list[str] | None = None, echo: Callable[[str], None] | None = None,
+                 workdir: Path | None = None) -> list[Row]:
+    echo = echo or (lambda m: print(m, flush=True))
+    keys = [k for k in SCENARIOS if not only or k in only]
+    rows = {k: Row(SCENARIOS[k]) for k in keys}
+    own_dir = workdir is None
+    run = Path(workdir) if workdir else Path(tempfile.mkdtemp(prefix="ptca-faults-"))
+    run.mkdir(parents=True, exist_ok=True)
+    try:
+        stack_keys = [k for k in ("kill9", "sigstop", "unplug", "reboot", "fuzz_live", "commands") if k in rows]
+        if stack_keys:
+            echo("faults: robot stack (3 rigs, 3 actuators, coordinator): " + ", ".join(stack_keys))
+            _run_stack(short, run, rows, stack_keys)
+        for key, fn in (("fuzz_decoder", lambda r: scenario_fuzz_decoder(r, short)),
+                        ("router", lambda r: scenario_router(run, r, short)),
+                        ("gateway", lambda r: scenario_gateway(run, r, short)),
+                        ("disk_full", lambda r: scenario_disk_full(run, r, short))):
+            if key not in rows:
+                continue
+            echo(f"faults: {key}")
+            t = time.monotonic()
+            try:
+                fn(rows[key])
+            except Exception as exc:  # noqa: BLE001
+                rows[key].error = f"{type(exc).__name__}: {exc}"
+            rows[key].elapsed_s = time.monotonic() - t
+    finally:
+        if own_dir and all(r.ok for r in rows.values()):
+            shutil.rmtree(run, ignore_errors=True)
+        elif own_dir:
+            echo(f"faults: logs and recordings kept in {run}")
+    return [rows[k] for k in keys]
+
+
+def _run_stack(short: bool, run: Path, rows: dict[str, Row], keys: list[str]) -> None:
+    st = Stack(run / "stack")
+    try:
+        st.ready()
+        fns = {"kill9": scenario_kill9, "sigstop": scenario_sigstop, "unplug": scenario_unplug,
+               "reboot": scenario_reboot, "fuzz_live": scenario_fuzz_live, "commands": scenario_commands}
+        for key in keys:
+            row = rows[key]
+            t = time.monotonic()
+            try:
+                st.watch.status_where(lambda s: not s["held"], 30, "not held before the fault")
+                fns[key](st, row, short)
+            except Exception as exc:  # noqa: BLE001 — a failed scenario is a failed row, the others go on
+                row.error = f"{type(exc).__name__}: {exc}"
+            row.elapsed_s = time.monotonic() - t
+    finally:
+        st.close()
+
+
+def _fmt(v: float | int | None, unit: str = "") -> str:
+    if v is None:
+        return "—"
+    if isinstance(v, float):
+        return f"{v:.0f}{unit}" if abs(v) >= 10 else f"{v:.1f}{unit}"
+    return f"{v}{unit}"
+
+
+def render_table(rows: list[Row]) -> str:
+    head = ("| fault | detection | time to safe state | recovery | samples lost | unsafe commands | result |\n"
+            "|---|---|---|---|---|---|---|")
+    out = [head]
+    for r in rows:
+        if r.skipped:
+            res = f"SKIPPED: {r.skipped}"
+        elif r.error:
+            res = f"**ERROR**: {r.error}"
+        else:
+            failed = [c for c in r.checks if not c.ok]
+            res = "pass" if not failed else "**FAIL**: " + "; ".join(f"{c.what} {c.value} (bound {c.bound})"
+                                                                     for c in failed)
+        out.append(f"| {r.fault} | {_fmt(r.detect_ms, ' ms')} | {_fmt(r.safe_ms, ' ms')} | "
+                   f"{_fmt(r.recover_ms, ' ms')} | {_fmt(r.lost)} | {_fmt(r.unsafe)} | {res} |")
+    return "\n".join(out)
+
+
+def render_checks(rows: list[Row]) -> str:
+    out = []
+    for r in rows:
+        out.append(f"### {r.fault}\n")
+        if r.skipped:
+            out.append(f"Skipped: {r.skipped}\n")
+            continue
+        if r.error:
+            out.append(f"Error: `{r.error}`\n")
+        out.append("| check | measured | bound | |\n|---|---|---|---|")
+        for c in r.checks:
+            out.append(f"| {c.what} | {c.value} | {c.bound} | {'ok' if c.ok else '**FAIL**'} |")
+        for n in r.notes:
+            out.append(f"\n* {n}")
+        out.append(f"\n({r.elapsed_s:.1f} s)\n")
+    return "\n".join(out)
+
+
+DOC_HEAD = """# Reliability: the fault campaign
+
+Generated by `ptca faults{flags} -o docs/reliability.md` ({when}, {host}): every number below is
+measured by `ptca/faults.py` on the simulated stack — real `ptca actuator` processes (supervised),
+`ptca coordinator`, `ptca router`, `ptca gateway` and chromium, rigs simulated in the harness on
+pseudo-terminals (their valve setpoint and the frames they receive are the ground truth).  Do not
+edit the numbers: run the command again.  CI runs the short form (`tests/test_faults.py`); the full
+form (`python bench/fault_campaign.py`) is the benchmark.
+
+Columns: **detection** — fault → the system shows it (coordinator status, actuator health, …);
+**time to safe state** — fault → the valve vented (rig time at the rig), or the actuator in its safe
+mode; **recovery** — back to normal operation; **samples lost** — rig samples neither recorded nor
+reported as a gap (kill -9: the frames of the outage, the process being dead); **unsafe commands** —
+SET_PRESSURE frames outside [0, {limit}] MPa or non-finite at a rig, coordinator setpoints while held,
+false accepts of bad frames, commands from the gateway.
+
+{table}
+
+## Checks per fault
+
+{checks}
+"""
+
+
+def render_doc(rows: list[Row], short: bool) -> str:
+    import platform
+
+    return DOC_HEAD.format(flags=" --short" if short else "", when=time.strftime("%Y-%m-%d %H:%M"),
+                           host=f"{platform.node()}, {os.cpu_count()} CPUs, load {os.getloadavg()[0]:.1f}",
+                           limit=LIMIT_MPA, table=render_table(rows), checks=render_checks(rows))
