@@ -28,6 +28,7 @@ REGISTRARS = (
     "gateway.cli",  # gateway
     "ptca.system",  # up, demo
     "ptca.router",  # router
+    "ptca.faults_cli",  # faults
 )
 
 
