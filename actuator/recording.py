@@ -309,6 +309,15 @@ def write_recording(path: str | os.PathLike[str], columns: Mapping[str, Iterable
         raise InputError(f"cannot write recording: {exc.strerror or exc}", path=str(path)) from None
 
 
+class _Closed:
+    """Stands in for the file object of a writer closed by a failure."""
+
+    closed = True
+
+    def close(self) -> None:
+        pass
+
+
 class RecordingWriter:
     """Append rows to a recording as they happen (the actuator process's recorder).
 
@@ -355,10 +364,12 @@ class RecordingWriter:
                     fb.seek(-1, os.SEEK_END)
                     if fb.read(1) != b"\n":
                         self._fh.write("\n")
+                        self._fh.flush()
             else:
                 self._fh = open(self.path, "w", encoding="utf-8", newline="")
                 self._fh.write(header_line + "\n")
                 self._fh.flush()
+            self._good_size = os.fstat(self._fh.fileno()).st_size
         except OSError as exc:
             raise InputError(f"cannot open recording for writing: {exc.strerror or exc}",
                              path=str(self.path)) from None
@@ -377,7 +388,11 @@ class RecordingWriter:
             if len(row) != len(self.columns):
                 raise ValueError(f"row has {len(row)} values, header has {len(self.columns)}")
             cells = [_format_cell(v) for v in row]
-        self._fh.write(",".join(cells) + "\n")
+        try:
+            self._fh.write(",".join(cells) + "\n")
+        except OSError:
+            self._repair()
+            raise
         self.rows_written += 1
         self._pending += 1
         now = time.monotonic()
@@ -392,11 +407,32 @@ class RecordingWriter:
         """Hand buffered rows to the OS (and to the disk with ``fsync=True``)."""
         if self._fh.closed:
             return
-        self._fh.flush()
-        if fsync:
-            os.fsync(self._fh.fileno())
+        try:
+            self._fh.flush()
+            if fsync:
+                os.fsync(self._fh.fileno())
+        except OSError:
+            self._repair()
+            raise
+        self._good_size = os.fstat(self._fh.fileno()).st_size
         self._pending = 0
         self._last_flush = time.monotonic()
+
+    def _repair(self) -> None:
+        """After a failed write (disk full, file too large, I/O error): cut the file back to its last
+        complete row and close it, so what was written stays a valid recording.  Rows still in the
+        buffer are lost — the caller gets the OSError and must go safe."""
+        fh, self._fh = self._fh, _Closed()
+        try:
+            fh.close()
+        except OSError:
+            pass  # the buffered tail cannot be written: that is the failure being handled
+        try:
+            size = os.path.getsize(self.path)
+            if size > self._good_size:
+                os.truncate(self.path, self._good_size)
+        except OSError:
+            pass
 
     def close(self) -> None:
         if not self._fh.closed:

@@ -195,3 +195,34 @@ def test_read_100k_rows_fast(tmp_path):
     cpu = time.process_time() - t0
     assert r.n_rows == n
     assert cpu < 1.0, f"reading 100k rows took {cpu:.2f} s CPU"
+
+
+def test_writer_leaves_a_readable_file_when_the_disk_fills(tmp_path):
+    """A real write failure: the file-size limit (RLIMIT_FSIZE) makes the OS refuse writes with EFBIG
+    mid-row, as a full disk does with ENOSPC.  The writer cuts back to its last complete row."""
+    import subprocess
+    import sys
+    import textwrap
+
+    path = tmp_path / "rec.csv"
+    code = textwrap.dedent(f"""
+        import resource, signal
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+        resource.setrlimit(resource.RLIMIT_FSIZE, (20000, 20000))
+        from actuator.recording import RecordingWriter
+        w = RecordingWriter({str(path)!r}, flush_every_rows=7)
+        n = 0
+        try:
+            while True:
+                w.append([n * 0.01, 10.123456, 0.3, 1.5, 120.25])
+                n += 1
+        except OSError as exc:
+            print("failed after", n, "rows:", exc.errno, flush=True)
+        w.close()  # idempotent after the failure
+    """)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert "failed after" in out.stdout, out.stderr
+    assert path.stat().st_size <= 20000
+    rec = read_recording(path)  # no torn last row
+    assert rec.n_rows > 100
+    assert rec.t_s[-1] == pytest.approx((rec.n_rows - 1) * 0.01)
