@@ -76,6 +76,10 @@ class NodeConfig:
     initial_force_n: float | None = None
     #: Controller gains etc.; None = the paper's gains matched per mode (ControllerConfig.matched).
     controller: ControllerConfig | None = None
+    #: Crosstalk compensation (docs/crosstalk.md): the matrix file, and the neighbours' staleness rules.
+    crosstalk_path: str | None = None
+    crosstalk_max_age_s: float = 0.05
+    crosstalk_hold_s: float = 0.5
 
     def __post_init__(self) -> None:
         wire.check_name("actuator id", self.act_id)
@@ -92,6 +96,9 @@ class NodeConfig:
             raise PtcaError(f"--safe-mode must be 'hold' or 'vent', got {self.safe_mode!r}")
         if not (math.isfinite(self.control_rate_hz) and 0 < self.control_rate_hz <= 500):
             raise PtcaError(f"--control-rate must be in (0, 500] Hz, got {self.control_rate_hz}")
+        if not (0 < self.crosstalk_max_age_s <= self.crosstalk_hold_s < math.inf):
+            raise PtcaError(f"need 0 < --crosstalk-max-age ({self.crosstalk_max_age_s:g}) <= --crosstalk-hold "
+                            f"({self.crosstalk_hold_s:g}) s")
 
 
 def _fresh_path(path: str) -> str:
@@ -116,6 +123,57 @@ def _trajectory(shape: int, t: float, freq: float, amp: float, offset: float) ->
     if shape == wire.TrajectoryShape.TRIANGLE:
         return offset + amp * (4 * ph - 1 if ph < 0.5 else 3 - 4 * ph)
     return offset + (amp if ph < 0.5 else -amp)
+
+
+class _CrosstalkLink:
+    """Compensation of this actuator's inductance for its neighbours' fields (docs/crosstalk.md).
+
+    One Zenoh ring (depth 4) per neighbour on ``…/act/<nb>/raw``, drained from the node's loop once per
+    sample (no work in callbacks); :class:`~actuator.crosstalk.NeighbourCache` applies the staleness
+    rules on the host wall clock; :class:`~actuator.crosstalk.Compensator` applies the exact row.
+    """
+
+    def __init__(self, cfg: NodeConfig) -> None:
+        from actuator.crosstalk import Compensator, CrosstalkMatrix, NeighbourCache
+
+        self.path = cfg.crosstalk_path
+        self.comp = Compensator(CrosstalkMatrix.load(cfg.crosstalk_path), cfg.act_id)
+        self.cache = NeighbourCache(self.comp.neighbours, max_age_s=cfg.crosstalk_max_age_s,
+                                    hold_s=cfg.crosstalk_hold_s)
+        self.subs: dict[str, Any] = {}
+        self.decode_errors = 0
+
+    def declare(self, session: zenoh.Session, keys: wire.Keys) -> None:
+        self.subs = {a: session.declare_subscriber(keys.raw(a), zenoh.handlers.RingChannel(4))
+                     for a in self.comp.neighbours}
+
+    def correct(self, raw_uh: float, t_host_ns: int) -> tuple[float, bool]:
+        """(compensated inductance, some neighbour dropped?) for one own sample."""
+        for a, sub in self.subs.items():
+            while (m := sub.try_recv()) is not None:
+                try:
+                    r = wire.decode(m.payload.to_bytes(), expect=wire.RawInductance)
+                except wire.WireError:
+                    self.decode_errors += 1
+                    continue
+                self.cache.put(a, r.t_host_ns, r.inductance_uh)
+        vals, stale = self.cache.values(t_host_ns)
+        if not math.isfinite(raw_uh):
+            return raw_uh, stale
+        return self.comp.correct(raw_uh, vals), stale
+
+    def info(self) -> dict[str, Any]:
+        return {"file": self.path, "neighbours": list(self.comp.neighbours),
+                "ages_s": self.cache.ages_s(time.time_ns()), "lagging_samples": self.cache.lagging,
+                "dropped_samples": self.cache.dropped, "decode_errors": self.decode_errors}
+
+    def close(self) -> None:
+        for sub in self.subs.values():
+            try:
+                sub.undeclare()
+            except Exception:  # already closed with the session
+                pass
+        self.subs = {}
 
 
 class ActuatorNode:
@@ -170,6 +228,7 @@ class ActuatorNode:
         self.recorder: RecordingWriter | None = None
         self.record_error: str | None = None
         self.health_extra = Health.OK
+        self.crosstalk = _CrosstalkLink(config) if config.crosstalk_path else None
 
     # ------------------------------------------------------------------------------ zenoh side
     def _declare(self) -> None:
@@ -177,6 +236,9 @@ class ActuatorNode:
         self.token = s.liveliness().declare_token(k.actuator(a))
         self.pub_state = s.declare_publisher(k.state(a), congestion_control=zenoh.CongestionControl.DROP)
         self.pub_reply = s.declare_publisher(k.reply(a))
+        self.pub_raw = s.declare_publisher(k.raw(a), congestion_control=zenoh.CongestionControl.DROP)
+        if self.crosstalk is not None:
+            self.crosstalk.declare(s, k)
         self.sub_cmd = s.declare_subscriber(k.cmd(a), zenoh.handlers.FifoChannel(1024))
         self.sub_stop = s.declare_subscriber(k.stop, zenoh.handlers.FifoChannel(64))
         self.queryable = s.declare_queryable(k.info(a), zenoh.handlers.FifoChannel(64))
@@ -351,6 +413,7 @@ class ActuatorNode:
                 "rig_reboots": self.reboots_seen, "reconnects": st.reopens, "bad_crc": st.decoder.bad_crc,
                 "garbage_bytes": st.decoder.garbage_bytes,
                 "observer_rejected": self.observer.stats.rejected if self.observer else 0},
+            "crosstalk": self.crosstalk.info() if self.crosstalk is not None else None,
         }
 
     # ------------------------------------------------------------------------------ rig side
@@ -445,6 +508,9 @@ class ActuatorNode:
         ind = s.inductance_uh
         if not math.isfinite(ind) and self.rig.info is not None:
             ind = self.rig.info.inductance_uh(s.ldc_code)
+        raw_ind, xt_stale = ind, False
+        if self.crosstalk is not None:
+            ind, xt_stale = self.crosstalk.correct(raw_ind, t_host_ns)
         est = None
         if self.observer is not None:
             est = self.observer.step(ind, s.pressure_mpa, t_rig)
@@ -458,6 +524,8 @@ class ActuatorNode:
             health |= Health.OBSERVER_REJECTED
         if est is not None and est.confidence < 0.2:
             health |= Health.OBSERVER_LOW_CONFIDENCE
+        if xt_stale:
+            health |= Health.CROSSTALK_STALE
         # command timeout → safe mode
         active = self.mode in (Mode.PRESSURE, Mode.FORCE, Mode.LENGTH)
         if (active and self.cfg.command_timeout_s > 0 and not self.timed_out
@@ -485,6 +553,8 @@ class ActuatorNode:
             self._record(t_rig, ind, s, est, setpoint, rig_seq, lost, health, t_host_ns)
         if self.samples % self.cfg.publish_every == 0:
             self._publish(t_rig, rig_seq, ind, s, est, setpoint, health, t_host_ns)
+            self.pub_raw.put(wire.encode(wire.RawInductance(
+                rig_seq & 0xFFFFFFFF, t_rig, t_host_ns, raw_ind, s.pressure_mpa, self.command_mpa, s.force_n)))
 
     def _current_setpoint(self, t_rig: float) -> float:
         if self.mode in (Mode.IDLE, Mode.STOPPED):
@@ -635,7 +705,9 @@ class ActuatorNode:
             pass
         self.connected = False
         self._close_recorder()
-        for name in ("queryable", "sub_stop", "sub_cmd", "pub_reply", "pub_state", "token"):
+        if self.crosstalk is not None:
+            self.crosstalk.close()
+        for name in ("queryable", "sub_stop", "sub_cmd", "pub_raw", "pub_reply", "pub_state", "token"):
             obj = getattr(self, name, None)
             if obj is not None:
                 try:

@@ -36,6 +36,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="ask the rig for this sample rate (Hz); 0 = the rig's own")
     p.add_argument("--initial-force", dest="initial_force_n", type=float, default=None,
                    help="force at start-up (N); default: the low-force branch (zero-force start)")
+    p.add_argument("--crosstalk", dest="crosstalk_path", metavar="FILE",
+                   help="crosstalk matrix from 'ptca crosstalk identify': compensate this actuator's inductance "
+                   "with its neighbours' raw values (docs/crosstalk.md)")
+    p.add_argument("--crosstalk-max-age", dest="crosstalk_max_age_s", type=float, default=0.05, metavar="S",
+                   help="a neighbour value older than this is lagging (its last value is still used)")
+    p.add_argument("--crosstalk-hold", dest="crosstalk_hold_s", type=float, default=0.5, metavar="S",
+                   help="a neighbour value older than this is dropped and CROSSTALK_STALE raised")
     p.set_defaults(func=_run)
 
 
@@ -47,5 +54,6 @@ def _run(args: argparse.Namespace) -> int:
         zenoh_config=args.zenoh_config, record_path=args.record_path, publish_every=args.publish_every,
         pressure_limit_mpa=args.pressure_limit_mpa, command_timeout_s=args.command_timeout_s,
         safe_mode=args.safe_mode, control_rate_hz=args.control_rate_hz, sample_rate_hz=args.sample_rate_hz,
-        initial_force_n=args.initial_force_n)
+        initial_force_n=args.initial_force_n, crosstalk_path=args.crosstalk_path,
+        crosstalk_max_age_s=args.crosstalk_max_age_s, crosstalk_hold_s=args.crosstalk_hold_s)
     return main(cfg)
