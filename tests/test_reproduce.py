@@ -19,8 +19,8 @@ ROOT = Path(__file__).resolve().parents[1]
 def quick_report(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("reproduce") / "tmp"
     env = dict(os.environ, MPLBACKEND="Agg")
-    proc = subprocess.run([sys.executable, "-m", "ptca", "reproduce", "--quick", "--no-processes",
-                           "-o", str(out)], cwd=ROOT, env=env, capture_output=True, text=True, timeout=280)
+    proc = subprocess.run([sys.executable, "-m", "ptca", "reproduce", "--quick", "-o", str(out)], cwd=ROOT,
+                          env=env, capture_output=True, text=True, timeout=400)
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "ptca reproduce [" in proc.stderr  # the progress bar
     return out
@@ -90,6 +90,24 @@ def test_feedback_beats_open_loop_in_force_tracking(quick_report):
     for r in rows:
         if r["method"] in ("Sensor FB", "Self-Sensing"):
             assert r["improvement_pct"] > 0, r
+
+
+def test_process_path_rows_agree_with_their_replay(quick_report):
+    """--quick runs one row per strategy through `ptca sim rig` + `ptca actuator` over Zenoh."""
+    res = json.loads((quick_report / "results.json").read_text())
+    pp = res["process_path"]
+    assert pp["ok"], pp["note"]
+    rows = pp["rows"]
+    assert sorted(r["method"] for r in rows) == ["Open-Loop", "Self-Sensing", "Sensor FB"]
+    for r in rows:
+        m, rp = r["metrics"], r["replay"]
+        assert math.isfinite(m["rmse"]) and m["n"] > 500, r["method"]
+        # same rig, seed, controller and setpoints: only the path differs (latency, pacing)
+        assert abs(m["rmse"] - rp["rmse"]) <= 0.5 * rp["rmse"] + 0.01, (r["method"], m["rmse"], rp["rmse"])
+        assert r["samples_lost"] <= 0.05 * r["samples"] and r["truth_missing"] == 0, r
+    text = (quick_report / "README.md").read_text()
+    assert text.count("**(process path)**") >= 3 + 1
+    assert "### Table I through the real processes" in text
 
 
 def test_fit_quality(quick_report):

@@ -2,7 +2,7 @@
 
 :func:`run` executes, in order, the characterisation and calibration (Fig. 4/5/6), the estimation
 run (Fig. 7), the tracking experiments (Table I, Fig. 9/10) and the load perturbation (Fig. 11)
-(:mod:`.experiments`), optionally one Table I row through the real processes (:mod:`.processes`),
+(:mod:`.experiments`), optionally the Table I force rows through the real processes (:mod:`.processes`),
 then writes the PNG figures (:mod:`.figures`) and ``README.md`` + ``results.json``
 (:mod:`.report`).  Seeded and deterministic: the same seed gives the same numbers.
 """
@@ -133,7 +133,7 @@ def _sim_slopes(f_max: float) -> tuple[float, float]:
 
 
 def run(out_dir: str | Path, *, quick: bool = False, seed: int = 0, progress: bool = True,
-        processes: bool = True, command: str = "ptca reproduce") -> dict:
+        processes: bool = True, process_speed: float | None = None, command: str = "ptca reproduce") -> dict:
     """Run everything, write the report into ``out_dir``; returns the results (arrays included)."""
     from sim.reproduce import experiments as ex
     from sim.reproduce import figures, report
@@ -143,7 +143,8 @@ def run(out_dir: str | Path, *, quick: bool = False, seed: int = 0, progress: bo
     s = ex.settings(quick=quick, seed=seed)
     stages = {"characterisation + fit": 3.0 if quick else 8.0, "Fig. 7 estimation": 1.0 if quick else 2.0,
               "Table I tracking": 4.0 if quick else 8.0, "Fig. 11 perturbation": 1.0,
-              "processes (Table I row)": 1.0 if processes else 0.0001, "figures + report": 0.5}
+              "processes (Table I rows)": (1.5 if quick else 8.0) if processes else 0.0001,
+              "figures + report": 0.5}
     bar = ProgressBar(stages, enabled=progress)
     t0 = time.perf_counter()
     ch = ex.characterise(s, bar.stage("characterisation + fit"))
@@ -152,11 +153,12 @@ def run(out_dir: str | Path, *, quick: bool = False, seed: int = 0, progress: bo
     f11 = ex.fig11(s, ch["params"], bar.stage("Fig. 11 perturbation"))
     results = {"settings": asdict(s) | {"levels": s.levels}, "characterisation": ch, "fig7": f7,
                "table1": t1, "fig11": f11}
-    cb = bar.stage("processes (Table I row)")
+    cb = bar.stage("processes (Table I rows)")
     if processes:
         from sim.reproduce import processes as pr
 
-        results["process_path"] = pr.run_process_row(s, ch["params"], t1, out, cb)
+        results["process_path"] = pr.run_process_rows(s, ch["params"], t1, out, cb,
+                                                      speed=process_speed or pr.DEFAULT_SPEED)
     else:
         results["process_path"] = {"ok": False, "note": "skipped (--no-processes)"}
     cb(1.0)

@@ -92,7 +92,38 @@ def tables_markdown(results: dict, paper: dict) -> dict[str, str]:
                      str(len(tr["events"]))])
     tables["fig11"] = _table(["trial", "paper force RMSE (N)", "ptca force RMSE (N)", "paper max abs (N)",
                               "ptca max abs (N)", "ptca length RMSE (mm)", "weight changes"], rows)
+    pp = results.get("process_path") or {}
+    if pp.get("ok"):
+        tables["process"] = process_table(pp, t1)
     return tables
+
+
+def process_table(pp: dict, t1: dict) -> str:
+    """The process-path rows next to their in-process replay and the Table I in-process row."""
+    rows = []
+    for r in pp["rows"]:
+        ip = next((x for x in t1["rows"] if x["quantity"] == r["quantity"] and x["trajectory"] == r["trajectory"]
+                   and x["method"] == r["method"]), None)
+        name = [f"{r['quantity']}: {r['trajectory']}", r["method"]]
+        if ip is not None:
+            m = ip["metrics"]
+            rows.append(name + ["in-process (Table I), paper's per-tick gains", _f(m["rmse"]), _f(m["mae"]),
+                                _f(m["estimate"]["rmse"]), "", ""])
+        m, mr = r["replay"], r["metrics"]
+        rows.append(name + ["in-process replay, the actuator process's gains", _f(m["rmse"]), _f(m["mae"]),
+                            _f(m["estimate"]["rmse"]), "", ""])
+        d = 100.0 * (mr["rmse"] / m["rmse"] - 1.0) if m["rmse"] > 0 else math.nan
+        rows.append(name + ["**(process path)** `ptca sim rig` + `ptca actuator`", _f(mr["rmse"]), _f(mr["mae"]),
+                            _f(mr["estimate"]["rmse"]), _f(d, 1, True),
+                            f"{r['samples_lost']} / {r['samples']}"])
+    return _table(["trajectory", "method", "path", "ptca RMSE (N)", "ptca MAE (N)", "estimate RMSE (N)",
+                   "process vs replay RMSE", "samples lost / recorded"], rows)
+
+
+def _strip_traces(pp):
+    if not isinstance(pp, dict) or "rows" not in pp:
+        return pp
+    return pp | {"rows": [{k: v for k, v in r.items() if k != "trace"} for r in pp["rows"]]}
 
 
 def summary(results: dict) -> dict:
@@ -109,7 +140,7 @@ def summary(results: dict) -> dict:
                    for r in t1["rows"]],
         "fig11": [{"name": tr["name"], "feedback": tr["feedback"], "force": tr["force"], "length": tr["length"],
                    "weight_changes": len(tr["events"])} for tr in f11["trials"]],
-        "process_path": results.get("process_path"),
+        "process_path": _strip_traces(results.get("process_path")),
     }
 
 
@@ -120,6 +151,58 @@ def _force_rows(t1: dict, method: str) -> list[dict]:
 def _range(vals) -> str:
     vals = [v for v in vals if math.isfinite(v)]
     return f"{min(vals):.1f} % to {max(vals):.1f} %" if vals else "—"
+
+
+def _process_section(pp: dict | None, tables: dict) -> list[str]:
+    if not pp or not pp.get("ok"):
+        return []
+    rows = pp["rows"]
+    worst = max(abs(r["metrics"]["rmse"] / r["replay"]["rmse"] - 1.0) for r in rows if r["replay"]["rmse"] > 0)
+    by = {}
+    for r in rows:
+        by.setdefault(r["method"], []).append(100.0 * (r["metrics"]["rmse"] / r["replay"]["rmse"] - 1.0))
+    spread = "; ".join(f"{m} {min(v):+.1f} % to {max(v):+.1f} %" for m, v in by.items())
+    ph = rows[0].get("phases_wall_s", {})
+    lost = sum(r["samples_lost"] for r in rows)
+    frames = sum(r["lost_before"] for r in rows)
+    per_rig = list({r["trajectory"]: r for r in rows}.values())  # one sim rig process per trajectory
+    misses = sum(r["rig_deadline_misses"] for r in per_rig)
+    steps = sum(r["rig_steps"] for r in per_rig)
+    return [
+        "### Table I through the real processes",
+        "",
+        "Each trajectory below ran once through the real processes: one `ptca sim rig` (three isometric rigs, the "
+        "in-process run's rig settings and seed, `--truth-dir`, "
+        f"`--speed {pp['speed']:g}`) and one `ptca actuator --params … --record …` per strategy, the parameter "
+        "file written from this run's calibration, Zenoh on a per-run loopback config (multicast off). This "
+        "process sent SETPOINT (FORCE, the strategy's feedback, the offset), then after the lead-in one "
+        "TRAJECTORY command (shape, frequency, amplitude, offset), waited on the published rig time, stopped "
+        "the processes and scored the true force of the truth CSV against the recording's setpoint column, "
+        "joined on rig time, from one period after the trajectory started.",
+        "",
+        "The actuator process does not use the paper's per-tick gains of the in-process Table I rows: "
+        "`ptca actuator` runs `ControllerConfig.matched` (the paper's gains rescaled in FORCE mode by "
+        "1/(k·1e-3)) and the CLI has no option to change them. So each process row is paired with an "
+        "**in-process replay**: the same rig (config, seed) stepped in-process with the node's observer, its "
+        "controller configuration, its tick schedule and the recorded setpoint at the recorded rig times. "
+        "A process row and its replay differ only by the path (serial framing, pacing on wall time, the "
+        "command's latency to the rig); the Table I row is shown for reference (different gains, and the "
+        "node's triangle starts at its trough while `actuator.control.Triangle` starts at the offset).",
+        "",
+        tables["process"],
+        "",
+        f"Process path against its replay, RMSE: {spread} (largest |difference| {100 * worst:.1f} %). The process "
+        "rows are not bit-for-bit repeatable (the command times and latencies vary from run to run, so does "
+        "the machine's load); the in-process rows are. Samples lost (gaps in the recorded rig time): "
+        f"{lost}. Rig pacing: {misses} of {steps} steps started more than one period late (the sim rig then "
+        f"steps back to back to keep rig time on wall time). Wall time of the first trajectory: rig up "
+        f"{ph.get('rig_ready', math.nan):.1f} s, actuators connected {ph.get('connected', math.nan):.1f} s, "
+        f"setpoints accepted {ph.get('setpoint_ok', math.nan):.1f} s, run done {ph.get('done', math.nan):.1f} s. "
+        f"The recordings' `lost_before` column sums to {frames}: it counts every rig frame not seen as a "
+        "SAMPLE, i.e. also the rig's ACKs to SET_PRESSURE (20 Hz) and its heartbeats (1 Hz), which share "
+        "the rig's sequence counter (docs/protocol.md); the rig time of the recordings has no gap.",
+        "",
+    ]
 
 
 def write_report(results: dict, figures: dict[str, str], out: Path, *, command: str) -> Path:
@@ -169,8 +252,9 @@ def write_report(results: dict, figures: dict[str, str], out: Path, *, command: 
         "cell / laser; fixture length from the stage).",
     ]
     if pp and pp.get("ok"):
-        lines.append(f"Additionally, the row marked `processes` in Table I was run through the real processes "
-                     f"(`ptca sim rig` + `ptca actuator` + Zenoh): {pp['note']}")
+        lines.append("Additionally, the Table I force rows were run through the real processes (`ptca sim rig` + "
+                     "`ptca actuator` + Zenoh; the table *Table I through the real processes* below, rows marked "
+                     f"**(process path)**): {pp['note']}")
     elif pp:
         lines.append(f"The real-process path (`ptca sim rig` + `ptca actuator`) was not run: {pp.get('note', '')}")
     lines += [
@@ -249,6 +333,7 @@ def write_report(results: dict, figures: dict[str, str], out: Path, *, command: 
         "51-73 % must come from information Eq. 1 does not carry; the PI length model row shows how much "
         "a hysteresis-aware estimator recovers here.",
         "",
+        *(_process_section(pp, tables)),
         f"![Fig. 9]({figures['fig9']})",
         "",
         f"![Fig. 10]({figures['fig10']})",
