@@ -20,6 +20,7 @@ from actuator.errors import PtcaError
 REGISTRARS = (
     "actuator.offline_cli",  # calibrate, estimate
     "actuator.node_cli",  # actuator
+    "actuator.crosstalk_cli",  # crosstalk identify, crosstalk monitor
     "sim.cli",  # sim ...
     "sim.robot_cli",  # sim-robot
     "sim.reproduce.cli",  # reproduce

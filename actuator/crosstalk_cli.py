@@ -1,0 +1,363 @@
+"""``ptca crosstalk identify`` (calibration routine over Zenoh) and ``ptca crosstalk monitor`` (drift).
+
+Both talk only Zenoh to running actuator processes (docs/crosstalk.md).  Registrar: argparse only at
+module level; the handlers import numpy, zenoh and matplotlib.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import time
+from pathlib import Path
+
+_WAIT_S = 15.0
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add ``ptca crosstalk identify|monitor``."""
+    p = subparsers.add_parser("crosstalk", help="identify, monitor the inductive crosstalk between actuators",
+                              description="Inductive crosstalk between neighbouring actuators' sensors "
+                              "(docs/crosstalk.md).")
+    sub = p.add_subparsers(dest="crosstalk_command", metavar="ACTION", required=True)
+    f = argparse.ArgumentDefaultsHelpFormatter
+    q = sub.add_parser("identify", formatter_class=f, help="excite one actuator at a time, estimate the matrix",
+                       description="On a running rig set (e.g. 'ptca up ROBOT.toml --no-gateway'), vent every "
+                       "actuator (reference inductances), then drive one actuator at a time with a PRESSURE "
+                       "sine while the others hold, record every actuator's raw inductance from "
+                       "ptca/<robot>/act/<id>/raw, estimate the crosstalk matrix with 95 % intervals, write "
+                       "the matrix file (JSON), the recorded data (.npz) and a plot (.png) next to it.")
+    q.add_argument("robot_file", metavar="ROBOT.toml", help="robot file: its name and [actuators.*] ids")
+    q.add_argument("-o", "--output", default="crosstalk.json", help="matrix file to write")
+    q.add_argument("--zenoh-config", help="Zenoh JSON5 config file (default: loopback peer, no multicast)")
+    q.add_argument("--duration-per-actuator", type=float, default=10.0, metavar="S",
+                   help="excitation time of each actuator")
+    q.add_argument("--hold-mpa", type=float, default=0.3, help="pressure of the held actuators (and sine offset)")
+    q.add_argument("--amplitude-mpa", type=float, default=0.28, help="sine amplitude")
+    q.add_argument("--frequency-hz", type=float, default=1.0, help="sine frequency")
+    q.add_argument("--settle", type=float, default=1.0, metavar="S", help="settling time before each phase")
+    q.add_argument("--bootstrap", type=int, default=0, metavar="N",
+                   help="also a moving-block bootstrap of N draws (CI = the larger of both)")
+    q.add_argument("--no-plot", action="store_true", help="do not write the PNG")
+    q.add_argument("--progress", action="store_true", help="progress bar on stderr even if not a terminal")
+    q.add_argument("--quiet", action="store_true", help="no progress bar, no matrix printout")
+    q.set_defaults(func=_identify)
+
+    m = sub.add_parser("monitor", formatter_class=f, help="publish live coupling residuals and drift alarms",
+                       description="Subscribe to every actuator's raw inductance, re-estimate the coupling on a "
+                       "sliding window while some actuators hold and others move, and publish the dashboard's "
+                       "crosstalk JSON on ptca/<robot>/crosstalk (docs/gateway.md) with residuals and alarms "
+                       "(coupling off the identified matrix by more than k × its 95 % interval).")
+    m.add_argument("--robot", default="ptca", help="robot name")
+    m.add_argument("--matrix", required=True, help="matrix file from 'ptca crosstalk identify'")
+    m.add_argument("--zenoh-config", help="Zenoh JSON5 config file (default: loopback peer, no multicast)")
+    m.add_argument("--rate", type=float, default=2.0, help="publications per second")
+    m.add_argument("--window", type=float, default=5.0, metavar="S", help="sliding window")
+    m.add_argument("--k", type=float, default=3.0, help="alarm at k × the combined 95 %% interval")
+    m.add_argument("--threshold-uh", type=float, default=0.01, help="residual drawn red on the dashboard")
+    m.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S s (default: signal)")
+    m.set_defaults(func=_monitor)
+
+
+# ---------------------------------------------------------------------------------------- shared
+def _robot_ids(path: str) -> tuple[str, list[str]]:
+    """The robot's name and actuator ids from ROBOT.toml (only these two things are read here)."""
+    import tomllib
+
+    from actuator.errors import PtcaError
+    from actuator.wire import check_name
+
+    try:
+        doc = tomllib.loads(Path(path).read_text())
+    except OSError as exc:
+        raise PtcaError(f"{path}: cannot read: {exc.strerror or exc}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise PtcaError(f"{path}: not TOML: {exc}") from None
+    name = doc.get("name")
+    acts = doc.get("actuators")
+    if not isinstance(name, str) or not isinstance(acts, dict) or not acts:
+        raise PtcaError(f"{path}: needs 'name' and at least one [actuators.<id>] table")
+    check_name("robot name", name)
+    for a in acts:
+        check_name("actuator id", a)
+    return name, list(acts)
+
+
+class _Streams:
+    """Raw inductance of every actuator (FIFO channels, drained from the caller's loop) and replies."""
+
+    def __init__(self, session, keys, ids) -> None:
+        import zenoh
+
+        self.ids = ids
+        self.raw = {a: session.declare_subscriber(keys.raw(a), zenoh.handlers.FifoChannel(200000)) for a in ids}
+        self.rep = {a: session.declare_subscriber(keys.reply(a), zenoh.handlers.FifoChannel(1000)) for a in ids}
+        self.pub = {a: session.declare_publisher(keys.cmd(a)) for a in ids}
+        self.data: dict[str, list[tuple]] = {a: [] for a in ids}
+        self.replies: dict[str, list] = {a: [] for a in ids}
+        self.seq = 0
+        self.bad = 0
+
+    def drain(self) -> None:
+        from actuator import wire
+
+        for a in self.ids:
+            while (s := self.raw[a].try_recv()) is not None:
+                try:
+                    r = wire.decode(s.payload.to_bytes(), expect=wire.RawInductance)
+                except wire.WireError:
+                    self.bad += 1
+                    continue
+                self.data[a].append((r.t_host_ns, r.rig_seq, r.inductance_uh, r.pressure_mpa, r.command_mpa,
+                                     r.force_sensor_n))
+            while (s := self.rep[a].try_recv()) is not None:
+                try:
+                    self.replies[a].append(wire.decode(s.payload.to_bytes(), expect=wire.CommandReply))
+                except wire.WireError:
+                    pass
+
+    def send(self, a: str, **kw) -> int:
+        from actuator import wire
+
+        self.seq += 1
+        self.pub[a].put(wire.encode(wire.ActuatorCommand(cmd_seq=self.seq, sender="crosstalk", **kw)))
+        return self.seq
+
+    def command(self, a: str, timeout: float = 5.0, **kw) -> None:
+        """Send and wait for an OK reply (PtcaError otherwise)."""
+        from actuator.errors import PtcaError
+
+        seq = self.send(a, **kw)
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            self.drain()
+            r = next((r for r in self.replies[a] if r.cmd_seq == seq), None)
+            if r is not None:
+                if r.code != 0:
+                    raise PtcaError(f"actuator {a} rejected the command: {r.message}")
+                return
+            time.sleep(0.01)
+        raise PtcaError(f"actuator {a} did not answer a command within {timeout:g} s")
+
+
+# -------------------------------------------------------------------------------------- identify
+def _identify(args: argparse.Namespace) -> int:
+    from actuator.errors import PtcaError
+
+    robot, ids = _robot_ids(args.robot_file)
+    if len(ids) < 2:
+        raise PtcaError(f"{args.robot_file}: crosstalk needs at least two actuators, found {ids}")
+    for name in ("duration_per_actuator", "settle", "frequency_hz"):
+        v = getattr(args, name)
+        if not (math.isfinite(v) and v > 0):
+            raise PtcaError(f"--{name.replace('_', '-')} must be > 0, got {v:g}")
+    if not (0 < args.amplitude_mpa <= args.hold_mpa and args.hold_mpa + args.amplitude_mpa <= 0.9):
+        raise PtcaError("need 0 < --amplitude-mpa <= --hold-mpa and hold + amplitude <= 0.9 MPa")
+    if args.frequency_hz > 10:
+        raise PtcaError("--frequency-hz must be <= 10")
+    out = Path(args.output)
+    if not out.parent.exists():
+        raise PtcaError(f"{out}: directory {out.parent} does not exist")
+    if args.bootstrap < 0:
+        raise PtcaError("--bootstrap must be >= 0")
+
+    import numpy as np
+
+    from actuator.crosstalk import Excitation, identify
+    from actuator.offline_cli import ProgressBar, _progress_enabled
+    from actuator.session import open_session
+    from actuator.wire import CommandKind, Feedback, Keys, Mode, TrajectoryShape
+
+    keys = Keys(robot)
+    d, s = args.duration_per_actuator, args.settle
+    total = 2 * s + len(ids) * (s + d)
+    bar = ProgressBar("crosstalk", enabled=_progress_enabled(args))
+    with open_session(args.zenoh_config) as session:
+        st = _Streams(session, keys, ids)
+        deadline = time.monotonic() + _WAIT_S
+        while missing := [a for a in ids if not st.data[a]]:
+            if time.monotonic() > deadline:
+                raise PtcaError(f"no raw inductance from {missing} on {keys.raw(missing[0])} within {_WAIT_S:g} s: "
+                                "are their actuator processes running (same --robot and Zenoh config)?")
+            time.sleep(0.02)
+            st.drain()
+        t_start = time.monotonic()
+        phases: list[tuple[str, int, int]] = []  # (what, t0_ns, t1_ns) on the host clock
+
+        def hold_all(mpa: float) -> None:
+            for a in ids:
+                st.command(a, kind=CommandKind.SETPOINT, mode=Mode.PRESSURE, feedback=Feedback.OPEN_LOOP,
+                           setpoint=mpa)
+
+        def wait(seconds: float, label: str) -> tuple[int, int]:
+            t0 = time.time_ns()
+            end = time.monotonic() + seconds
+            next_keep = 0.0
+            while (now := time.monotonic()) < end:
+                if now >= next_keep:  # keeps every actuator's command timeout from firing
+                    next_keep = now + 0.5
+                    for a in ids:
+                        st.send(a, kind=CommandKind.KEEPALIVE)
+                st.drain()
+                bar((now - t_start) / total, label)
+                time.sleep(0.02)
+            return t0, time.time_ns()
+
+        try:
+            hold_all(0.0)
+            phases.append(("reference", *wait(2 * s, "vented: reference")))
+            for a in ids:
+                hold_all(args.hold_mpa)
+                wait(s, f"settle before {a}")
+                st.command(a, kind=CommandKind.TRAJECTORY, mode=Mode.PRESSURE, feedback=Feedback.OPEN_LOOP,
+                           setpoint=args.hold_mpa, shape=TrajectoryShape.SINE, frequency_hz=args.frequency_hz,
+                           amplitude=args.amplitude_mpa)
+                phases.append((a, *wait(d, f"exciting {a}")))
+        finally:
+            for a in ids:  # vent and leave them idle, whatever happened
+                try:
+                    st.send(a, kind=CommandKind.SETPOINT, mode=Mode.PRESSURE, feedback=Feedback.OPEN_LOOP, setpoint=0.0)
+                    st.send(a, kind=CommandKind.SETPOINT, mode=Mode.IDLE, feedback=Feedback.OPEN_LOOP)
+                except Exception:  # noqa: BLE001 — best effort on the way out
+                    pass
+        st.drain()
+    bar.done()
+
+    arr = {a: np.array(st.data[a], float).reshape(-1, 6) for a in ids}
+    npz = out.with_suffix(".npz")
+    np.savez_compressed(npz, **{f"{a}": arr[a] for a in ids},
+                        phases=np.array([(p[1], p[2]) for p in phases], float),
+                        phase_names=np.array([p[0] for p in phases]),
+                        columns=np.array(["t_host_ns", "rig_seq", "inductance_uh", "pressure_mpa", "command_mpa",
+                                          "force_sensor_n"]))
+
+    def window(a, t0, t1):
+        x = arr[a]
+        return x[(x[:, 0] >= t0) & (x[:, 0] <= t1)]
+
+    _, r0, r1 = phases[0]
+    ref = []
+    for a in ids:
+        w = window(a, r0 + (r1 - r0) // 2, r1)  # the second half of the vented phase
+        if len(w) < 10:
+            raise PtcaError(f"actuator {a}: only {len(w)} samples in the reference phase")
+        ref.append(float(np.nanmedian(w[:, 2])))
+    exps = []
+    for name, t0, t1 in phases[1:]:
+        base = window(name, t0, t1)
+        if len(base) < 50:
+            raise PtcaError(f"actuator {name}: only {len(base)} samples while it was excited")
+        t = base[:, 0]
+        ind, frc = {}, {}
+        for a in ids:
+            w = window(a, t0 - 10**8, t1 + 10**8)
+            if len(w) < 50:
+                raise PtcaError(f"actuator {a}: only {len(w)} samples while {name} was excited (lost?)")
+            ind[a] = np.interp(t, w[:, 0], w[:, 2])
+            frc[a] = np.interp(t, w[:, 0], w[:, 5])
+        exps.append(Excitation(name, (t - t[0]) * 1e-9, ind, frc))
+    prov = {"source_recordings": [npz.name], "robot": robot, "robot_file": str(args.robot_file),
+            "protocol": {"duration_per_actuator_s": d, "settle_s": s, "hold_mpa": args.hold_mpa,
+                         "amplitude_mpa": args.amplitude_mpa, "frequency_hz": args.frequency_hz,
+                         "reference": "median raw inductance, all vented"},
+            "samples": {a: int(len(arr[a])) for a in ids}, "decode_errors": st.bad}
+    xt = identify(exps, ids, ref, bootstrap=args.bootstrap, provenance=prov)
+    xt.save(out)
+    if not args.no_plot:
+        _plot(xt, out.with_suffix(".png"))
+    if not args.quiet:
+        print(_table(xt))
+        print(f"wrote {out}, {npz}" + ("" if args.no_plot else f", {out.with_suffix('.png')}"))
+    return 0
+
+
+def _table(xt) -> str:
+    w = 18
+    lines = ["M[i][j] = coupling of j into i's reading (± 95 % CI)", " " * 6 + "".join(f"{a:>{w}}" for a in xt.ids)]
+    for i, a in enumerate(xt.ids):
+        cells = "".join(f"{'—':>{w}}" if i == j else f"{xt.matrix[i, j]:>+9.4f} ± {xt.ci95[i, j]:<6.4f}"
+                        for j in range(xt.n))
+        lines.append(f"{a:<6}{cells}")
+    lines.append("reference µH: " + ", ".join(f"{a} {r:.4f}" for a, r in zip(xt.ids, xt.reference_uh, strict=True)))
+    return "\n".join(lines)
+
+
+def _plot(xt, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    n = xt.n
+    m = np.where(np.eye(n, dtype=bool), np.nan, xt.matrix)
+    vmax = max(float(np.nanmax(np.abs(m))), 1e-6)
+    fig, ax = plt.subplots(figsize=(1.6 + 1.2 * n, 1.2 + 1.1 * n))
+    im = ax.imshow(m, cmap="RdBu_r", vmin=-vmax, vmax=vmax)
+    for i in range(n):
+        for j in range(n):
+            if i != j:
+                ax.text(j, i, f"{xt.matrix[i, j]:+.4f}\n±{xt.ci95[i, j]:.4f}", ha="center", va="center", fontsize=8)
+    ax.set_xticks(range(n), xt.ids)
+    ax.set_yticks(range(n), xt.ids)
+    ax.set_xlabel("source j (excited)")
+    ax.set_ylabel("reading i")
+    ax.set_title("crosstalk M[i][j] ± 95 % CI")
+    fig.colorbar(im, ax=ax, shrink=0.8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+# --------------------------------------------------------------------------------------- monitor
+def _monitor(args: argparse.Namespace) -> int:
+    import signal
+    import threading
+
+    from actuator import wire
+    from actuator.crosstalk import CrosstalkMatrix, DriftMonitor
+    from actuator.errors import PtcaError
+    from actuator.session import open_session
+
+    keys = wire.Keys(args.robot)
+    xt = CrosstalkMatrix.load(args.matrix)
+    if not (0 < args.rate <= 50 and args.window > 0 and args.k > 0 and args.threshold_uh >= 0):
+        raise PtcaError("need 0 < --rate <= 50, --window > 0, --k > 0, --threshold-uh >= 0")
+    mon = DriftMonitor(xt, window_s=args.window, k=args.k)
+    stop = threading.Event()
+
+    def _terminate(signum, frame):  # noqa: ARG001
+        stop.set()
+
+    signal.signal(signal.SIGTERM, _terminate)
+    signal.signal(signal.SIGINT, _terminate)
+    with open_session(args.zenoh_config) as session:
+        st = _Streams(session, keys, list(xt.ids))
+        pub = session.declare_publisher(keys.crosstalk)
+        print(f"ptca crosstalk monitor: {len(xt.ids)} actuators, publishing on {keys.crosstalk}", flush=True)
+        end = None if args.duration is None else time.monotonic() + args.duration
+        period = 1.0 / args.rate
+        next_pub = time.monotonic() + period
+        seen = {a: 0 for a in xt.ids}
+        alarmed: set[tuple[str, str]] = set()
+        while not stop.is_set() and (end is None or time.monotonic() < end):
+            st.drain()
+            for a in xt.ids:
+                rows = st.data[a]
+                for r in rows[seen[a]:]:
+                    mon.put(a, r[0] * 1e-9, r[2], r[4], r[5])
+                rows.clear()
+                seen[a] = 0
+            if time.monotonic() >= next_pub:
+                next_pub += period
+                now_ns = time.time_ns()
+                rep = mon.evaluate(now_ns * 1e-9)
+                pub.put(mon.to_json(rep, threshold_uh=args.threshold_uh, t_ns=now_ns))
+                cur = {(x["row"], x["col"]) for x in rep.alarms}
+                for x in rep.alarms:
+                    if (x["row"], x["col"]) not in alarmed:
+                        print(f"ALARM {x['col']} -> {x['row']}: coupling {x['observed']:+.4f}, identified "
+                              f"{x['identified']:+.4f} (limit ±{x['limit']:.4f})", flush=True)
+                alarmed = cur
+            stop.wait(0.02)
+    return 0

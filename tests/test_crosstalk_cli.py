@@ -1,0 +1,97 @@
+"""`ptca crosstalk identify` and `ptca crosstalk monitor` against real processes: `ptca sim rig` (3 rigs
+with a known [crosstalk] matrix) + three `ptca actuator` processes, all on loopback Zenoh."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import zenoh
+
+from actuator.crosstalk import CrosstalkMatrix
+from actuator.session import load_config
+from actuator.wire import CommandKind, Feedback, Health, Keys, Mode, TrajectoryShape
+from gateway.crosstalk import parse_crosstalk
+from tests.proc_util import poll, ptca
+from tests.test_crosstalk_node import IDS, M, Watch, rig_config
+from tests.zenoh_util import hub_and_spoke
+
+ROBOT = "txt"  # the name Watch uses
+
+
+def robot_file(path, ids=IDS):
+    path.write_text(f'name = "{ROBOT}"\n' + "".join(f"[actuators.{a}]\nsim = true\n" for a in ids))
+    return path
+
+
+def test_bad_input_is_one_line_exit_2(tmp_path):
+    p = ptca("crosstalk", "identify", str(robot_file(tmp_path / "one.toml", ids=("a1",))))
+    assert p.p.wait(30) == 2 and "at least two actuators" in p.output() and "Traceback" not in p.output()
+    p = ptca("crosstalk", "identify", str(robot_file(tmp_path / "r.toml")), "--amplitude-mpa", "0.5")
+    assert p.p.wait(30) == 2 and "--amplitude-mpa" in p.output()
+    (tmp_path / "bad.json").write_text('{"format": "x"}')
+    p = ptca("crosstalk", "monitor", "--matrix", str(tmp_path / "bad.json"))
+    assert p.p.wait(30) == 2 and "not a ptca-crosstalk file" in p.output()
+
+
+def test_identify_recovers_the_rig_matrix_then_monitor_publishes_and_alarms(tmp_path):
+    hub, spokes = hub_and_spoke(tmp_path, 6)
+    session = zenoh.open(load_config(hub))
+    rig = ptca("sim", "rig", str(rig_config(tmp_path / "rigs.toml")))
+    procs = [rig]
+    try:
+        ports = {a: rig.wait_line(rf"^{a} (\S+)").group(1) for a in IDS}
+        for i, a in enumerate(IDS):
+            procs.append(ptca("actuator", "--port", ports[a], "--id", a, "--robot", ROBOT,
+                              "--zenoh-config", str(spokes[i]), "--command-timeout", "2"))
+        w = Watch(session)
+        for a in IDS:
+            poll(lambda a=a: (st := w.latest(a)) is not None and not st.health & Health.RIG_DISCONNECTED, 30,
+                 what=f"{a} connected")
+        out = tmp_path / "xt.json"
+        ident = ptca("crosstalk", "identify", str(robot_file(tmp_path / "robot.toml")), "-o", str(out),
+                     "--zenoh-config", str(spokes[3]), "--duration-per-actuator", "5", "--settle", "0.5")
+        procs.append(ident)
+        assert ident.p.wait(90) == 0, ident.output()
+        assert "± " in ident.output() and out.with_suffix(".png").stat().st_size > 1000
+        xt = CrosstalkMatrix.load(out)
+        off = ~np.eye(3, dtype=bool)
+        err = np.abs(xt.matrix - np.array(M))[off]
+        assert np.all(xt.ci95[off] < 0.015) and np.all(err <= 2 * xt.ci95[off] + 0.002), (xt.matrix, xt.ci95)
+        assert xt.provenance["source_recordings"] == ["xt.npz"] and out.with_suffix(".npz").exists()
+        assert np.all(np.abs(xt.reference_uh - 10.07) < 0.05)  # vented at 105 mm
+        # Monitors: one with the identified matrix (quiet), one with a2 → a3 wrong (alarms).
+        bad_m = xt.matrix.copy()
+        bad_m[2, 1] = 0.0
+        bad = tmp_path / "bad.json"
+        CrosstalkMatrix(xt.ids, bad_m, xt.ci95, xt.reference_uh).save(bad)
+        sub = session.declare_subscriber(Keys(ROBOT).crosstalk, zenoh.handlers.FifoChannel(1000))
+        mons = [ptca("crosstalk", "monitor", "--robot", ROBOT, "--matrix", str(f), "--zenoh-config", str(spokes[k]),
+                     "--window", "3", "--rate", "4") for f, k in ((out, 4), (bad, 5))]
+        procs += mons
+        for m in mons:
+            m.wait_line("publishing on")
+        for a in ("a1", "a3"):
+            w.send(a, kind=CommandKind.SETPOINT, mode=Mode.PRESSURE, feedback=Feedback.OPEN_LOOP, setpoint=0.3)
+        w.send("a2", kind=CommandKind.TRAJECTORY, mode=Mode.PRESSURE, feedback=Feedback.OPEN_LOOP, setpoint=0.3,
+               shape=TrajectoryShape.SINE, frequency_hz=1.0, amplitude=0.28)
+        mons[1].wait_line(r"ALARM a2 -> a3", 20)
+        docs = []
+
+        def observed_a3():
+            while (s := sub.try_recv()) is not None:
+                parse_crosstalk(s.payload.to_bytes())  # the dashboard accepts every message
+                docs.append(json.loads(s.payload.to_bytes()))
+            return [d for d in docs if d["observed"][2][1] is not None and "a3" in d["residual_uh"]]
+
+        seen = poll(observed_a3, 20, what="a3 ← a2 coupling observed")
+        assert any(abs(d["observed"][2][1] - 0.06) < 0.02 for d in seen)
+        assert not any("ALARM" in line for line in mons[0].lines)
+        for a in IDS:  # keep the command timeout quiet until we stop
+            w.send(a, kind=CommandKind.KEEPALIVE)
+    finally:
+        for p in reversed(procs):
+            p.stop()
+        session.close()
+
+
