@@ -10,6 +10,15 @@ event, flushed:
     got <key> <payload>     one sample (payloads are ``<tag> <seq> <time.time_ns()>``)
     sent <seq> <t_ns>       one put (publisher), after it was handed to Zenoh
 
+``probe CONFIG --robot NAME [--watch]`` is a ptca-level client (actuator.wire messages): with
+``--watch`` it prints what the operator host sees of a robot, decimated (``status <json>``,
+``state <id> <seq> <mode> <feedback> <setpoint> <health>`` on every change of mode, setpoint or health
+and every 0.5 s, ``reply <id> <cmd_seq> <code>``, ``shape <n> <held>`` and ``true_shape <n>`` every
+10th), and it publishes what it reads on stdin, one JSON object a line (``{"op": "target", "xyz": [x,
+y, z], "seq": n}``, ``{"op": "stop"}``, ``{"op": "cmd", "act": "a1", "kind": "SETPOINT", "mode":
+"PRESSURE", "feedback": "OPEN_LOOP", "setpoint": 0.1, "seq": n}``, ``{"op": "info", "act": "a1"}``),
+answering ``sent <op> <t_ns>`` (or ``info <id> <reply id> <pid>``).
+
 Imported (by the tests), it offers :class:`Proc` to run such processes, ptca's router among them,
 and wait for their lines with deadlines.
 """
@@ -37,13 +46,15 @@ TOOL = str(Path(__file__).resolve())
 class Proc:
     """A child process whose stdout lines are collected by a thread; waits poll with deadlines."""
 
-    def __init__(self, argv: list[str], *, name: str, env: dict | None = None, prefix: list[str] = ()):
+    def __init__(self, argv: list[str], *, name: str, env: dict | None = None, prefix: list[str] = (),
+                 stdin: bool = False):
         self.name = name
         self.argv = [*prefix, *argv]
         self.lines: list[str] = []
         self._q: queue.Queue[str] = queue.Queue()
         self.p = subprocess.Popen(self.argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                                  bufsize=1, cwd=str(REPO), env={**os.environ, **(env or {})},
+                                  bufsize=1, cwd=str(REPO), env={**os.environ, "PYTHONUNBUFFERED": "1", **(env or {})},
+                                  stdin=subprocess.PIPE if stdin else subprocess.DEVNULL,
                                   start_new_session=True)
         self._t = threading.Thread(target=self._read, daemon=True)
         self._t.start()
@@ -72,6 +83,12 @@ class Proc:
                 self._q.get(timeout=min(left, 0.05))
             except queue.Empty:
                 pass
+
+    def send(self, obj: dict) -> None:
+        """One JSON line on the child's stdin (a ``probe`` process publishes it)."""
+        assert self.p.stdin is not None, "started without stdin=True"
+        self.p.stdin.write(json.dumps(obj) + "\n")
+        self.p.stdin.flush()
 
     def wait_exit(self, timeout: float) -> int:
         return self.p.wait(timeout=timeout)
@@ -123,6 +140,17 @@ def tool(mode: str, config: Path | str, key: str, *sets: str, tag: str = "x", ev
     return Proc(argv, name=name or f"{mode}:{tag}", prefix=prefix)
 
 
+def probe(config: Path | str, robot: str, *sets: str, watch: bool = False, sender: str = "probe",
+          name: str = "probe", prefix: list[str] = ()) -> Proc:
+    """Start this file as a ptca-level client (``probe`` mode: see the module docstring)."""
+    argv = [PY, TOOL, "probe", str(config), "--robot", robot, "--sender", sender]
+    for s in sets:
+        argv += ["--set", s]
+    if watch:
+        argv.append("--watch")
+    return Proc(argv, name=name, prefix=prefix, stdin=True)
+
+
 def router(config: Path | str | None, *args: str, name: str = "router", prefix: list[str] = ()) -> Proc:
     """Start ``ptca router`` (the real command) with optional extra arguments."""
     argv = [PTCA, "router", *([] if config is None else ["--zenoh-config", str(config)]), *args]
@@ -134,8 +162,135 @@ def have_openssl() -> bool:
 
 
 # --------------------------------------------------------------------------------- stand-in process
+def _open(config: str, sets: list[str]):
+    """The session of a stand-in, or None after printing ``open-failed <reason>``."""
+    import zenoh
+
+    conf = zenoh.Config.from_file(config)
+    for item in sets:
+        k, _, v = item.partition(":")
+        conf.insert_json5(k, v)
+    try:
+        session = zenoh.open(conf)
+    except Exception as exc:
+        print("open-failed", str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__,
+              flush=True)
+        return None
+    print("opened", session.zid(), flush=True)
+    return session
+
+
+def _probe(argv: list[str]) -> int:
+    import argparse
+
+    ap = argparse.ArgumentParser(prog="test_deploy_tools.py probe")
+    ap.add_argument("config")
+    ap.add_argument("--robot", required=True)
+    ap.add_argument("--sender", default="probe")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY:JSON5")
+    ap.add_argument("--watch", action="store_true")
+    args = ap.parse_args(argv)
+
+    import zenoh
+
+    from actuator import wire
+
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    session = _open(args.config, args.set)
+    if session is None:
+        return 3
+    k = wire.Keys(args.robot)
+    inbox: queue.Queue[dict | None] = queue.Queue()
+
+    def read_stdin() -> None:
+        for line in sys.stdin:
+            if line.strip():
+                inbox.put(json.loads(line))
+        inbox.put(None)
+
+    threading.Thread(target=read_stdin, daemon=True).start()
+    chans = {}
+    if args.watch:
+        fifo, ring = zenoh.handlers.FifoChannel, zenoh.handlers.RingChannel
+        chans = {
+            "status": session.declare_subscriber(k.coordinator_status, fifo(256)),
+            "state": session.declare_subscriber(k.state("*"), ring(64)),
+            "reply": session.declare_subscriber(k.reply("*"), fifo(4096)),
+            "shape": session.declare_subscriber(k.shape, ring(16)),
+            "true_shape": session.declare_subscriber(k.true_shape, ring(16)),
+        }
+    print("ready", flush=True)
+    last: dict[str, tuple] = {}
+    counts = {"shape": 0, "true_shape": 0}
+    try:
+        while not stop.is_set():
+            busy = False
+            for what, sub in chans.items():
+                while (s := sub.try_recv()) is not None:
+                    busy = True
+                    act = wire.Keys.actuator_id(str(s.key_expr))
+                    if what == "status":
+                        print("status", s.payload.to_string(), flush=True)
+                        continue
+                    msg = wire.decode(s.payload.to_bytes())
+                    if what == "state":
+                        key = (msg.mode, round(msg.setpoint, 4) if msg.setpoint == msg.setpoint else None,
+                               msg.health & ~(wire.Health.SEQ_GAP | wire.Health.OBSERVER_REJECTED
+                                              | wire.Health.OBSERVER_LOW_CONFIDENCE))
+                        prev = last.get(act)
+                        now = time.monotonic()
+                        if prev is None or prev[0] != key or now - prev[1] > 0.5:
+                            last[act] = (key, now)
+                            print("state", act, msg.seq, msg.mode, msg.feedback, f"{msg.setpoint:.6g}",
+                                  msg.health, flush=True)
+                    elif what == "reply":
+                        print("reply", act, msg.cmd_seq, msg.code, flush=True)
+                    else:
+                        counts[what] += 1
+                        if counts[what] % 10 == 1:
+                            held = [int(msg.held)] if what == "shape" else []
+                            print(what, counts[what], *held, flush=True)
+            try:
+                req = inbox.get_nowait()
+            except queue.Empty:
+                req = False
+            if req is None:
+                break
+            if req:
+                busy = True
+                op = req["op"]
+                if op == "target":
+                    x, y, z = req["xyz"]
+                    session.put(k.target, wire.encode(wire.TipTarget(x, y, z, seq=req["seq"], sender=args.sender)))
+                elif op == "stop":
+                    session.put(k.stop, wire.encode(wire.Stop(reason=req.get("reason", "test"), sender=args.sender)))
+                elif op == "cmd":
+                    cmd = wire.ActuatorCommand(
+                        cmd_seq=req["seq"], kind=wire.CommandKind[req["kind"]],
+                        mode=wire.Mode[req.get("mode", "IDLE")],
+                        feedback=wire.Feedback[req.get("feedback", "SELF_SENSING")],
+                        setpoint=float(req.get("setpoint", "nan")), sender=args.sender)
+                    session.put(k.cmd(req["act"]), wire.encode(cmd))
+                elif op == "info":
+                    got = [r.ok for r in session.get(k.info(req["act"]), timeout=5.0) if r.ok is not None]
+                    info = json.loads(got[0].payload.to_bytes()) if got else {}
+                    print("info", req["act"], info.get("id"), info.get("pid"), flush=True)
+                    continue
+                print("sent", op, time.time_ns(), flush=True)
+            if not busy:
+                stop.wait(0.003)
+    finally:
+        session.close()
+    return 0
+
+
 def _main(argv: list[str]) -> int:
     import argparse
+
+    if argv[:1] == ["probe"]:
+        return _probe(argv[1:])
 
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("mode", choices=("sub", "pub"))
@@ -146,23 +301,13 @@ def _main(argv: list[str]) -> int:
     ap.add_argument("--every", type=float, default=0.02, help="publisher period (s)")
     args = ap.parse_args(argv)
 
-    import zenoh
-
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     signal.signal(signal.SIGINT, lambda *_: stop.set())
 
-    conf = zenoh.Config.from_file(args.config)
-    for item in args.set:
-        k, _, v = item.partition(":")
-        conf.insert_json5(k, v)
-    try:
-        session = zenoh.open(conf)
-    except Exception as exc:
-        print("open-failed", str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__,
-              flush=True)
+    session = _open(args.config, args.set)
+    if session is None:
         return 3
-    print("opened", session.zid(), flush=True)
     try:
         if args.mode == "sub":
             sub = session.declare_subscriber(args.key)  # default FIFO channel: polled, no callback work
