@@ -109,7 +109,7 @@ class _Streams:
                     self.bad += 1
                     continue
                 self.data[a].append((r.t_host_ns, r.rig_seq, r.inductance_uh, r.pressure_mpa, r.command_mpa,
-                                     r.force_sensor_n))
+                                     r.force_sensor_n, r.t_rig_s))
             while (s := self.rep[a].try_recv()) is not None:
                 try:
                     self.replies[a].append(wire.decode(s.payload.to_bytes(), expect=wire.CommandReply))
@@ -223,13 +223,15 @@ def _identify(args: argparse.Namespace) -> int:
         st.drain()
     bar.done()
 
-    arr = {a: np.array(st.data[a], float).reshape(-1, 6) for a in ids}
+    arr = {a: np.array(st.data[a], float).reshape(-1, 7) for a in ids}
+    for a in ids:  # column 7: the de-jittered host time used for the alignment
+        arr[a] = np.column_stack([arr[a], _dejitter(arr[a][:, 6], arr[a][:, 0])])
     npz = out.with_suffix(".npz")
     np.savez_compressed(npz, **{f"{a}": arr[a] for a in ids},
                         phases=np.array([(p[1], p[2]) for p in phases], float),
                         phase_names=np.array([p[0] for p in phases]),
                         columns=np.array(["t_host_ns", "rig_seq", "inductance_uh", "pressure_mpa", "command_mpa",
-                                          "force_sensor_n"]))
+                                          "force_sensor_n", "t_rig_s", "t_aligned_ns"]))
 
     def window(a, t0, t1):
         x = arr[a]
@@ -247,14 +249,14 @@ def _identify(args: argparse.Namespace) -> int:
         base = window(name, t0, t1)
         if len(base) < 50:
             raise PtcaError(f"actuator {name}: only {len(base)} samples while it was excited")
-        t = base[:, 0]
+        t = base[:, 7]
         ind, frc = {}, {}
         for a in ids:
             w = window(a, t0 - 10**8, t1 + 10**8)
             if len(w) < 50:
                 raise PtcaError(f"actuator {a}: only {len(w)} samples while {name} was excited (lost?)")
-            ind[a] = np.interp(t, w[:, 0], w[:, 2])
-            frc[a] = np.interp(t, w[:, 0], w[:, 5])
+            ind[a] = np.interp(t, w[:, 7], w[:, 2])
+            frc[a] = np.interp(t, w[:, 7], w[:, 5])
         exps.append(Excitation(name, (t - t[0]) * 1e-9, ind, frc))
     prov = {"source_recordings": [npz.name], "robot": robot, "robot_file": str(args.robot_file),
             "protocol": {"duration_per_actuator_s": d, "settle_s": s, "hold_mpa": args.hold_mpa,
@@ -269,6 +271,31 @@ def _identify(args: argparse.Namespace) -> int:
         print(_table(xt))
         print(f"wrote {out}, {npz}" + ("" if args.no_plot else f", {out.with_suffix('.png')}"))
     return 0
+
+
+def _dejitter(t_rig_s, t_host_ns):
+    """Host times without the read jitter: each rig's clock mapped onto the host clock.
+
+    ``t_host − t_rig`` is the clock offset plus a non-negative read latency (a loaded host reads
+    samples late and in bursts).  The lower envelope (minimum per second of rig time), fitted with a
+    line (offset and rate), is the offset; rig time plus that offset aligns actuators far better than
+    the raw host stamps.
+    """
+    import numpy as np
+
+    t_rig_s = np.asarray(t_rig_s, float)
+    off = np.asarray(t_host_ns, float) * 1e-9 - t_rig_s
+    if len(t_rig_s) < 10 or not np.all(np.isfinite(t_rig_s)):
+        return np.asarray(t_host_ns, float)
+    chunk = np.floor((t_rig_s - t_rig_s[0]) / 1.0).astype(int)
+    xs, ys = [], []
+    for c in np.unique(chunk):
+        sel = chunk == c
+        k = np.argmin(off[sel])
+        xs.append(t_rig_s[sel][k])
+        ys.append(off[sel][k])
+    fit = np.polyfit(xs, ys, 1) if len(xs) >= 3 else [0.0, float(np.min(off))]
+    return (t_rig_s + np.polyval(fit, t_rig_s)) * 1e9
 
 
 def _table(xt) -> str:
