@@ -1,0 +1,295 @@
+"""The whole stack under load: 8 simulated actuators + coordinator + gateway (issue 7's target).
+
+    python bench/bench_system.py [--robot bench/robots/tdcr8.toml] [--seconds 60] [--run-dir DIR]
+
+Starts ``ptca up ROBOT --run-dir DIR`` (router, simulated robot at 500 Hz, one ``ptca actuator`` per
+actuator, coordinator, gateway on a free port), joins its Zenoh network with ``DIR/zenoh-peer.json5``,
+waits until the coordinator sees every actuator, sends one reachable tip target, then for
+``--seconds`` subscribes to every actuator state and to the shape, and samples every process's CPU
+time from ``/proc/<pid>/stat`` at the start and the end of that window.  Then it stops ``ptca up``
+(SIGTERM) and reads the recordings.  Printed:
+
+* CPU per process over the window (% of one core): actuators' pids from their info queryable
+  (``ptca/<robot>/act/<id>/info`` → ``pid``), the others as the descendants of ``ptca up`` (by name);
+* lost samples per actuator, from the recording: gaps in rig time (consecutive ``t_s`` more than 1.5
+  sample periods apart, counted as the samples missing) — and, separately, the recording's
+  ``lost_before`` sum and its ``rig_seq`` gaps, which also count the rig's non-SAMPLE frames (ACKs,
+  heartbeats share the rig's sequence counter), so they are not lost samples;
+* missed control deadlines: the node's controller runs on rig time at 20 Hz, so a tick shows in the
+  recording as a change of ``command_MPa``.  Counted: within the window, in a controlling mode, the
+  intervals between consecutive command changes longer than 1.5 control periods (75 ms of rig time)
+  that do not start or end on a held value (0 MPa or the pressure limit: a saturated controller sends
+  the same value, which is not a miss), and ticks whose sample arrived late on the host: the host time
+  between consecutive ticks (``t_host_ns``) more than 1.5 periods / speed;
+* state latency p50 / p99: inside the node (``t_pub_ns − t_host_ns``: sample read → published) and
+  over Zenoh (this process's receive time − ``t_pub_ns``), every state of every actuator;
+* shape rate (messages/s on ``ptca/<robot>/shape``) and state rate.
+
+Not a unit test: a speed target (docs/architecture.md, testing tiers).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+CLK_TCK = os.sysconf("SC_CLK_TCK")
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _cpu_s(pid: int) -> float | None:
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return None
+    return (int(fields[11]) + int(fields[12])) / CLK_TCK  # utime + stime (fields 14, 15)
+
+
+def _descendants(root: int) -> dict[int, str]:
+    """pid → short name of every descendant of ``root``."""
+    parent, names = {}, {}
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            stat = (d / "stat").read_text()
+            cmd = (d / "cmdline").read_bytes().split(b"\0")
+        except OSError:
+            continue
+        parent[int(d.name)] = int(stat.rsplit(")", 1)[1].split()[1])
+        args = [a.decode(errors="replace") for a in cmd if a]
+        names[int(d.name)] = _name(args)
+    out = {}
+    for pid in parent:
+        p = pid
+        while p in parent and p != root and p > 1:
+            p = parent[p]
+        if p == root and pid != root:
+            out[pid] = names[pid]
+    return out
+
+
+def _name(args: list[str]) -> str:
+    if "-c" in args:  # python -c helpers (the sim robot's statics worker)
+        return "python -c (" + args[-1][:24] + ")"
+    for a in args:
+        if a in ("router", "sim-robot", "coordinator", "gateway"):
+            return a
+        if a == "actuator":
+            return "actuator-" + args[args.index("--id") + 1] if "--id" in args else "actuator"
+    return " ".join(a.rsplit("/", 1)[-1] for a in args[:3])
+
+
+def _pct(v, q):
+    return float(np.percentile(v, q)) if len(v) else math.nan
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--robot", default=str(ROOT / "bench" / "robots" / "tdcr8.toml"))
+    ap.add_argument("--seconds", type=float, default=60.0)
+    ap.add_argument("--run-dir", default=None, help="default: a new directory under /tmp")
+    ap.add_argument("--speed", type=float, default=1.0)
+    args = ap.parse_args()
+
+    import zenoh
+
+    from actuator import wire
+    from actuator.recording import read_recording  # noqa: F401 — the CSV contract's reader (validates)
+    from actuator.session import load_config
+    from robot.description import load_robot
+    from robot.statics import RobotModel
+
+    desc = load_robot(args.robot)
+    ids = [a.id for a in desc.actuators]
+    run = Path(args.run_dir) if args.run_dir else Path(f"/tmp/bench-system-{os.getpid()}")
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    up = subprocess.Popen([sys.executable, "-m", "ptca", "up", args.robot, "--run-dir", str(run), "--port",
+                           str(_free_port()), "--speed", f"{args.speed:g}"], stdout=subprocess.PIPE,
+                          stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env, cwd=ROOT,
+                          start_new_session=True)
+    lines: list[str] = []
+    ready = threading.Event()
+
+    def pump():
+        for raw in iter(up.stdout.readline, b""):
+            ln = raw.decode(errors="replace").rstrip()
+            lines.append(ln)
+            if "press Ctrl-C" in ln:
+                ready.set()
+
+    threading.Thread(target=pump, daemon=True).start()
+    k = wire.Keys(desc.name)
+    try:
+        if not ready.wait(180):
+            raise SystemExit("ptca up did not get ready within 180 s:\n" + "\n".join(lines[-20:]))
+        session = zenoh.open(load_config(run / "zenoh-peer.json5"))
+        status_sub = session.declare_subscriber(k.coordinator_status, zenoh.handlers.RingChannel(4))
+        deadline = time.monotonic() + 120
+        status = None
+        while time.monotonic() < deadline:
+            while (s := status_sub.try_recv()) is not None:
+                status = json.loads(s.payload.to_bytes())
+            if status and len(status.get("alive", [])) == len(ids) and not status.get("held"):
+                break
+            time.sleep(0.05)
+        else:
+            raise SystemExit(f"the coordinator did not see every actuator within 120 s: {status}")
+        pids = {}
+        deadline = time.monotonic() + 60
+        while len(pids) < len(ids) and time.monotonic() < deadline:
+            for a in ids:
+                if f"actuator-{a}" not in pids:
+                    rep = [r.ok for r in session.get(k.info(a), timeout=5.0) if r.ok]
+                    if rep:
+                        pids[f"actuator-{a}"] = json.loads(rep[0].payload.to_bytes())["pid"]
+        desc_pids = _descendants(up.pid)
+        if len(pids) < len(ids):
+            print(f"info queryable answered for {sorted(pids)} only; the others' pids from /proc", file=sys.stderr)
+            pids |= {name: pid for pid, name in desc_pids.items() if name.startswith("actuator") and name not in pids}
+        procs = {name: pid for pid, name in desc_pids.items() if not name.startswith("actuator")}
+        procs["ptca up (supervisor)"] = up.pid
+        procs |= pids
+        forces = [1.2 if i % 4 == 0 else 0.4 for i in range(len(ids))]
+        target = RobotModel(desc).forward(forces).tip_position_m
+        states = session.declare_subscriber(k.state("*"), zenoh.handlers.FifoChannel(1 << 18))
+        shapes = session.declare_subscriber(k.shape, zenoh.handlers.FifoChannel(4096))
+        pub = session.declare_publisher(k.target)
+        pub.put(wire.encode(wire.TipTarget(*map(float, target), seq=1, sender="bench_system")))
+        cpu0 = {n: _cpu_s(p) for n, p in procs.items()}
+        load0 = os.getloadavg()
+        t0 = time.monotonic()
+        t0_ns = time.time_ns()
+        node_lat, zen_lat = [], []
+        n_states = {a: 0 for a in ids}
+        n_shapes = 0
+        while time.monotonic() - t0 < args.seconds:
+            got = False
+            while (s := states.try_recv()) is not None:
+                now = time.time_ns()
+                st = wire.decode(s.payload.to_bytes())
+                a = wire.Keys.actuator_id(str(s.key_expr))
+                n_states[a] = n_states.get(a, 0) + 1
+                if not st.health & wire.Health.RIG_DISCONNECTED:
+                    node_lat.append(st.t_pub_ns - st.t_host_ns)
+                    zen_lat.append(now - st.t_pub_ns)
+                got = True
+            while shapes.try_recv() is not None:
+                n_shapes += 1
+                got = True
+            if not got:
+                time.sleep(0.002)
+        window = time.monotonic() - t0
+        t1_ns = time.time_ns()
+        cpu1 = {n: _cpu_s(p) for n, p in procs.items()}
+        with open("/proc/loadavg") as fh:
+            loadavg = fh.read().split()[:3]
+        session.close()
+    finally:
+        if up.poll() is None:
+            os.killpg(up.pid, signal.SIGTERM)
+            try:
+                up.wait(60)
+            except subprocess.TimeoutExpired:
+                os.killpg(up.pid, signal.SIGKILL)
+                up.wait(10)
+    rc = up.returncode
+
+    # ---------------------------------------------------------------- recordings
+    rows = []
+    period = 0.05
+    for a in ids:
+        files = sorted((run / "recordings").glob(f"{a}*.csv"))
+        lost = lost_before = seq_gaps = misses = host_misses = ticks = n = 0
+        limit = 0.65
+        for f in files:
+            c = _read(f)
+            t, host = c["t_s"], c["t_host_ns"]
+            inwin = (host >= t0_ns) & (host <= t1_ns)
+            if not inwin.any():
+                continue
+            rate = 1.0 / float(np.median(np.diff(t)))
+            tw = t[inwin]
+            n += tw.size
+            dt = np.diff(tw)
+            lost += int(np.sum(np.maximum(np.rint(dt * rate) - 1, 0)[dt > 1.5 / rate]))
+            lost_before += int(np.nansum(c["lost_before"][inwin]))
+            seq_gaps += int(np.sum(np.diff(c["rig_seq"][inwin]) != 1))
+            cmd, mode = c["command_MPa"][inwin], c["mode"][inwin]
+            ch = np.flatnonzero(np.diff(cmd) != 0) + 1  # rows where the command changed: a control tick
+            ch = ch[np.isin(mode[ch], (1, 2, 3))] if ch.size else ch
+            ticks += ch.size
+            for i0, i1 in zip(ch[:-1], ch[1:], strict=True):
+                if tw[i1] - tw[i0] > 1.5 * period:
+                    held = {cmd[i0], cmd[i1 - 1]}
+                    if not any(v <= 1e-9 or v >= limit - 1e-9 for v in held):
+                        misses += 1
+                if (host[inwin][i1] - host[inwin][i0]) * 1e-9 > 1.5 * period / args.speed and \
+                        tw[i1] - tw[i0] <= 1.5 * period:
+                    host_misses += 1
+        rows.append((a, n, lost, lost_before, seq_gaps, ticks, misses, host_misses, len(files)))
+
+    # ---------------------------------------------------------------- print
+    print(f"\nbench_system: {args.robot} ({len(ids)} actuators), {window:.1f} s window, speed {args.speed:g}, "
+          f"`ptca up` exit {rc}, run dir {run}")
+    print(f"load average at start {load0[0]:.2f} {load0[1]:.2f} {load0[2]:.2f}, at end "
+          f"{' '.join(loadavg)}; {os.cpu_count()} CPUs")
+    print("\nCPU over the window (% of one core):")
+    total = 0.0
+    for name in sorted(procs):
+        c0, c1 = cpu0.get(name), cpu1.get(name)
+        if c0 is None or c1 is None:
+            print(f"  {name:<34s}   (exited)")
+            continue
+        pct = 100.0 * (c1 - c0) / window
+        total += pct
+        print(f"  {name:<34s} {pct:6.1f} %")
+    print(f"  {'total':<34s} {total:6.1f} %")
+    print("\nper actuator (recordings, within the window):")
+    print(f"  {'id':<4s} {'samples':>8s} {'lost':>5s} {'lost_before':>11s} {'seq gaps':>8s} {'ticks':>6s} "
+          f"{'missed (rig)':>12s} {'late (host)':>11s} files")
+    tot = np.zeros(7, int)
+    for r in rows:
+        print(f"  {r[0]:<4s} {r[1]:8d} {r[2]:5d} {r[3]:11d} {r[4]:8d} {r[5]:6d} {r[6]:12d} {r[7]:11d} {r[8]}")
+        tot += np.array(r[1:8])
+    print(f"  {'all':<4s} {tot[0]:8d} {tot[1]:5d} {tot[2]:11d} {tot[3]:8d} {tot[4]:6d} {tot[5]:12d} {tot[6]:11d}")
+    nl, zl = np.array(node_lat) * 1e-6, np.array(zen_lat) * 1e-6
+    print(f"\nstate latency (ms), {len(nl)} states: in the node (read → publish) p50 {_pct(nl, 50):.3f} "
+          f"p99 {_pct(nl, 99):.3f}; Zenoh (publish → received here) p50 {_pct(zl, 50):.3f} p99 {_pct(zl, 99):.3f}; "
+          f"end to end p50 {_pct(nl + zl, 50):.3f} p99 {_pct(nl + zl, 99):.3f}")
+    rates = ", ".join(f"{a} {n_states[a] / window:.0f}" for a in ids)
+    print(f"states/s: {rates}; shape {n_shapes / window:.1f} /s")
+    return 0 if rc == 0 else 1
+
+
+def _read(path: Path) -> dict[str, np.ndarray]:
+    import csv
+
+    with open(path, newline="") as fh:
+        rd = csv.reader(fh)
+        header = next(rd)
+        body = [r for r in rd if len(r) == len(header)]
+    return {h: np.array([float(r[j]) if r[j] != "" else math.nan for r in body]) for j, h in enumerate(header)}
+
+
+if __name__ == "__main__":
+    sys.exit(main())
