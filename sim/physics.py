@@ -20,12 +20,28 @@ pulls nothing (F ≥ 0); the hysteresis state still follows the length.
 
 Inductance (Fig. 5/6)::
 
-    L = inductance_uh(p, F, P) + A·(z − F)/r + B·sin(2πF/T)     µH;  z = play_r(F)
+    u(F, P) = λ1(P)·F^λ2(P)·exp(λ3(P)·F^λ4(P))       the swing of the paper's model (Eq. 2–3)
+    L = λ5(P) + (1 + s(P))·u(F_h, P)                 µH
+    s(P) = a3·6√3·x(1 − x)(2x − 1),   x = clip((P − P_lo)/(P_hi − P_lo), 0, 1)
+    F_h = F + δ·(z − F)/r,   z = play_r(F)           (F_h ≥ 0)
 
-a small residual L–F hysteresis (A) and a smooth model-form error (B, a ripple the 10-parameter
-family cannot follow), so the paper's L(F, P) model is an approximation (R² ≈ 0.96, Fig. 6a) while
-L–F stays deterministic and low-hysteretic (Fig. 5a); L against length is strongly hysteretic
-because F against length is (Fig. 5c).
+*Model-form error* ``s(P)·u``: a slight pressure-dependent shape change — the swing's amplitude
+departs from the paper's linear-in-P λ1 by an S-shaped (cubic) ±a3, which no λi linear in P can
+follow.  It has the low spatial frequency of L(F) itself and at constant P only rescales the swing,
+so ∂(error)/∂F = s·∂u/∂F is at most |s|/(1 − |s|) ≤ 25 % of ∂L/∂F everywhere (|a3| ≤ 0.2 is
+enforced) and L(F) keeps the model's single peak, at the same force.
+
+*Residual L–F hysteresis*: the inductance follows the force with a small friction-like lag: F_h
+trails F by up to δ (built up over 2r after a reversal).  F_h is strictly increasing along any
+monotone force branch (dF_h/dF ∈ {1 − δ/r, 1} with δ < r), so ∂L/∂F has the sign of ∂u/∂F(F_h):
+one sign change on a branch that crosses the peak, none otherwise — the hysteresis cannot add extrema.
+The loop gap at equal force is ≈ 2δ·∂L/∂F (largest on the steep rising side, zero at the peak).
+
+So the paper's L(F, P) is an approximation (R² ≈ 0.96 together with the LDC's noise and drift,
+Fig. 6a) while L–F stays deterministic, low-hysteretic and invertible on each side of the peak
+(Fig. 5a); L against length is strongly hysteretic because F against length is (Fig. 5c).  The
+former sinusoidal ripple B·sin(2πF/T) is still implemented (added to L at F_h) but off (B = 0): its
+slope exceeded that of L(F) past the peak, so the simulated sensor had extra extrema there.
 
 Valve (SMC ITV1050): 10-bit setpoint, dead time, first-order lag (fill/vent time constants), range
 0–0.9 MPa.  All per-step code is plain floats and :mod:`math` (≈ µs per step).
@@ -52,6 +68,8 @@ __all__ = [
     "SimParams",
     "load_params",
     "inductance_scalar",
+    "shape_factor",
+    "true_inductance_uh",
     "Actuator",
     "Valve",
 ]
@@ -59,6 +77,9 @@ __all__ = [
 DATA_DIR = Path(__file__).with_name("data")
 _EXP_CLIP = 700.0
 _FORCE_FLOOR = 1e-9
+#: Largest |s(P)|: then |∂(s·u)/∂F| ≤ |s|/(1 − |s|)·|∂L/∂F| ≤ 25 % of the true slope.
+SHAPE_MAX = 0.2
+_B3 = 6.0 * math.sqrt(3.0)  # max of |x(1 − x)(2x − 1)| on [0, 1] is 1/(6√3)
 
 
 def _from_dict(cls, d: dict):
@@ -102,12 +123,18 @@ class ForceParams:
 
 @dataclass(frozen=True)
 class InductanceParams:
-    """True inductance: model parameters (paper order p1..p10) plus the residual hysteresis."""
+    """True inductance: model parameters (paper order p1..p10), the pressure-shape model-form error,
+    the residual hysteresis and the (legacy, default off) ripple."""
 
     p: tuple[float, ...] = (0.05, 0.60, 0.0, 1.0, 0.10, -0.45, 0.0, 1.0, -0.30, 10.0)
     residual_play_threshold_n: float = 0.4
-    residual_amplitude_uh: float = 0.01
-    ripple_amplitude_uh: float = 0.035
+    #: δ: largest lag of the force the inductance follows behind the true force (N), < r.
+    residual_lag_n: float = 0.04
+    #: a3: relative amplitude of the S-shaped (cubic in P) deviation of the swing, |a3| ≤ 0.2.
+    shape_cubic: float = 0.0
+    #: pressure range [P_lo, P_hi] the shape deviation spans; zero outside it.
+    shape_pressure_range_mpa: tuple[float, float] = (0.0, 0.65)
+    ripple_amplitude_uh: float = 0.0
     ripple_period_n: float = 1.5
     provenance: str = ""
 
@@ -116,6 +143,15 @@ class InductanceParams:
             raise ValueError("inductance: p needs 10 values")
         if self.residual_play_threshold_n <= 0 or self.ripple_period_n <= 0:
             raise ValueError("inductance: residual_play_threshold_n and ripple_period_n must be > 0")
+        if not abs(self.shape_cubic) <= SHAPE_MAX:
+            raise ValueError(f"inductance: |shape_cubic| must be <= {SHAPE_MAX} (the model-form error "
+                             "would exceed 25 % of the slope of L(F))")
+        if not 0.0 <= self.residual_lag_n < self.residual_play_threshold_n:
+            raise ValueError("inductance: 0 <= residual_lag_n < residual_play_threshold_n is required "
+                             "(else the lagged force stops rising with the force)")
+        lo, hi = self.shape_pressure_range_mpa
+        if not hi > lo:
+            raise ValueError("inductance: shape_pressure_range_mpa must be increasing")
 
 
 @dataclass(frozen=True)
@@ -181,6 +217,37 @@ def inductance_scalar(p, force_n: float, pressure_mpa: float) -> float:
     return l1 * math.exp(arg) + l5
 
 
+def shape_factor(ip: InductanceParams, pressure_mpa: float) -> float:
+    """s(P): relative deviation of the true swing from the model's (cubic in P, zero at both ends of
+    ``shape_pressure_range_mpa`` and outside it, extremes ±shape_cubic)."""
+    lo, hi = ip.shape_pressure_range_mpa
+    x = (pressure_mpa - lo) / (hi - lo)
+    x = 0.0 if x < 0.0 else (1.0 if x > 1.0 else x)
+    return ip.shape_cubic * _B3 * x * (1.0 - x) * (2.0 * x - 1.0)
+
+
+def true_inductance_uh(ip: InductanceParams, force_n, pressure_mpa):
+    """Static (hysteresis-free, F_h = F) true inductance L(F, P) in µH, vectorised (numpy
+    broadcasting): the curve the residual hysteresis loops about, and what the invertibility tests
+    sample."""
+    import numpy as np
+
+    from actuator.model import inductance_uh, lambdas
+
+    p = np.asarray(ip.p, dtype=float)
+    f = np.asarray(force_n, dtype=float)
+    pr = np.asarray(pressure_mpa, dtype=float)
+    l5 = lambdas(p, pr)[4]
+    u = inductance_uh(p, f, pr) - l5
+    lo, hi = ip.shape_pressure_range_mpa
+    x = np.clip((pr - lo) / (hi - lo), 0.0, 1.0)
+    s = ip.shape_cubic * _B3 * x * (1.0 - x) * (2.0 * x - 1.0)
+    out = l5 + (1.0 + s) * u
+    if ip.ripple_amplitude_uh:
+        out = out + ip.ripple_amplitude_uh * np.sin(2.0 * np.pi * f / ip.ripple_period_n)
+    return out
+
+
 class Actuator:
     """One FR-PTCA: hysteretic force from length and pressure, true inductance from force and pressure.
 
@@ -205,9 +272,11 @@ class Actuator:
         self._c2 = force.c2_n_per_mpa2
         self._p = list(inductance.p)
         self._hr = inductance.residual_play_threshold_n
-        self._ha = inductance.residual_amplitude_uh / self._hr
+        self._hk = inductance.residual_lag_n / self._hr
         self._ra = inductance.ripple_amplitude_uh
         self._rk = 2.0 * math.pi / inductance.ripple_period_n
+        self._l5 = (self._p[8], self._p[9])
+        self._shape_cache = (math.nan, 0.0)  # (pressure, s(pressure)): P is often constant
         self.rest_inductance_uh = inductance_scalar(self._p, 0.0, 0.0)
         self.reset(self.x0_mm if length_mm is None else length_mm)
 
@@ -234,7 +303,7 @@ class Actuator:
         f = fel + self._c * pressure_mpa + self._c2 * pressure_mpa * pressure_mpa
         if f < 0.0:
             f = 0.0
-        # Residual L–F hysteresis: one play on force.
+        # Residual L–F hysteresis: the inductance follows a lagged force F_h (one play on force).
         zf = self._zf
         if zf is None:
             zf = f
@@ -247,8 +316,18 @@ class Actuator:
         self.length_mm = length_mm
         self.pressure_mpa = pressure_mpa
         self.force_n = f
-        self.inductance_uh = (inductance_scalar(self._p, f, pressure_mpa) + self._ha * (zf - f)
-                              + self._ra * math.sin(self._rk * f))
+        pc, sp = self._shape_cache
+        if pressure_mpa != pc:
+            sp = shape_factor(self.ip, pressure_mpa)
+            self._shape_cache = (pressure_mpa, sp)
+        fh = f + self._hk * (zf - f)
+        if fh < 0.0:
+            fh = 0.0
+        l5 = self._l5[0] * pressure_mpa + self._l5[1]
+        ind = l5 + (1.0 + sp) * (inductance_scalar(self._p, fh, pressure_mpa) - l5)
+        if self._ra:
+            ind += self._ra * math.sin(self._rk * fh)
+        self.inductance_uh = ind
         return f
 
     def force_at(self, length_mm: float, pressure_mpa: float | None = None) -> float:

@@ -1,11 +1,18 @@
-"""Re-derive the force parameters in ``sim/data/actuator.json`` (provenance of the numbers).
+"""Re-derive the tuned parameters in ``sim/data/actuator.json`` (provenance of the numbers).
 
-Runs the simulated isobaric protocol (:func:`sim.datasets.isobaric`, 20 Hz for speed) and adjusts
-the linear stiffness k1, the cubic stiffening and the pressure coefficient c (the stop weights
-are fixed by the loop gap, 0.6 N) with
+``python -m sim.tune [force]`` (~1 min): runs the simulated isobaric protocol
+(:func:`sim.datasets.isobaric`, 20 Hz for speed) and adjusts the linear stiffness k1, the cubic
+stiffening and the pressure coefficient c (the stop weights are fixed by the loop gap, 0.6 N) with
 ``scipy.optimize.least_squares`` until the paper's linear fit F = k(x − x0) + cP gives
-k = 38.6 N/m, c = 1.631 N/MPa and the peak force is 4.6 N (paper Sec. III-A).  Prints the values
-to paste into the data file.  ``python -m sim.tune`` (takes ~1 min).
+k = 38.6 N/m, c = 1.631 N/MPa and the peak force is 4.6 N (paper Sec. III-A).
+
+``python -m sim.tune inductance`` (~1 min): with the LDC noise and drift of ``sensors.json`` (chosen,
+not tuned) and the residual play fixed, finds the amplitude ``shape_cubic`` of the model-form error
+(the S-shaped pressure dependence of the swing, :func:`sim.physics.shape_factor`) by bisection so that
+ptca's own calibration (:func:`actuator.calibration.fit_inductance_model`, default options, the
+samples ``ptca calibrate`` uses) of the isobaric data set at 50 Hz, seed 0, scores R² = 0.963
+(paper: 0.9591, RMSE 0.0294 µH; see the inductance provenance for why R² and RMSE cannot both be
+matched).  Prints the value to paste into the data file.
 """
 
 from __future__ import annotations
@@ -17,7 +24,10 @@ import numpy as np
 from sim import datasets
 from sim.physics import SimParams, load_params
 
-__all__ = ["linear_fit", "force_params", "main"]
+__all__ = ["linear_fit", "force_params", "inductance_fit", "with_shape", "main"]
+
+#: Target of the inductance tuning: ptca's calibration R² on the isobaric set (50 Hz, seed 0).
+R2_TARGET = 0.963
 
 _R = np.linspace(0.05, 0.35, 7)
 GAP_N = 0.6
@@ -42,7 +52,69 @@ def linear_fit(columns: dict, x0_mm: float = 100.0) -> tuple[float, float, float
     return float(sol[0]), float(sol[1]), float(np.nanmax(f))
 
 
-def main() -> None:
+def with_shape(base: SimParams, shape_cubic: float) -> SimParams:
+    """Copy with another model-form amplitude (3 decimals, as in the data file)."""
+    return dataclasses.replace(base, inductance=dataclasses.replace(
+        base.inductance, shape_cubic=round(float(shape_cubic), 3)))
+
+
+def inductance_fit(columns: dict) -> tuple[float, float]:
+    """(R², RMSE µH) of ptca's calibration of L(F, P) on the rows with a load-cell force, as
+    ``ptca calibrate`` does (default options)."""
+    from actuator.calibration import fit_inductance_model
+
+    f, p, ind = columns["force_N"], columns["pressure_MPa"], columns["inductance_uH"]
+    m = np.isfinite(f)
+    fit = fit_inductance_model(f[m], p[m], ind[m])
+    return float(fit.r2), float(fit.rmse_uh)
+
+
+def _with_params(sp: SimParams, fn):
+    from sim import plant
+
+    orig = plant.load_params
+    plant.load_params = lambda d=None: sp
+    try:
+        return fn()
+    finally:
+        plant.load_params = orig
+
+
+def tune_inductance() -> None:
+    import warnings
+
+    from scipy.optimize import brentq
+
+    base = load_params()
+
+    def r2(a: float) -> tuple[float, float]:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            out = _with_params(with_shape(base, a),
+                               lambda: inductance_fit(datasets.isobaric(rate_hz=50.0, seed=0).columns))
+        print(f"  shape_cubic {a:.3f}: R^2 {out[0]:.4f}, RMSE {out[1]:.4f} uH", flush=True)
+        return out
+
+    a = brentq(lambda a: r2(a)[0] - R2_TARGET, 0.0, 0.2, xtol=2e-3)
+    sp = with_shape(base, a)
+    print("shape_cubic", sp.inductance.shape_cubic)
+    print("R^2, RMSE at 50 Hz, seed 0:", r2(sp.inductance.shape_cubic))
+
+
+def main(argv: list[str] | None = None) -> None:
+    import sys
+
+    args = sys.argv[1:] if argv is None else argv
+    what = args[0] if args else "force"
+    if what == "inductance":
+        tune_inductance()
+    elif what == "force":
+        tune_force()
+    else:
+        raise SystemExit("usage: python -m sim.tune [force|inductance]")
+
+
+def tune_force() -> None:
     from scipy.optimize import least_squares
 
     from sim import plant

@@ -13,10 +13,10 @@ from hypothesis import strategies as st
 from actuator.model import inductance_uh
 from actuator.protocol import inductance_uh_from_code
 from sim.datasets import isobaric
-from sim.physics import Actuator, Valve, inductance_scalar, load_params
+from sim.physics import SHAPE_MAX, Actuator, InductanceParams, Valve, inductance_scalar, load_params, true_inductance_uh
 from sim.plant import PlantGroup, RigConfig, RigPlant
 from sim.sensors import ldc_code_from_uh
-from sim.tune import linear_fit
+from sim.tune import inductance_fit, linear_fit
 from tests.synthetic import P_DEMO
 
 PARAMS = load_params()
@@ -98,21 +98,132 @@ def test_free_length_is_zero_force():
         assert a.force_n > 0.05
 
 
-def test_paper_magnitudes_from_isobaric_protocol():
-    """The isobaric data set fitted with Eq. 1 gives the paper's k and c; peak force ≈ 4.6 N;
-    the paper's inductance model explains R² ≈ 0.96 of it (paper: 0.9591)."""
-    ds = isobaric(rate_hz=20.0)
-    k, c, fmax = linear_fit(ds.columns)
+@pytest.fixture(scope="module")
+def iso50():
+    """The paper's isobaric protocol at 50 Hz, seed 0 (what ``ptca sim dataset isobaric --rate-hz 50``
+    writes)."""
+    return isobaric(rate_hz=50.0, seed=0)
+
+
+def test_paper_magnitudes_from_isobaric_protocol(iso50):
+    """The isobaric data set fitted with Eq. 1 gives the paper's k and c; peak force ≈ 4.6 N."""
+    k, c, fmax = linear_fit(iso50.columns)
     assert k == pytest.approx(38.6, rel=0.03)
     assert c == pytest.approx(1.631, rel=0.03)
     assert fmax == pytest.approx(4.6, abs=0.1)
-    col = ds.columns
-    m = col["force_N"] > 0.01
-    f, p, ind = col["force_N"][m], col["pressure_MPa"][m], col["inductance_uH"][m]
-    resid = inductance_uh(P_DEMO, f, p) - ind
-    r2 = 1 - np.sum(resid**2) / np.sum((ind - ind.mean()) ** 2)
-    assert 0.94 < r2 < 0.98
-    assert col["force_N"].min() >= -0.05  # load-cell noise only
+    assert iso50.columns["force_N"].min() >= -0.05  # load-cell noise only
+
+
+def test_calibration_fit_statistics_match_paper(iso50):
+    """ptca's own calibration of L(F, P) on the isobaric set scores R² ≈ 0.96, RMSE ≈ 0.03 µH
+    (paper: 0.9591, 0.0294 µH); the remaining misfit is LDC noise/drift plus the model-form error.
+    (Before: the true p was checked against 0.94 < R² < 0.98 with the sinusoidal ripple.)"""
+    r2, rmse = inductance_fit(iso50.columns)
+    assert 0.95 <= r2 <= 0.97
+    assert 0.025 <= rmse <= 0.04
+    # Without the model-form error (noise and drift only) the model fits clearly better.
+    m = np.isfinite(iso50.columns["force_N"])
+    col = iso50.columns
+    resid = inductance_uh(P_DEMO, col["force_N"][m], col["pressure_MPa"][m]) - col["inductance_uH"][m]
+    assert np.sqrt(np.mean(resid**2)) > rmse  # the true p is not the best 10-parameter fit
+
+
+# ---- invertibility of the true inductance (one peak of L(F) at every pressure) --------------------
+PRESSURES = np.linspace(0.0, 0.65, 14)
+OMEGA_F = np.linspace(0.0, 4.6, 4601)  # 1 mN grid over Ω_F
+
+
+def _sign_changes(dl: np.ndarray) -> int:
+    s = np.sign(dl[dl != 0.0])
+    return int(np.count_nonzero(s[1:] != s[:-1]))
+
+
+@pytest.mark.parametrize("p_mpa", PRESSURES)
+def test_true_inductance_is_unimodal_in_force(p_mpa):
+    """At constant pressure ∂L_true/∂F changes sign exactly once over Ω_F = [0, 4.6] N: one peak, so
+    the sensor is invertible on each side of it (paper Sec. IV-B: deterministic L–F)."""
+    lt = true_inductance_uh(PARAMS.inductance, OMEGA_F, p_mpa)
+    assert _sign_changes(np.diff(lt)) == 1
+    assert 1.5 < OMEGA_F[np.argmax(lt)] < 3.5
+
+
+@pytest.mark.parametrize("p_mpa", PRESSURES)
+def test_model_form_error_is_low_frequency_with_small_slope(p_mpa):
+    """The part of the truth the model with the true p does not represent is smooth (its slope changes
+    sign at most once over Ω_F) and its slope is ≤ 25 % of ∂L_true/∂F outside ±0.3 N of the peak."""
+    lt = true_inductance_uh(PARAMS.inductance, OMEGA_F, p_mpa)
+    err = lt - inductance_uh(P_DEMO, OMEGA_F, p_mpa)
+    derr, dl = np.gradient(err, OMEGA_F), np.gradient(lt, OMEGA_F)
+    away = np.abs(OMEGA_F - OMEGA_F[np.argmax(lt)]) > 0.3
+    assert np.all(np.abs(derr[away]) <= 0.25 * np.abs(dl[away]))
+    assert _sign_changes(np.diff(err)) <= 1
+
+
+def test_model_form_error_exists_and_is_bounded():
+    """The model-form error is there (the fit statistics need it) but its slope ratio is capped."""
+    err = np.array([true_inductance_uh(PARAMS.inductance, OMEGA_F, p) - inductance_uh(P_DEMO, OMEGA_F, p)
+                    for p in PRESSURES])
+    assert 0.02 < np.max(np.abs(err)) < 0.2
+    assert abs(PARAMS.inductance.shape_cubic) <= SHAPE_MAX
+    assert PARAMS.inductance.ripple_amplitude_uh == 0.0  # the former ripple made L(F) multimodal
+    with pytest.raises(ValueError):
+        InductanceParams(shape_cubic=SHAPE_MAX + 0.01)
+    with pytest.raises(ValueError):
+        InductanceParams(residual_lag_n=0.5, residual_play_threshold_n=0.4)
+
+
+def test_actuator_inductance_is_static_curve_after_reset():
+    a = _act()
+    for x, p in [(100.0, 0.0), (130.0, 0.3), (160.0, 0.65), (150.0, 0.1)]:
+        a.reset(x, p)
+        assert a.inductance_uh == pytest.approx(
+            float(true_inductance_uh(PARAMS.inductance, a.force_n, p)), abs=1e-12)
+
+
+def _branches(a, p_mpa, f_top, cycles=2, step_mm=0.02):
+    """Load from the free length until F ≥ f_top, unload back; (F, L) arrays per branch."""
+    x_free = a.free_length_mm(p_mpa)
+    a.reset(x_free, p_mpa)
+    out = []
+    for _ in range(cycles):
+        up, x = [(a.force_n, a.inductance_uh)], x_free
+        while a.force_n < f_top:
+            x += step_mm
+            a.step(x, p_mpa)
+            up.append((a.force_n, a.inductance_uh))
+        dn = []
+        for xx in np.arange(x, x_free - step_mm, -step_mm):
+            a.step(xx, p_mpa)
+            dn.append((a.force_n, a.inductance_uh))
+        out += [np.array(up).T, np.array(dn).T]
+    return out
+
+
+def _branch_sign_changes(f, ind):
+    df, dl = np.diff(f), np.diff(ind)
+    m = df != 0.0  # slack (F = 0) steps carry no slope
+    return _sign_changes(dl[m] / df[m])
+
+
+@pytest.mark.parametrize("p_mpa", [0.0, 0.2, 0.4, 0.65])
+def test_inductance_branches_have_one_extremum(p_mpa):
+    """With the residual L–F hysteresis, the loading and the unloading branch over Ω_F (driven
+    through length, as on the rig) each still have exactly one extremum in force."""
+    a = _act()
+    for f, ind in _branches(a, p_mpa, 4.6):
+        assert f.max() >= 4.6 and f.min() <= 0.01
+        assert _branch_sign_changes(f, ind) == 1
+
+
+@pytest.mark.parametrize("p_mpa", [0.0, 0.4])
+@pytest.mark.parametrize("dfr", [-0.6, -0.3, -0.1, 0.1, 0.3, 0.6])
+def test_partial_cycles_near_the_peak_add_no_extremum(p_mpa, dfr):
+    """Reversing just before or after the peak: no branch has more than one extremum (the hysteresis
+    lags the force the inductance follows; it never adds a slope of its own)."""
+    lt = true_inductance_uh(PARAMS.inductance, OMEGA_F, p_mpa)
+    f_top = OMEGA_F[np.argmax(lt)] + dfr
+    for f, ind in _branches(_act(), p_mpa, f_top, cycles=3):
+        assert _branch_sign_changes(f, ind) <= 1
 
 
 def test_stiffness_scales_with_initial_length():
@@ -245,7 +356,8 @@ def test_ldc_noise_spikes_and_quantisation():
     spikes = np.array([r.spike for r in rs])
     assert 20 < spikes.sum() < 100
     assert np.all(np.abs(err[spikes]) > 0.2)
-    assert np.std(err[~spikes]) < 0.02
+    ldc = PARAMS.sensors["ldc1614"]  # (was pinned to < 0.02 µH when the white noise was 0.004 µH)
+    assert 0.7 * ldc["noise_uh"] < np.std(err[~spikes]) < 1.5 * ldc["noise_uh"] + ldc["drift_sigma_uh"]
     assert all(isinstance(r.ldc_code, int) and r.ldc_code < (1 << 28) for r in rs)
 
 
