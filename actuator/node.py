@@ -101,6 +101,9 @@ class NodeConfig:
                             f"({self.crosstalk_hold_s:g}) s")
 
 
+_ACTIVE = (Mode.PRESSURE, Mode.FORCE, Mode.LENGTH)
+
+
 def _fresh_path(path: str) -> str:
     """``path`` if it does not exist yet, else ``stem.2.csv``, ``stem.3.csv``, … (never overwrite data)."""
     import pathlib
@@ -192,6 +195,11 @@ class ActuatorNode:
         self.controller: Controller | None = None
         self.next_tick: float | None = None
         self.ff_load_n: float | None = None
+        self.rig_vented = False  # latched: the rig vented on its own; IDLE at 0 MPa until a command
+        self.vent_reason = ""
+        self.deadline_misses = 0  # control ticks sent more than one period after their sample arrived
+        self.max_tick_latency_s = 0.0
+        self.cmd_dropped = 0  # commands discarded unread in a flood (rate limit)
         self.keys = wire.Keys(config.robot)
         self.stop_event = threading.Event()
         # control state
@@ -239,7 +247,9 @@ class ActuatorNode:
         self.pub_raw = s.declare_publisher(k.raw(a), congestion_control=zenoh.CongestionControl.DROP)
         if self.crosstalk is not None:
             self.crosstalk.declare(s, k)
-        self.sub_cmd = s.declare_subscriber(k.cmd(a), zenoh.handlers.FifoChannel(1024))
+        # A ring never blocks Zenoh's threads: in a flood the oldest commands are dropped (and the
+        # rate limit would reject them anyway); normal traffic is far below its depth.
+        self.sub_cmd = s.declare_subscriber(k.cmd(a), zenoh.handlers.RingChannel(512))
         self.sub_stop = s.declare_subscriber(k.stop, zenoh.handlers.FifoChannel(64))
         self.queryable = s.declare_queryable(k.info(a), zenoh.handlers.FifoChannel(64))
 
@@ -257,23 +267,30 @@ class ActuatorNode:
             start, count = now, 0
         count += 1
         self.rate_window = (start, count)
+        if count > self.cfg.max_commands_per_s:
+            # Over the rate: rejected unread (decoding and answering each would be the flood's
+            # cost); one RATE_LIMITED reply per 100 ms tells the sender.
+            self.rejected_cmds += 1
+            self.cmd_dropped += 1
+            if now - self.last_rate_reply > 0.1:
+                self.last_rate_reply = now
+                try:
+                    seq = wire.decode(payload, expect=wire.ActuatorCommand).cmd_seq
+                except wire.WireError:
+                    seq = 0
+                self._reply(seq, ReplyCode.RATE_LIMITED, f"more than {self.cfg.max_commands_per_s:g} commands/s")
+            return
         try:
             cmd = wire.decode(payload, expect=wire.ActuatorCommand)
         except wire.WireError as exc:
             self._reject(0, ReplyCode.BAD_PAYLOAD, str(exc))
-            return
-        if count > self.cfg.max_commands_per_s:
-            self.rejected_cmds += 1
-            if now - self.last_rate_reply > 0.1:
-                self.last_rate_reply = now
-                self._reply(cmd.cmd_seq, ReplyCode.RATE_LIMITED,
-                            f"more than {self.cfg.max_commands_per_s:g} commands/s")
             return
         code, msg = self._apply(cmd)
         if code is ReplyCode.OK:
             self.accepted_cmds += 1
             self.last_cmd_time = now
             self.timed_out = False
+            self.rig_vented = False
             self._reply(cmd.cmd_seq, code, msg)
         else:
             self._reject(cmd.cmd_seq, code, msg)
@@ -362,6 +379,14 @@ class ActuatorNode:
             return r.force_n if r else (0.0, 4.6)
         return r.length_mm if r else (0.0, 1000.0)
 
+    def _rig_vented(self, why: str) -> None:
+        self.rig_vented = True
+        self.vent_reason = why
+        self.mode = Mode.IDLE
+        self.setpoint = math.nan
+        self.controller = None
+        self._send_pressure(0.0)  # also clears the rig's WATCHDOG_TRIPPED
+
     def _stop(self, why: str) -> None:
         self.mode = Mode.STOPPED
         self.setpoint = math.nan
@@ -369,11 +394,15 @@ class ActuatorNode:
         self.controller = None
 
     def _poll_zenoh(self) -> None:
-        for _ in range(256):  # bounded per loop pass: a flood cannot starve the rig
+        # Bounded per loop pass (count and time): a flood cannot starve the rig or the control ticks.
+        t_end = time.monotonic() + 0.002
+        for _ in range(64):
             s = self.sub_cmd.try_recv()
             if s is None:
                 break
             self._handle_command(s.payload.to_bytes())
+            if time.monotonic() > t_end:
+                break
         while (s := self.sub_stop.try_recv()) is not None:
             try:
                 why = wire.decode(s.payload.to_bytes(), expect=wire.Stop).reason
@@ -406,12 +435,17 @@ class ActuatorNode:
             "status": {
                 "connected": self.connected, "mode": self.mode.name, "feedback": self.feedback.name,
                 "setpoint": self.setpoint, "command_mpa": self.command_mpa, "timed_out": self.timed_out,
+                "rig_vented": self.rig_vented, "vent_reason": self.vent_reason,
                 "recording": getattr(self, "record_file", None), "record_error": self.record_error},
             "counters": {
                 "samples": self.samples, "published": self.seq, "lost_frames": self.lost_frames,
                 "accepted_cmds": self.accepted_cmds, "rejected_cmds": self.rejected_cmds,
                 "rig_reboots": self.reboots_seen, "reconnects": st.reopens, "bad_crc": st.decoder.bad_crc,
-                "garbage_bytes": st.decoder.garbage_bytes,
+                "garbage_bytes": st.decoder.garbage_bytes, "decoder_frames_lost": st.decoder.frames_lost,
+                "decoder_seq_gaps": st.decoder.seq_gaps, "decoder_resynced": st.decoder.resynced,
+                "transport_queue_drops": st.queue_drops, "control_deadline_misses": self.deadline_misses,
+                "max_tick_latency_ms": round(self.max_tick_latency_s * 1e3, 3),
+                "commands_dropped_by_rate_limit": self.cmd_dropped,
                 "observer_rejected": self.observer.stats.rejected if self.observer else 0},
             "crosstalk": self.crosstalk.info() if self.crosstalk is not None else None,
         }
@@ -451,7 +485,7 @@ class ActuatorNode:
             rate = float(info.sample_rate_hz) if info.sample_rate_hz > 0 else None
             self.observer = HybridObserver(self.params, initial_force_n=f0, sample_rate_hz=rate)
         self.connected = True
-        self._send_pressure(self.command_mpa if self.mode != Mode.STOPPED else 0.0)
+        self._send_pressure(self.command_mpa if self.mode != Mode.STOPPED and not self.rig_vented else 0.0)
         return True
 
     def _rig_rebooted(self) -> None:
@@ -466,8 +500,8 @@ class ActuatorNode:
             f0 = self.last_est.force_n if self.last_est is not None else self.cfg.initial_force_n
             self.observer.reset(initial_force_n=f0)
         self.next_tick = None
-        if self.controller is not None:
-            self.controller.reset()
+        if self.mode in _ACTIVE or self.command_mpa > 0.0:
+            self._rig_vented("the rig rebooted (valve vented)")
 
     def _lost_link(self) -> None:
         self.connected = False
@@ -520,6 +554,12 @@ class ActuatorNode:
             health |= Health.SEQ_GAP
         if s.status & proto.SampleStatus.WATCHDOG_TRIPPED:
             health |= Health.RIG_WATCHDOG
+            if not self.rig_vented and (self.command_mpa > 0.0 or self.mode in _ACTIVE):
+                # The rig vented because this host fell silent (hang, unplug, overload).  Never
+                # re-pressurise on our own after that: go IDLE at 0 MPa until the next command.
+                self._rig_vented("the rig's watchdog vented the valve")
+        if self.rig_vented:
+            health |= Health.RIG_WATCHDOG
         if est is not None and est.rejected:
             health |= Health.OBSERVER_REJECTED
         if est is not None and est.confidence < 0.2:
@@ -527,7 +567,7 @@ class ActuatorNode:
         if xt_stale:
             health |= Health.CROSSTALK_STALE
         # command timeout → safe mode
-        active = self.mode in (Mode.PRESSURE, Mode.FORCE, Mode.LENGTH)
+        active = self.mode in _ACTIVE
         if (active and self.cfg.command_timeout_s > 0 and not self.timed_out
                 and time.monotonic() - self.last_cmd_time > self.cfg.command_timeout_s):
             # Safe mode: stop controlling (IDLE holds the pressure command) or vent; the flag stays
@@ -543,6 +583,10 @@ class ActuatorNode:
             health |= Health.STOPPED
         if self._tick_due(t_rig):
             self._control(t_rig, est, s)
+            lat = (time.time_ns() - t_host_ns) * 1e-9
+            self.max_tick_latency_s = max(self.max_tick_latency_s, lat)
+            if lat > 1.0 / self.cfg.control_rate_hz:
+                self.deadline_misses += 1
         if self.command_mpa >= self.cfg.pressure_limit_mpa - 1e-9 and active:
             health |= Health.PRESSURE_LIMITED
         if self.record_error:

@@ -131,10 +131,14 @@ def test_rig_reboot_mid_stream(live):
     before = cmd.state_where(lambda s: True)
     with rig.rig._lock:
         rig.rig.reboot()  # new boot id, seq and clock restart, valve vented, HOST_SEEN clear
-    # The process notices, re-handshakes and restores its pressure command.
+    # The process notices and re-handshakes; the reset vented the valve, so it does NOT re-pressurise
+    # on its own: IDLE at 0 MPa, RIG_WATCHDOG latched until the next command.
     poll(lambda: _info(session)["counters"]["rig_reboots"] >= 1, 5, what="reboot seen")
+    st = cmd.state_where(lambda s: s.rig_seq > before.rig_seq and s.mode == Mode.IDLE, 10, "idle after reboot")
+    assert st.command_mpa == 0.0 and st.health & Health.RIG_WATCHDOG
+    assert cmd.reply_to(cmd.send(kind=CommandKind.SETPOINT, mode=Mode.PRESSURE, setpoint=0.3)).code == 0
     cmd.state_where(lambda s: s.rig_seq > before.rig_seq + 300 and s.pressure_mpa > 0.25, 10,
-                    "pressure restored after the reboot")
+                    "pressure back after a new command")
     live["act"].stop()
     rows = list(csv.DictReader(open(live["rec"], newline="")))
     t = [float(r["t_s"]) for r in rows]
@@ -185,3 +189,25 @@ def test_commander_killed_leads_to_safe_mode(tmp_path):
         act.stop()
         rig.close()
         session.close()
+
+
+def test_hung_process_does_not_repressurise_when_it_wakes(live):
+    """SIGSTOP longer than the rig's watchdog: the rig vents; after SIGCONT the process sees the
+    watchdog flag and stays at 0 MPa (IDLE) until it is commanded again."""
+    cmd, act = live["cmd"], live["act"]
+    assert cmd.reply_to(cmd.send(kind=CommandKind.SETPOINT, mode=Mode.PRESSURE, setpoint=0.35)).code == 0
+    cmd.state_where(lambda s: s.pressure_mpa > 0.3, what="pressure up")
+    rig = live["rig"].rig
+    trips = rig.watchdog_trips
+    act.signal(signal.SIGSTOP)
+    try:
+        poll(lambda: rig.watchdog_trips > trips, 5, what="rig watchdog trips while the host is stopped")
+    finally:
+        act.signal(signal.SIGCONT)
+    st = cmd.state_where(lambda s: s.mode == Mode.IDLE and s.health & Health.RIG_WATCHDOG, 10, "latched safe")
+    assert st.command_mpa == 0.0
+    # It stays vented: no sample after waking shows the pressure coming back.
+    later = cmd.state_where(lambda s: s.rig_seq > st.rig_seq + 500, 10, "500 more samples")
+    assert later.pressure_mpa < 0.05 and later.command_mpa == 0.0
+    assert cmd.reply_to(cmd.send(kind=CommandKind.SETPOINT, mode=Mode.PRESSURE, setpoint=0.3)).code == 0
+    cmd.state_where(lambda s: s.pressure_mpa > 0.25 and not s.health & Health.RIG_WATCHDOG, 10, "commanded again")

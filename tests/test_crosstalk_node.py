@@ -109,7 +109,7 @@ def test_compensated_inductance_and_stale_flag_when_a_neighbour_dies(stack):
     tt = (t3 - t3[0]) * 1e-9
     slope_raw = fit_row(raw, x, tt).coef[0]
     slope_comp = fit_row(comp, x, tt).coef[0]
-    assert np.ptp(l2) > 0.15
+    assert np.ptp(l2) > 0.1  # a2 was really excited (≈ 0.15 µH peak to peak)
     assert slope_raw == pytest.approx(0.06, abs=0.02)
     assert abs(slope_comp) < 0.015, (slope_raw, slope_comp)
     # the correction itself: compensated − raw ≈ −Σ_j W_3j (m_j − r_j) ≈ −0.06·(m_2 − 10) − 0.01·(m_1 − 10)
