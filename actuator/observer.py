@@ -84,6 +84,8 @@ __all__ = [
 _EXP_CLIP = 700.0
 _D_CLIP = 1e300
 _SLOPE2_FLOOR = 1e-300
+_SQRT2 = math.sqrt(2.0)
+_SQRT2PI = math.sqrt(2.0 * math.pi)
 
 
 # ----------------------------------------------------------------------------------------- config
@@ -106,6 +108,13 @@ class ObserverConfig:
     initial_velocity_std_n_per_s: σ of the initial dF/dt (N/s; None → |Ω_F| per second).
     nis_window_s: time constant of the running ``recent_nis`` (s).
     pressure_step_inflation: add (c·ΔP)² to the prior variance on a pressure step.
+    two_hypotheses: near the peak run one hypothesis per side of it (see docs/observer.md).
+    branch_band_factor: the two-hypothesis band is this × δF(P) around the peak F_peak(P).
+    branch_commit_ratio: evidence ratio at which the losing hypothesis is dropped (outside the band).
+    envelope: use the feasible force envelope of the dynamic model and the calibrated length range.
+    envelope_margin_n: its margin (N; None → 3 × the dynamic fit's RMSE; no envelope without a fit).
+    pressure_cache_mpa: the peak and envelope are recomputed when the filtered pressure moved by more
+    than this (MPa; None → σ_P / 10).
     """
 
     cutoff_hz: float = 10.0
@@ -126,6 +135,12 @@ class ObserverConfig:
     initial_velocity_std_n_per_s: float | None = None
     nis_window_s: float = 1.0
     pressure_step_inflation: bool = True
+    two_hypotheses: bool = False
+    branch_band_factor: float = 1.0
+    branch_commit_ratio: float = 1000.0
+    envelope: bool = True
+    envelope_margin_n: float | None = None
+    pressure_cache_mpa: float | None = None
 
     def __post_init__(self) -> None:
         def pos(name: str, allow_none: bool = False, allow_zero: bool = False) -> None:
@@ -137,8 +152,15 @@ class ObserverConfig:
                 raise ValueError(f"observer config {name} must be a finite number "
                                  f"{'>= 0' if allow_zero else '> 0'}, got {v!r}")
 
-        for name in ("cutoff_hz", "spike_nis_threshold", "reacquire_after_s", "newton_tol_n", "nis_window_s"):
+        for name in ("cutoff_hz", "spike_nis_threshold", "reacquire_after_s", "newton_tol_n", "nis_window_s",
+                     "branch_band_factor"):
             pos(name)
+        pos("envelope_margin_n", allow_none=True, allow_zero=True)
+        pos("pressure_cache_mpa", allow_none=True, allow_zero=True)
+        if not (isinstance(self.branch_commit_ratio, int | float) and self.branch_commit_ratio > 1.0
+                and math.isfinite(self.branch_commit_ratio)):
+            raise ValueError(f"observer config branch_commit_ratio must be a finite number > 1, "
+                             f"got {self.branch_commit_ratio!r}")
         pos("lambda_fit", allow_none=True)
         for name in ("lambda_dyn", "lambda_reg", "gamma_per_n2"):
             pos(name, allow_none=True, allow_zero=True)
@@ -169,6 +191,8 @@ class Estimate:
     gap: a gap preceded this sample.  inductance_nis: the raw-inductance gate statistic.
     measurement_n, measurement_var_n2: the de-biased pseudo-measurement z_k and its variance R_k fed
     to the EKF update (z = prior, R = 0 when no pseudo-measurement was formed).
+    branch_probability: probability that the force is on the rising side of the peak (1 or 0 with one
+    hypothesis; the two hypotheses' posterior probability near the peak).  hypotheses: 1 or 2 running.
     """
 
     t_s: float
@@ -188,6 +212,8 @@ class Estimate:
     inductance_nis: float = 0.0
     measurement_n: float = 0.0
     measurement_var_n2: float = 0.0
+    branch_probability: float = 1.0
+    hypotheses: int = 1
 
 
 @dataclass(frozen=True, slots=True)
@@ -212,6 +238,8 @@ class ObserverStats:
     invalid: int = 0
     reacquisitions: int = 0
     consecutive_rejected: int = 0
+    splits: int = 0
+    branch_switches: int = 0
 
 
 class LengthEstimator(Protocol):
@@ -423,6 +451,25 @@ class HybridObserver:
         self._v0_std = (cfg.initial_velocity_std_n_per_s if cfg.initial_velocity_std_n_per_s is not None
                         else span)
         self._sig_ref2 = (0.02 * span) ** 2
+        self._two_on = bool(cfg.two_hypotheses)
+        self._band_k = cfg.branch_band_factor
+        self._log_commit = math.log(cfg.branch_commit_ratio)
+        self._log_max = 2.0 * self._log_commit
+        self._p_tol = (cfg.pressure_cache_mpa if cfg.pressure_cache_mpa is not None
+                       else 0.1 * params.noise.pressure_mpa)
+        # feasible force envelope of the dynamic model over the calibrated length range (see docs)
+        self._env = None
+        margin = cfg.envelope_margin_n
+        if margin is None:
+            dfit = (params.fit or {}).get("dynamic") if isinstance(params.fit, dict) else None
+            rm = dfit.get("rmse_n") if isinstance(dfit, dict) and dfit.get("fitted") else None
+            if isinstance(rm, int | float) and math.isfinite(rm) and rm >= 0:
+                margin = 3.0 * float(rm) + 0.01 * span
+        if cfg.envelope and margin is not None:
+            xl, xh = params.ranges.length_mm
+            self._env = (self._k_mm * (xl - self._x0) - margin, self._k_mm * (xh - self._x0) + margin)
+        self._cp = math.nan
+        self._set_noise_gain(None)
         self._clock = SampleClock(sample_rate_hz=sample_rate_hz, gap_factor=cfg.gap_factor,
                                   rate_estimation_samples=cfg.rate_estimation_samples)
         self.sos: np.ndarray | None = None
@@ -451,6 +498,7 @@ class HybridObserver:
         self._fl = SOSFilter(sos)
         self._fp = SOSFilter(sos) if cfg.filter_pressure else None
         self._tau = sos_dc_group_delay_s(sos, fs)
+        self._set_noise_gain(sos)
         self._filters_started = False
         self._reacq_n = max(1, int(math.ceil(cfg.reacquire_after_s * fs)))
 
@@ -491,6 +539,16 @@ class HybridObserver:
         # record of the last prediction (for smooth_rts): dt and Q
         self._last_dt = 0.0
         self._last_q = (0.0, 0.0, 0.0)
+        self._two = False
+        self._inband = False
+        self._lreach = -math.inf
+        self._h2: list[float] = [0.0, 0.0, 0.0, 0.0, 0.0]
+        self._s1 = 1
+        self._lo12 = 0.0
+        self._splits = self._switches = 0
+        self._bp = 1.0
+        self._nh = 1
+        self._cp = math.nan
         if self.length_estimator is not None and hasattr(self.length_estimator, "reset"):
             self.length_estimator.reset()
 
@@ -500,13 +558,61 @@ class HybridObserver:
             n=self._n, rejected=self._rejected, gaps=self._gaps,
             mean_nis=self._nis_sum / self._nis_n if self._nis_n else 0.0,
             recent_nis=self._nis_recent, spikes=self._spikes, outliers=self._outliers,
-            invalid=self._invalid, reacquisitions=self._reacq, consecutive_rejected=self._run)
+            invalid=self._invalid, reacquisitions=self._reacq, consecutive_rejected=self._run,
+            splits=self._splits, branch_switches=self._switches)
 
     @property
     def state(self) -> tuple[np.ndarray, np.ndarray]:
         """(x, P) of the EKF after the last step."""
         return (np.array([self._F, self._v]),
                 np.array([[self._p00, self._p01], [self._p01, self._p11]]))
+
+    def _set_noise_gain(self, sos) -> None:
+        """σ of the low-passed inductance noise, σ_f = σ_L·sqrt(Σ h²); the L_peak reach tolerance
+        (2 σ_f) and the resolution u_res of a reversal hidden at the peak (a·u_res² = 2 σ_f)."""
+        g = 1.0
+        if sos is not None:
+            from scipy.signal import sosfilt
+
+            imp = np.zeros(4096)
+            imp[0] = 1.0
+            g = float(np.sqrt(np.sum(sosfilt(sos, imp) ** 2)))
+        self._sig_f = math.sqrt(self._sig2) * g
+        # correlation time of the low-passed noise, 1/(2·ENBW) = 1/(Σh² · f_s)
+        self._tau_l = 1.0 / (g * g * self._clock.sample_rate_hz) if sos is not None else 0.05
+        self._reach_tol = 2.0 * self._sig_f
+        self._cp = math.nan  # recompute u_res with the peak
+
+    # ------------------------------------------------------------------ per-pressure cache
+    def _peak_at(self, pres: float) -> None:
+        """Cache F_peak(P), the two-hypothesis band and the force envelope at pressure ``pres``."""
+        self._cp = pres
+        lam = _lams(self._p, pres)
+        fpk = peak_force_n(lam[1], lam[2], lam[3])
+        band = 0.0
+        if self._lo < fpk < self._hi:
+            curv = abs(_ind3(fpk, *lam)[2])
+            if curv > 0.0 and math.isfinite(curv):
+                band = self._band_k * math.sqrt(2.0 * math.sqrt(self._sig2) / curv)
+            else:
+                band = self._band_k * 0.25 * (self._hi - self._lo)
+        self._fpk = fpk
+        self._band = band
+        ures = 0.25 * (self._hi - self._lo)
+        if self._lo < fpk < self._hi:
+            curv = abs(_ind3(fpk, *lam)[2])
+            if curv > 0.0 and math.isfinite(curv):
+                ures = min(math.sqrt(4.0 * self._sig_f / curv), ures)
+        self._ures = ures if ures > 1e-9 else 1e-9
+        env = self._env
+        if env is not None:
+            cp = self._c * pres
+            self._elo = max(self._lo, env[0] + cp)
+            self._ehi = min(self._hi, env[1] + cp)
+            if self._ehi < self._elo:  # the model says nothing is feasible here: ignore it
+                self._elo, self._ehi = self._lo, self._hi
+        else:
+            self._elo, self._ehi = self._lo, self._hi
 
     # ------------------------------------------------------------------ outputs
     def _estimate(self, t: float, pres: float, pseudo: float, lfilt: float, innov: float, nis: float,
@@ -517,7 +623,13 @@ class HybridObserver:
         l1, l2, l3, l4, l5 = _lams(self._p, pres) if lam is None else lam
         if slope is None:
             slope = _ind3(f, l1, l2, l3, l4, l5)[1]
-        branch = 1 if f < peak_force_n(l2, l3, l4) else -1
+        if self._inband:
+            branch = self._s1
+        else:
+            if abs(pres - self._cp) > self._p_tol or self._cp != self._cp:
+                self._peak_at(pres)
+            branch = 1 if f < self._fpk else -1
+            self._bp = 1.0 if branch == 1 else 0.0
         le = self.length_estimator
         length = le.update(f, pres) if le is not None else self._x0 + (f - self._c * pres) / self._k_mm
         p00 = self._p00
@@ -525,8 +637,11 @@ class HybridObserver:
         rn = self._nis_recent
         if rn > 3.0:
             conf *= 3.0 / rn
+        bp = self._bp
+        if self._two:
+            conf *= abs(2.0 * bp - 1.0)
         return Estimate(t, f, self._v, math.sqrt(p00), length, pseudo, lfilt, innov, nis, slope, branch,
-                        conf, rejected, gap, nis_l, f if z is None else z, r)
+                        conf, rejected, gap, nis_l, f if z is None else z, r, bp, self._nh)
 
     def _start(self, lraw: float, praw: float, t: float, gap: bool) -> Estimate:
         """First valid sample: initialise the filters and the EKF state (start-up branch rule)."""
@@ -596,13 +711,15 @@ class HybridObserver:
         # ---- EKF predict (constant velocity, white acceleration)
         f, v = self._F, self._v
         p00, p01, p11 = self._p00, self._p01, self._p11
-        q00 = q01 = q11 = 0.0
+        q00 = q01 = q11 = q00b = 0.0
+        dt2 = dt * dt
         if dt > 0.0:
             q2 = self._q2
             dt2 = dt * dt
             q00 = 0.25 * q2 * dt2 * dt2
             q01 = 0.5 * q2 * dt2 * dt
             q11 = q2 * dt2
+            q00b = q00
             f += dt * v
             p00 += 2.0 * dt * p01 + dt2 * p11 + q00
             p01 += dt * p11 + q01
@@ -625,6 +742,19 @@ class HybridObserver:
         self._last_dt = dt
         self._last_q = (q00, q01, q11)
         self._F, self._v, self._p00, self._p01, self._p11 = f, v, p00, p01, p11
+        if self._two:
+            h = self._h2
+            if dt > 0.0:
+                h[0] += dt * h[1]
+                h[2] += 2.0 * dt * h[3] + dt2 * h[4] + q00b
+                h[3] += dt * h[4] + q01
+                h[4] += q11
+            if h[2] < self._step_var:
+                h[2] = self._step_var
+            if gap or self._run >= self._reacq_n:
+                self._collapse()
+        if gap or self._run >= self._reacq_n:
+            self._inband = False
         if not valid:
             self._invalid += 1
             self._rejected += 1
@@ -669,6 +799,14 @@ class HybridObserver:
             self._clip_state()
             return self._estimate(t, pf, f, lf, 0.0, 0.0, True, gap, nis_l)
 
+        # ---- near the peak: one hypothesis per side (see _step_two)
+        if self._two_on and not reacquire and not gap:
+            if abs(pf - self._cp) > self._p_tol or self._cp != self._cp:
+                self._peak_at(pf)
+            if self._inband or abs(f - self._fpk) < self._band:
+                return self._step_two(t, dt, lf, pf, gap, nis_l)
+        self._inband = False
+
         # ---- pseudo-measurement: global argmin of J over Ω_F
         if reacquire:
             p00 = max(p00, (0.25 * (hi - lo)) ** 2) if nis_l > thr else p00
@@ -677,19 +815,9 @@ class HybridObserver:
         fs, _ = _global_argmin(lo, hi, f, lf, lam, self.lambda_fit, w2, self.lambda_reg, self.gamma_per_n2,
                                self._h_max, self._tol)
         lv, d1, d2 = _ind3(fs, *lam)
-        e = lv - lf
-        r = (self._sig2 + e * e) / max(d1 * d1, _SLOPE2_FLOOR)
-        if r > self._rmax:
-            r = self._rmax
         # de-biased pseudo-measurement: remove the prior's pull (J_dyn + J_reg) from F* so that the
         # EKF does not count the prior twice; fused with the prior it gives back F* (see docstring)
-        d = fs - f
-        gd = self.gamma_per_n2 * d * d
-        w = w2 + self.lambda_reg * self.gamma_per_n2 / ((1.0 + gd) * (1.0 + gd))
-        z = f + d * (1.0 + w * r)
-        y = z - f
-        s = p00 + r
-        nis = y * y / s
+        r, z, y, s, nis = self._pseudo(f, fs, lv - lf, d1, w2, p00)
         self._nis_sum += nis
         self._nis_n += 1
         alpha = dt / self.config.nis_window_s if dt > 0.0 else 0.0
@@ -724,6 +852,159 @@ class HybridObserver:
         # ∂L/∂F at the estimate from the expansion about F* (the two differ by ~1e-3 N at most)
         return self._estimate(t, pf, fs, lf, y, nis, False, gap, nis_l, z, r, lam,
                               d1 + d2 * (self._F - fs))
+
+    def _pseudo(self, f: float, fs: float, e: float, d1: float, w2: float, p00: float):
+        """R (delta method), the de-biased pseudo-measurement z, innovation y, S and NIS (see docstring)."""
+        r = (self._sig2 + e * e) / max(d1 * d1, _SLOPE2_FLOOR)
+        if r > self._rmax:
+            r = self._rmax
+        d = fs - f
+        gd = self.gamma_per_n2 * d * d
+        w = w2 + self.lambda_reg * self.gamma_per_n2 / ((1.0 + gd) * (1.0 + gd))
+        z = f + d * (1.0 + w * r)
+        y = z - f
+        s = p00 + r
+        return r, z, y, s, y * y / s
+
+    # ------------------------------------------------------------------ two hypotheses
+    def _collapse(self) -> None:
+        """Keep the primary (most probable) hypothesis only."""
+        self._two = False
+        self._nh = 1
+        self._lo12 = 0.0
+
+    def _hyp_update(self, f: float, v: float, p00: float, p01: float, p11: float, side: int, lf: float,
+                    lam: tuple[float, ...], dt: float):
+        """The paper's pseudo-measurement + EKF update of one hypothesis, restricted to its side of the
+        peak (∩ Ω_F ∩ the force envelope).  Returns None if its side is empty, else (F, v, P00, P01, P11,
+        log-likelihood, F*, z, R, y, NIS, ∂L/∂F(F*), ∂²L/∂F²(F*), reflected)."""
+        lo, hi = self._elo, self._ehi
+        fpk = self._fpk
+        if side > 0:
+            hi = fpk if fpk < hi else hi
+        else:
+            lo = fpk if fpk > lo else lo
+        if hi <= lo:
+            return None
+        w1 = self.lambda_fit
+        w2 = self.lambda_dyn if self.lambda_dyn is not None else 1.0 / p00
+        fs, _ = _global_argmin(lo, hi, f, lf, lam, w1, w2, self.lambda_reg, self.gamma_per_n2,
+                               self._h_max, self._tol)
+        lv, d1, d2 = _ind3(fs, *lam)
+        e = lv - lf
+        d = fs - f
+        # log p(L_k | hypothesis), Laplace: −½ min over the side of the posterior exponent
+        ll = -0.5 * (w1 * e * e + d * d / p00)
+        r, z, y, s, nis = self._pseudo(f, fs, e, d1, w2, p00)
+        # a minimiser on the peak bound is not a stationary point of J (the de-biasing assumes
+        # J'(F*) = 0): no pseudo-measurement then, the state coasts (and reflects below)
+        tol = self._tol
+        at_peak = abs(fs - fpk) <= tol
+        if nis <= self._thr and not at_peak:
+            k0 = p00 / s
+            k1 = p01 / s
+            f += k0 * y
+            v += k1 * y
+            p11 = p11 - k1 * p01
+            p01 = p01 * (1.0 - k0)
+            p00 = p00 * (1.0 - k0)
+        refl = False
+        if (f - fpk) * side > 0.0:
+            # the state would leave its side over the peak: on this hypothesis the force turned
+            # round there — reflect (F, v) → (2 F_peak − F, −v) and charge the white-acceleration
+            # prior for reversing v within the time τ_L the low-passed L cannot resolve:
+            # ½ (2v)² / (q² τ_L)
+            f = fpk - (f - fpk)
+            ll -= 2.0 * v * v / (self._q2 * self._tau_l)
+            v = -v
+            refl = True
+        if f < lo:
+            f = lo
+            if v < 0.0:
+                v = 0.0
+        elif f > hi:
+            f = hi
+            if v > 0.0:
+                v = 0.0
+        return f, v, p00, p01, p11, ll, fs, z, r, y, nis, d1, d2, refl
+
+    def _step_two(self, t: float, dt: float, lf: float, pf: float, gap: bool, nis_l: float) -> Estimate:
+        """In the band around the peak: the primary hypothesis (side s1) and, after a fork, the other."""
+        lam = _lams(self._p, pf)
+        fpk = self._fpk
+        if not self._inband:
+            self._inband = True
+            self._s1 = 1 if self._F < fpk else -1
+            self._lreach = -math.inf
+        dl = lf - _ind(fpk, *lam)
+        if dl > self._lreach:
+            self._lreach = dl
+        s1 = self._s1
+        f0, v0, q0, q1, q2 = self._F, self._v, self._p00, self._p01, self._p11
+        r1 = self._hyp_update(f0, v0, q0, q1, q2, s1, lf, lam, dt)
+        r2 = None
+        if self._two:
+            h = self._h2
+            r2 = self._hyp_update(h[0], h[1], h[2], h[3], h[4], -s1, lf, lam, dt)
+        elif r1 is not None and r1[13] and self._lreach > -self._reach_tol:
+            # fork: the primary reached the peak while L reached L_peak — it may have crossed.  The
+            # crossing hypothesis is the same update without the reflection, on the other side.
+            f, v = r1[0], r1[1]
+            rf = 2.0 * fpk - f
+            hi2 = self._ehi if s1 > 0 else fpk
+            lo2 = fpk if s1 > 0 else self._elo
+            if lo2 <= rf <= hi2:
+                cost = 2.0 * v * v / (self._q2 * self._tau_l)
+                r2 = (rf, -v, r1[2], r1[3], r1[4], r1[5] + cost) + r1[6:13] + (False,)
+                self._lo12 = 0.0
+                self._two = True
+                self._nh = 2
+                self._splits += 1
+        if r1 is None and r2 is None:
+            self._collapse()
+            return self._estimate(t, pf, self._F, lf, 0.0, 0.0, True, gap, nis_l)
+        if self._two:
+            if r2 is None:
+                lo12 = math.inf
+            elif r1 is None:
+                lo12 = -math.inf
+            else:
+                lo12 = self._lo12 + r1[5] - r2[5]
+            if lo12 < 0.0:  # the other hypothesis is now the more probable one: swap
+                r1, r2 = r2, r1
+                s1 = -s1
+                lo12 = -lo12
+                self._switches += 1
+            lm = self._log_max
+            self._lo12 = lo12 if lo12 < lm else lm
+            self._s1 = s1
+        else:
+            lo12 = math.inf
+        f, v, p00, p01, p11, _, fs, z, r, y, nis, d1, d2, _ = r1
+        self._F, self._v, self._p00, self._p01, self._p11 = f, v, p00, p01, p11
+        self._run = 0
+        self._nis_sum += nis
+        self._nis_n += 1
+        alpha = dt / self.config.nis_window_s if dt > 0.0 else 0.0
+        alpha = 1.0 if alpha > 1.0 else alpha
+        self._nis_recent += alpha * (nis - self._nis_recent)
+        out = 1.25 * self._band
+        if self._two:
+            # commit: the primary is clearly out of the band, and the evidence is decisive or the
+            # other hypothesis has left the band too (from then on L cannot tell them apart)
+            if r2 is None or (abs(f - fpk) > out and (lo12 > self._log_commit or abs(r2[0] - fpk) > out)):
+                self._collapse()
+            else:
+                self._h2 = [r2[0], r2[1], r2[2], r2[3], r2[4]]
+        if not self._two and abs(f - fpk) > out:
+            self._inband = False
+        if self._two:
+            pr = 1.0 / (1.0 + math.exp(-lo12)) if lo12 < 700.0 else 1.0
+            self._bp = pr if s1 > 0 else 1.0 - pr
+        else:
+            self._bp = 1.0 if s1 > 0 else 0.0
+        return self._estimate(t, pf, fs, lf, y, nis, nis > self._thr, gap, nis_l, z, r, lam,
+                              d1 + d2 * (f - fs))
 
     def _clip_state(self) -> None:
         """Project onto Ω_F: clip F, and drop a velocity that points out of Ω_F at the bound."""

@@ -219,3 +219,53 @@ def test_smooth_rts_improves_on_the_forward_pass():
     e_sm = out["force_n"] - tr.force_n
     assert np.sqrt(np.mean(e_sm**2)) < np.sqrt(np.mean(e_fwd**2))
     assert np.all(out["force_std_n"] <= out["forward_force_std_n"] + 1e-12)
+
+
+def turnaround_trace(d_n: float, *, levels=(0.0, 0.3, 0.6), rate_hz: float = RATE, cycle_s: float = 20.0,
+                     noise_uh: float = 0.01, spike_prob: float = 0.0, seed: int = 0):
+    """Cyclic stretch whose largest force is F_peak(P) + d_n at every pressure level (d_n < 0: the force
+    turns round below the peak of L(F); d_n > 0: it crosses the peak by d_n)."""
+    from tests.synthetic import Trace
+
+    rng = np.random.default_rng(seed)
+    n = int(round(cycle_s * rate_hz))
+    t = np.arange(n * len(levels)) / rate_hz
+    pres = np.repeat(np.asarray(levels, float), n)
+    p = P_DEMO
+    fpk = np.array([peak_force_n(p[2] * q + p[3], p[4] * q + p[5], p[6] * q + p[7]) for q in pres])
+    k_mm = DYN_DEMO.k_n_per_m * 1e-3
+    amp = (fpk + d_n - DYN_DEMO.c_n_per_mpa * pres) / k_mm
+    x = DYN_DEMO.x0_mm + amp * 0.5 * (1 - np.cos(2 * np.pi * (t % cycle_s) / cycle_s))
+    force = np.clip(DYN_DEMO.force_n(x, pres), 0.0, None)
+    ind = inductance_uh(P_DEMO, force, pres) + rng.normal(0, noise_uh, t.size)
+    if spike_prob > 0:
+        ind = ind + (rng.random(t.size) < spike_prob) * rng.choice([-1.0, 1.0], t.size) * 0.3
+    return Trace(t, ind, pres, force, x)
+
+
+def test_turnaround_below_the_peak_does_not_flip():
+    tr = turnaround_trace(-0.3, noise_uh=0.01, spike_prob=0.01, seed=1)
+    assert tr.force_n.max() < max(truth_branch(tr.force_n, tr.pressure_mpa)[1]) - 0.25
+    out = run_observer(demo_params(), tr.t_s, tr.inductance_uh, tr.pressure_mpa)
+    assert np.all(out["branch"] == 1)
+    assert nrmse(out["force_n"], tr.force_n) <= 0.02
+    assert nrmse(out["length_mm"], tr.length_mm) <= 0.05
+    np.testing.assert_array_equal(out["branch_probability"], 1.0)
+    assert np.all(out["hypotheses"] == 1)
+
+
+def test_two_hypothesis_mode_runs_and_reports_probabilities():
+    """The experimental two-hypothesis mode (off by default, see docs/observer.md): it forks at the peak,
+    reports the rising-side probability and keeps the turnaround 0.3 N below the peak on its branch."""
+    tr = turnaround_trace(-0.3, levels=(0.0, 0.6), noise_uh=0.01, seed=2)
+    cfg = ObserverConfig(two_hypotheses=True)
+    out = run_observer(demo_params(force_process_n_per_s2=0.3), tr.t_s, tr.inductance_uh, tr.pressure_mpa, cfg)
+    assert branch_flips(out["branch"], tr.force_n, tr.pressure_mpa) == 0
+    assert nrmse(out["force_n"], tr.force_n) <= 0.03
+    bp = out["branch_probability"]
+    assert np.all((bp >= 0) & (bp <= 1)) and np.all(np.isfinite(out["force_n"]))
+    fast = fig7_trace(rate_hz=RATE, levels_mpa=[0.3], noise_uh=0.005, seed=3)
+    obs = HybridObserver(demo_params(force_process_n_per_s2=0.3), cfg)
+    rows = [obs.step(a, b, c) for a, b, c in zip(fast.inductance_uh, fast.pressure_mpa, fast.t_s, strict=True)]
+    assert obs.stats.splits >= 1 and max(r.hypotheses for r in rows) == 2
+    assert min(r.confidence for r in rows if r.hypotheses == 2) < 1.0
