@@ -51,7 +51,7 @@ __all__ = ["NodeConfig", "ActuatorNode", "main", "RECORD_COLUMNS"]
 RECORD_COLUMNS = (
     "t_s", "inductance_uH", "pressure_MPa", "force_N", "length_mm",
     "force_est_N", "length_est_mm", "force_std_N", "command_MPa", "setpoint", "mode", "feedback",
-    "rig_seq", "lost_before", "health", "t_host_ns",
+    "rig_seq", "lost_before", "other_before", "health", "t_host_ns",
 )
 
 
@@ -195,6 +195,7 @@ class ActuatorNode:
         self.controller: Controller | None = None
         self.next_tick: float | None = None
         self.ff_load_n: float | None = None
+        self.other_frames = 0  # non-sample rig frames since the last sample (they consume rig seq)
         self.rig_vented = False  # latched: the rig vented on its own; IDLE at 0 MPa until a command
         self.vent_reason = ""
         self.deadline_misses = 0  # control ticks sent more than one period after their sample arrived
@@ -532,9 +533,13 @@ class ActuatorNode:
         t_rig = self.t_base_s + t_raw
         self.last_t_rig = t_rig
         rig_seq = self.seq_base + seq_raw
+        # Rig frames of every type share one sequence: between two samples the gap is the other
+        # frames received (ACKs, heartbeats, errors) plus the frames really lost.
         lost = 0
+        other = self.other_frames
+        self.other_frames = 0
         if self.last_rig_seq is not None and rig_seq > self.last_rig_seq + 1:
-            lost = rig_seq - self.last_rig_seq - 1
+            lost = max(0, rig_seq - self.last_rig_seq - 1 - other)
             self.lost_frames += lost
         self.last_rig_seq = rig_seq
         self.samples += 1
@@ -594,7 +599,7 @@ class ActuatorNode:
         health |= self.health_extra
         setpoint = self._current_setpoint(t_rig)
         if self.recorder is not None:
-            self._record(t_rig, ind, s, est, setpoint, rig_seq, lost, health, t_host_ns)
+            self._record(t_rig, ind, s, est, setpoint, rig_seq, lost, other, health, t_host_ns)
         if self.samples % self.cfg.publish_every == 0:
             self._publish(t_rig, rig_seq, ind, s, est, setpoint, health, t_host_ns)
             self.pub_raw.put(wire.encode(wire.RawInductance(
@@ -658,11 +663,11 @@ class ActuatorNode:
         self.seq += 1
         self.pub_state.put(wire.encode(msg))
 
-    def _record(self, t_rig, ind, s, est, setpoint, rig_seq, lost, health, t_host_ns) -> None:
+    def _record(self, t_rig, ind, s, est, setpoint, rig_seq, lost, other, health, t_host_ns) -> None:
         nan = math.nan
         row = (t_rig, ind, s.pressure_mpa, s.force_n, s.length_mm,
                est.force_n if est else nan, est.length_mm if est else nan, est.force_std_n if est else nan,
-               self.command_mpa, setpoint, int(self.mode), int(self.feedback), rig_seq, lost, int(health),
+               self.command_mpa, setpoint, int(self.mode), int(self.feedback), rig_seq, lost, other, int(health),
                t_host_ns)
         try:
             self.recorder.append(row)
@@ -723,9 +728,15 @@ class ActuatorNode:
                 except (Disconnected, TransportError):
                     self._lost_link()
                     continue
+                n = 0
                 while frame is not None:
                     if isinstance(frame, proto.Sample):
                         self._on_sample(frame, time.time_ns())
+                    else:
+                        self.other_frames += 1
+                    n += 1
+                    if n % 32 == 0:  # a backlog of rig frames must not hold commands back
+                        self._poll_zenoh()
                     try:
                         frame = self.rig.recv(0.0)
                     except (Disconnected, TransportError):

@@ -119,8 +119,9 @@ def test_unplug_and_replug_reconnects_and_reports_the_gap(live):
     rows = list(csv.DictReader(open(live["rec"], newline="")))
     seqs = [int(r["rig_seq"]) for r in rows]
     lost = sum(int(r["lost_before"]) for r in rows)
+    other = sum(int(r["other_before"]) for r in rows)  # ACKs, heartbeats: they share the rig's seq
     assert lost > 0  # the frames sent while unplugged are reported as a gap …
-    assert seqs[-1] - seqs[0] + 1 == len(rows) + lost  # … and every frame is accounted for
+    assert seqs[-1] - seqs[0] + 1 == len(rows) + lost + other  # … and every frame is accounted for
     assert any(int(r["health"]) & Health.SEQ_GAP for r in rows)
 
 

@@ -181,8 +181,9 @@ def test_recording_has_every_sample_in_the_csv_contract(stack):
     assert rows[0].keys() >= {"t_s", "inductance_uH", "pressure_MPa", "force_N", "length_mm", "force_est_N"}
     seqs = [int(r["rig_seq"]) for r in rows]
     lost = sum(int(r["lost_before"]) for r in rows)
+    other = sum(int(r["other_before"]) for r in rows)  # ACKs, heartbeats: they share the rig's seq
     # every frame the rig sent is either recorded or counted as lost; none vanish silently
-    assert seqs[-1] - seqs[0] + 1 == len(rows) + lost
+    assert seqs[-1] - seqs[0] + 1 == len(rows) + lost + other
     t = [float(r["t_s"]) for r in rows]
     assert all(b > a for a, b in zip(t, t[1:], strict=False))
     from actuator.recording import read_recording
