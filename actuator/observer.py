@@ -114,7 +114,7 @@ class ObserverConfig:
     envelope: use the feasible force envelope of the dynamic model and the calibrated length range.
     envelope_margin_n: its margin (N; None → 3 × the dynamic fit's RMSE; no envelope without a fit).
     pressure_cache_mpa: the peak and envelope are recomputed when the filtered pressure moved by more
-    than this (MPa; None → σ_P / 10).
+    than this (MPa; None → 0.1 % of the calibrated pressure range: F_peak moves by < 1e-3 N).
     """
 
     cutoff_hz: float = 10.0
@@ -216,6 +216,23 @@ class Estimate:
     hypotheses: int = 1
 
 
+def _fast_constructor(cls):
+    """A positional constructor for a frozen slotted dataclass that sets the slots through their member
+    descriptors (≈ 2× faster than the generated ``__init__``, which goes through ``object.__setattr__``
+    by name).  Only for trusted, already-typed values (the hot path)."""
+    names = [fl.name for fl in fields(cls)]
+    ns = {f"_s{i}": getattr(cls, n).__set__ for i, n in enumerate(names)}
+    ns["_new"] = object.__new__
+    ns["_cls"] = cls
+    args = ", ".join(f"a{i}" for i in range(len(names)))
+    body = "".join(f"    _s{i}(e, a{i})\n" for i in range(len(names)))
+    exec(f"def make({args}):\n    e = _new(_cls)\n{body}    return e\n", ns)  # noqa: S102 - fixed template
+    return ns["make"]
+
+
+_new_estimate = _fast_constructor(Estimate)
+
+
 @dataclass(frozen=True, slots=True)
 class ObserverStats:
     """Innovation statistics for fault detection.
@@ -297,8 +314,9 @@ def _ind3(f: float, l1: float, l2: float, l3: float, l4: float, l5: float) -> tu
 
 
 def _global_argmin(lo: float, hi: float, fhat: float, ell: float, lam: tuple[float, ...], w1: float,
-                   w2: float, w3: float, gam: float, h_max: float, tol: float) -> tuple[float, float]:
-    """Global minimiser over [lo, hi] of J (see the module docstring); returns (F*, J(F*))."""
+                   w2: float, w3: float, gam: float, h_max: float, tol: float):
+    """Global minimiser over [lo, hi] of J (see the module docstring); returns (F*, J(F*), d) where d is
+    (L, ∂L/∂F, ∂²L/∂F²) at F* when the Newton polish evaluated them there, else None."""
     l1, l2, l3, l4, l5 = lam
     ind = _ind
     fc = lo if fhat < lo else (hi if fhat > hi else fhat)
@@ -316,7 +334,7 @@ def _global_argmin(lo: float, hi: float, fhat: float, ell: float, lam: tuple[flo
         a, b = lo, hi
     width = b - a
     if width <= tol:
-        return fc, j0
+        return fc, j0, None
     if width <= h_max:
         # the whole trust interval is within one grid cell: no grid, Newton from the clipped prior
         best_j = j0
@@ -354,6 +372,7 @@ def _global_argmin(lo: float, hi: float, fhat: float, ell: float, lam: tuple[flo
                     x = xv
     # ---- safeguarded Newton on J' inside [xa, xb]
     best_x = xg
+    best_d = None
     for _ in range(30):
         lv, d1, d2 = _ind3(x, l1, l2, l3, l4, l5)
         r = lv - ell
@@ -364,6 +383,7 @@ def _global_argmin(lo: float, hi: float, fhat: float, ell: float, lam: tuple[flo
         if jx < best_j:
             best_j = jx
             best_x = x
+            best_d = (lv, d1, d2)
         g = w1 * r * d1 + w2 * d + w3 * gam * d / (q * q)
         if g > 0.0:
             xb = x
@@ -387,9 +407,10 @@ def _global_argmin(lo: float, hi: float, fhat: float, ell: float, lam: tuple[flo
                 if jn < best_j:
                     best_j = jn
                     best_x = xn
+                    best_d = None
             break
         x = xn
-    return best_x, best_j
+    return best_x, best_j, best_d
 
 
 def derived_weights(params: ActuatorParams, config: ObserverConfig | None = None) -> dict[str, float | None]:
@@ -456,7 +477,7 @@ class HybridObserver:
         self._log_commit = math.log(cfg.branch_commit_ratio)
         self._log_max = 2.0 * self._log_commit
         self._p_tol = (cfg.pressure_cache_mpa if cfg.pressure_cache_mpa is not None
-                       else 0.1 * params.noise.pressure_mpa)
+                       else 1e-3 * (params.ranges.pressure_mpa[1] - params.ranges.pressure_mpa[0]))
         # feasible force envelope of the dynamic model over the calibrated length range (see docs)
         self._env = None
         margin = cfg.envelope_margin_n
@@ -549,6 +570,8 @@ class HybridObserver:
         self._bp = 1.0
         self._nh = 1
         self._cp = math.nan
+        self._lam_p = math.nan
+        self._lam = _lams(self._p, 0.0)
         if self.length_estimator is not None and hasattr(self.length_estimator, "reset"):
             self.length_estimator.reset()
 
@@ -640,8 +663,8 @@ class HybridObserver:
         bp = self._bp
         if self._two:
             conf *= abs(2.0 * bp - 1.0)
-        return Estimate(t, f, self._v, math.sqrt(p00), length, pseudo, lfilt, innov, nis, slope, branch,
-                        conf, rejected, gap, nis_l, f if z is None else z, r, bp, self._nh)
+        return _new_estimate(t, f, self._v, math.sqrt(p00), length, pseudo, lfilt, innov, nis, slope, branch,
+                             conf, rejected, gap, nis_l, f if z is None else z, r, bp, self._nh)
 
     def _start(self, lraw: float, praw: float, t: float, gap: bool) -> Estimate:
         """First valid sample: initialise the filters and the EKF state (start-up branch rule)."""
@@ -662,7 +685,7 @@ class HybridObserver:
         else:
             fpk = peak_force_n(lam[1], lam[2], lam[3])
             hi = fpk if self._lo < fpk < self._hi else self._hi
-            f0, _ = _global_argmin(self._lo, hi, self._lo, lraw, lam, self.lambda_fit, 0.0, 0.0, 0.0,
+            f0, _, _ = _global_argmin(self._lo, hi, self._lo, lraw, lam, self.lambda_fit, 0.0, 0.0, 0.0,
                                    self._h_max, self._tol)
             lv, d1, _ = _ind3(f0, *lam)
             e = lv - lraw
@@ -770,7 +793,10 @@ class HybridObserver:
         tau = self._tau
         fr = f + tau * v
         fr = lo if fr < lo else (hi if fr > hi else fr)
-        lr, sr, _ = _ind3(fr, *_lams(self._p, praw))
+        if praw != self._lam_p:  # λ(P) cached per exact pressure value (readings are quantised)
+            self._lam_p = praw
+            self._lam = _lams(self._p, praw)
+        lr, sr, _ = _ind3(fr, *self._lam)
         el = lraw - lr
         var_f = p00 + 2.0 * tau * p01 + tau * tau * p11
         nis_l = el * el / (self._sig2 + sr * sr * var_f)
@@ -810,11 +836,11 @@ class HybridObserver:
         # ---- pseudo-measurement: global argmin of J over Ω_F
         if reacquire:
             p00 = max(p00, (0.25 * (hi - lo)) ** 2) if nis_l > thr else p00
-        lam = _lams(self._p, pf)
+        lam = self._lam if pf == praw else _lams(self._p, pf)
         w2 = self.lambda_dyn if self.lambda_dyn is not None else 1.0 / p00
-        fs, _ = _global_argmin(lo, hi, f, lf, lam, self.lambda_fit, w2, self.lambda_reg, self.gamma_per_n2,
-                               self._h_max, self._tol)
-        lv, d1, d2 = _ind3(fs, *lam)
+        fs, _, tri = _global_argmin(lo, hi, f, lf, lam, self.lambda_fit, w2, self.lambda_reg,
+                                    self.gamma_per_n2, self._h_max, self._tol)
+        lv, d1, d2 = _ind3(fs, *lam) if tri is None else tri
         # de-biased pseudo-measurement: remove the prior's pull (J_dyn + J_reg) from F* so that the
         # EKF does not count the prior twice; fused with the prior it gives back F* (see docstring)
         r, z, y, s, nis = self._pseudo(f, fs, lv - lf, d1, w2, p00)
@@ -888,9 +914,9 @@ class HybridObserver:
             return None
         w1 = self.lambda_fit
         w2 = self.lambda_dyn if self.lambda_dyn is not None else 1.0 / p00
-        fs, _ = _global_argmin(lo, hi, f, lf, lam, w1, w2, self.lambda_reg, self.gamma_per_n2,
-                               self._h_max, self._tol)
-        lv, d1, d2 = _ind3(fs, *lam)
+        fs, _, tri = _global_argmin(lo, hi, f, lf, lam, w1, w2, self.lambda_reg, self.gamma_per_n2,
+                                    self._h_max, self._tol)
+        lv, d1, d2 = _ind3(fs, *lam) if tri is None else tri
         e = lv - lf
         d = fs - f
         # log p(L_k | hypothesis), Laplace: −½ min over the side of the posterior exponent

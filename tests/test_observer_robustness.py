@@ -81,7 +81,7 @@ def _local_argmin(lo, hi, fhat, ell, lam, w1, w2, w3, gam, h_max, tol):
         if abs(xn - x) < 1e-9:
             break
         x = xn
-    return x, 0.0
+    return x, 0.0, None
 
 
 @pytest.mark.slow
