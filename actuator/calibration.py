@@ -17,9 +17,9 @@ What is fitted (see ``docs/calibration.md`` for the full story):
    is recorded (slack samples, F below ``slack_fraction`` of the largest force, are left out); without
    lengths the defaults are kept and a warning says so.
 4. Noise levels for the observer: inductance = 1.4826·MAD of the fit residuals; pressure =
-   1.4826·MAD of the pressure's first differences / √2 (floored); force process noise = RMS of the
-   second difference (/dt²) of the force after the observer's 10 Hz low-pass, i.e. the force
-   acceleration spectrum integrated up to the observer's band (default when no force is recorded).
+   1.4826·MAD of the pressure's first differences / √2 (floored); force process noise = 3 × the RMS of
+   the second difference (/dt²) of the force after a 1 Hz zero-phase low-pass, pressure steps left out
+   (the motion's acceleration; above 1 Hz it is load-cell noise); the default when no force is recorded.
 5. Ranges (the observer's Ω_F): the recorded force and pressure ranges, widened by ``range_margin``.
 """
 
@@ -62,9 +62,15 @@ MAD_TO_STD = 1.4826
 INDUCTANCE_NOISE_FLOOR_UH = 1e-5
 PRESSURE_NOISE_FLOOR_MPA = 1e-4
 FORCE_PROCESS_FLOOR_N_PER_S2 = 0.05
-#: The observer low-passes inductance at 10 Hz (paper Sec. IV-A); the force-acceleration estimate
-#: uses the same band.
+#: The observer low-passes inductance at 10 Hz (paper Sec. IV-A).
 OBSERVER_BAND_HZ = 10.0
+#: The force *motion* is estimated below this band: above it the second difference of the recorded force
+#: is load-cell noise (simulated isobaric rig: RMS 12 N/s² at 10 Hz vs 0.33 N/s² at 1 Hz, while the
+#: paper's protocols move the force with |d²F/dt²| ≤ ~0.2 N/s²).
+FORCE_MOTION_BAND_HZ = 1.0
+#: q = this × the RMS force acceleration: the white-acceleration prior must cover the largest
+#: accelerations of the motion (a sinusoid's peak is √2 × its RMS), with margin (docs/observer.md).
+FORCE_PROCESS_FACTOR = 3.0
 
 Progress = Callable[[float, str], None]
 
@@ -526,7 +532,9 @@ def _pressure_noise(recs: Sequence[Recording]) -> float:
 
 
 def _force_process_noise(recs: Sequence[Recording]) -> float:
-    """RMS force acceleration (N/s²) seen through the observer's band (3rd-order 10 Hz Butterworth)."""
+    """FORCE_PROCESS_FACTOR × the RMS force acceleration (N/s²) of the motion: second difference of the
+    force after a zero-phase 3rd-order Butterworth at FORCE_MOTION_BAND_HZ, leaving out ±1/f_c around
+    pressure steps (the observer treats those separately: isometrically the force jumps by c·ΔP)."""
     acc = []
     for r in recs:
         f = r.force_n
@@ -541,14 +549,24 @@ def _force_process_noise(recs: Sequence[Recording]) -> float:
             continue
         dt = float(np.median(np.diff(r.t_s[s:e])))
         fs = 1.0 / dt
-        fc = min(OBSERVER_BAND_HZ, 0.4 * fs)
+        fc = min(FORCE_MOTION_BAND_HZ, 0.4 * fs)
         sos = signal.butter(3, fc, fs=fs, output="sos")
         ff = signal.sosfiltfilt(sos, f[s:e])
-        acc.append(np.diff(ff, 2) / dt**2)
+        a = np.diff(ff, 2) / dt**2
+        dp = np.abs(np.diff(r.pressure_mpa[s:e]))
+        fin = dp[np.isfinite(dp)]
+        thr = max(5.0 * robust_std(fin) if fin.size else 0.0, 1e-3)
+        steps = np.flatnonzero(dp > thr)
+        keep = np.ones(a.size, bool)
+        w = int(math.ceil(fs / fc))
+        for i in steps:
+            keep[max(i - w, 0):i + w] = False
+        if keep.sum() >= 10:
+            acc.append(a[keep])
     if not acc:
         return math.nan
     a = np.concatenate(acc)
-    return float(np.sqrt(np.mean(a**2)))
+    return FORCE_PROCESS_FACTOR * float(np.sqrt(np.mean(a**2)))
 
 
 def _padded(lo: float, hi: float, margin: float, min_width: float) -> tuple[float, float]:
@@ -646,7 +664,8 @@ def calibrate(recordings: Sequence[Recording], options: CalibrationOptions | Non
         n_q = _force_process_noise(recs)
         if math.isfinite(n_q):
             noise_sources["force_process_n_per_s2"] = (
-                f"RMS second difference of the force after a {OBSERVER_BAND_HZ:g} Hz low-pass")
+                f"{FORCE_PROCESS_FACTOR:g} x RMS second difference of the force after a "
+                f"{FORCE_MOTION_BAND_HZ:g} Hz zero-phase low-pass, pressure steps left out")
             if n_q < FORCE_PROCESS_FLOOR_N_PER_S2:
                 n_q = FORCE_PROCESS_FLOOR_N_PER_S2
                 noise_sources["force_process_n_per_s2"] += f" (floored at {FORCE_PROCESS_FLOOR_N_PER_S2})"

@@ -51,12 +51,14 @@ class NoiseLevels:
 
     inductance_uh: std of the inductance measurement about the model (µH), e.g. the robust fit RMSE.
     pressure_mpa: std of the pressure reading (MPa).
-    force_process_n_per_s2: std of the white force-acceleration driving the constant-velocity EKF.
+    force_process_n_per_s2: std of the white force-acceleration driving the constant-velocity EKF
+    (default 1 N/s²: what calibration derives on the paper's protocols, whose force accelerations are
+    ≤ ~0.2 N/s²; see docs/observer.md for the measured effect of q).
     """
 
     inductance_uh: float = 0.03
     pressure_mpa: float = 0.002
-    force_process_n_per_s2: float = 20.0
+    force_process_n_per_s2: float = 1.0
 
     def __post_init__(self) -> None:
         for k, v in asdict(self).items():

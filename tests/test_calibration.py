@@ -217,3 +217,21 @@ def test_options_are_validated():
         CalibrationOptions(n_starts=0)
     with pytest.raises(ValueError):
         CalibrationOptions(f_scale_uh=-1.0)
+
+
+def test_force_process_noise_follows_the_motion_not_the_load_cell():
+    """q = 3 × RMS force acceleration of the motion: load-cell noise and pressure steps do not inflate it."""
+    from actuator.calibration import FORCE_PROCESS_FACTOR, _force_process_noise
+    from actuator.recording import Recording
+
+    rate = 100.0
+    t = np.arange(int(120 * rate)) / rate
+    w = 2 * np.pi / 20.0
+    amp = 1.3
+    rng = np.random.default_rng(0)
+    pres = np.where(t < 60.0, 0.1, 0.4)  # one pressure step
+    force = amp * (1 - np.cos(w * t)) + 1.6 * pres + rng.normal(0, 0.01, t.size)  # load cell 0.01 N
+    rec = Recording("mem", t, np.zeros_like(t), pres, force, np.full_like(t, np.nan), t.size)
+    q = _force_process_noise([rec])
+    rms_true = amp * w**2 / np.sqrt(2)
+    assert q == pytest.approx(FORCE_PROCESS_FACTOR * rms_true, rel=0.25)
