@@ -269,3 +269,19 @@ def test_two_hypothesis_mode_runs_and_reports_probabilities():
     rows = [obs.step(a, b, c) for a, b, c in zip(fast.inductance_uh, fast.pressure_mpa, fast.t_s, strict=True)]
     assert obs.stats.splits >= 1 and max(r.hypotheses for r in rows) == 2
     assert min(r.confidence for r in rows if r.hypotheses == 2) < 1.0
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(strict=True, reason="issue 2 target not met yet: branch lost at 0.01 µH (docs/observer.md, Limits)")
+def test_target_fig7_at_0p01_uh_no_flips():
+    tr = fig7_trace(rate_hz=RATE, noise_uh=0.01, spike_prob=0.01, seed=0)
+    out = run_observer(demo_params(force_process_n_per_s2=1.0), tr.t_s, tr.inductance_uh, tr.pressure_mpa)
+    assert branch_flips(out["branch"], tr.force_n, tr.pressure_mpa) == 0
+    assert nrmse(out["force_n"], tr.force_n) <= 0.02
+
+
+@pytest.mark.xfail(strict=True, reason="issue 2 target not met yet: a turnaround 0.1 N below the peak flips")
+def test_target_turnaround_0p1_below_the_peak_no_flips():
+    tr = turnaround_trace(-0.1, noise_uh=0.01, spike_prob=0.01, seed=0)
+    out = run_observer(demo_params(force_process_n_per_s2=1.0), tr.t_s, tr.inductance_uh, tr.pressure_mpa)
+    assert branch_flips(out["branch"], tr.force_n, tr.pressure_mpa) == 0
