@@ -195,6 +195,8 @@ class ActuatorNode:
         self.controller: Controller | None = None
         self.next_tick: float | None = None
         self.ff_load_n: float | None = None
+        self.rig_tripped = False  # the last sample's WATCHDOG_TRIPPED flag
+        self.ever_connected = False
         self.other_frames = 0  # non-sample rig frames since the last sample (they consume rig seq)
         self.rig_vented = False  # latched: the rig vented on its own; IDLE at 0 MPa until a command
         self.vent_reason = ""
@@ -485,7 +487,11 @@ class ActuatorNode:
             f0 = self.last_est.force_n if self.last_est is not None else self.cfg.initial_force_n
             rate = float(info.sample_rate_hz) if info.sample_rate_hz > 0 else None
             self.observer = HybridObserver(self.params, initial_force_n=f0, sample_rate_hz=rate)
+        if self.ever_connected and not self.rig_vented and (self.mode in _ACTIVE or self.command_mpa > 0.0):
+            # The link was down: the rig's watchdog has vented (or will have) — same rule as a trip.
+            self._rig_vented("the rig link was down (its watchdog vents)")
         self.connected = True
+        self.ever_connected = True
         self._send_pressure(self.command_mpa if self.mode != Mode.STOPPED and not self.rig_vented else 0.0)
         return True
 
@@ -557,9 +563,13 @@ class ActuatorNode:
         health = Health.OK
         if lost or boundary:
             health |= Health.SEQ_GAP
-        if s.status & proto.SampleStatus.WATCHDOG_TRIPPED:
+        tripped = bool(s.status & proto.SampleStatus.WATCHDOG_TRIPPED)
+        new_trip, self.rig_tripped = tripped and not self.rig_tripped, tripped
+        if tripped:
             health |= Health.RIG_WATCHDOG
-            if not self.rig_vented and (self.command_mpa > 0.0 or self.mode in _ACTIVE):
+            # Only a new trip counts: samples queued before the rig saw our next SET_PRESSURE still
+            # carry the flag, and must not undo a command that came after it.
+            if new_trip and not self.rig_vented and (self.command_mpa > 0.0 or self.mode in _ACTIVE):
                 # The rig vented because this host fell silent (hang, unplug, overload).  Never
                 # re-pressurise on our own after that: go IDLE at 0 MPa until the next command.
                 self._rig_vented("the rig's watchdog vented the valve")

@@ -527,6 +527,16 @@ class Pacer:
             st.steps += 1
             if late > periods[i]:
                 st.misses += 1
+                # Catching up: still take the host's frames before each step, else the steps run
+                # back to back with the host's commands waiting unread and the watchdog (rig time)
+                # trips although the host was never silent.
+                if fds:
+                    try:
+                        ready, _, _ = select.select(list(fds), [], [], 0)
+                    except InterruptedError:
+                        ready = []
+                    for fd in ready:
+                        fds[fd].poll_pty()
             benches[i].step()
             k[i] += 1
             nxt[i] = t0 + k[i] * periods[i]

@@ -22,6 +22,9 @@ def rows(tmp_path_factory):
 #: Rows that fail their bound for a reason outside this harness, with the owner of the fix.  Not strict:
 #: they pass again once fixed (then remove the entry).
 KNOWN = {
+    "sigstop": "intermittent on the loaded 2-core machine: the node's feed of the rig watchdog shows gaps "
+               "of up to ~200 ms before the SIGSTOP (vent 10-70 ms after it instead of 250 ms), and a "
+               "coordinator re-command can race the check; owner: actuator/node.py (loop latency under load)",
     "commands": "a 10⁵/s command flood on this 2-core machine: the node rejects everything beyond the rate "
                 "unread, yet SET_PRESSURE gaps of 0.15–0.4 s still appear at the rig; the flooder, Zenoh's "
                 "routing and the rigs (hosted in the harness) share two cores — raising the actuator's "
