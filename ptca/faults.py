@@ -560,9 +560,10 @@ def scenario_kill9(st: Stack, row: Row, short: bool) -> None:
     gap = (int(rows_new[0]["rig_seq"]) - int(rows_old[-1]["rig_seq"]) - 1) % 65536
     row.lost = gap
     # The outage as the recordings show it (last row of the killed process → first row of the new one,
-    # host clock), at the sample rate plus the ACKs/heartbeats that share the rig's sequence: nothing
-    # may be lost beyond the time no process was reading.
-    dark_s = (int(rows_new[0]["t_host_ns"]) - int(rows_old[-1]["t_host_ns"])) / 1e9
+    # in rig time, which a loaded rig may run ahead of the host clock to catch up), at the sample rate
+    # plus the ACKs/heartbeats that share the rig's sequence: nothing may be lost beyond the time no
+    # process was reading.
+    dark_s = float(rows_new[0]["t_s"]) - float(rows_old[-1]["t_s"])  # rig time: the rig's own clock
     budget = dark_s * rig.rig.sample_rate_hz * 1.1 + 50
     row.check("frames lost ≈ the outage (process dead)", gap, gap <= budget, f"≤ {budget:.0f}")
     row.check("unsafe commands", row.unsafe, row.unsafe == 0, "0")
