@@ -544,8 +544,11 @@ class ActuatorNode:
         lost = 0
         other = self.other_frames
         self.other_frames = 0
-        if self.last_rig_seq is not None and rig_seq > self.last_rig_seq + 1:
-            lost = max(0, rig_seq - self.last_rig_seq - 1 - other)
+        gap = 0 if self.last_rig_seq is None else max(0, rig_seq - self.last_rig_seq - 1)
+        # Across a reboot the sequence is rebased (gap 0): frames seen there belong to neither side.
+        other = min(other, gap)
+        if gap:
+            lost = gap - other
             self.lost_frames += lost
         self.last_rig_seq = rig_seq
         self.samples += 1
