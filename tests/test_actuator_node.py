@@ -116,7 +116,9 @@ def test_sensor_feedback_force_control_reaches_the_setpoint(stack):
     assert cmd.reply_to(seq).code == ReplyCode.OK
     st = cmd.state_where(lambda s: s.mode == Mode.FORCE and abs(s.force_sensor_n - 2.2) < 0.1, 15,
                          "load cell at the setpoint")
-    assert 0 < st.command_mpa <= 0.65 and st.setpoint == pytest.approx(2.2)
+    assert 0 <= st.command_mpa <= 0.65 and st.setpoint == pytest.approx(2.2)
+    # It took pressure to get there (the passive force at 150 mm is well below 2.2 N).
+    assert max(x.command_mpa for x in cmd.all_states if x.mode == Mode.FORCE) > 0.05
 
 
 def _raw_command(kind=CommandKind.SETPOINT, mode=Mode.PRESSURE, fb=Feedback.OPEN_LOOP, setpoint=0.1,

@@ -92,7 +92,9 @@ def test_target_reached_kill_restart_and_recordings(system):
     w.until(lambda w: w.true is not None and np.linalg.norm(w.true.points_m[-1] - target) < TOLERANCE_M, 60,
             f"true tip within {TOLERANCE_M * 1e3:.0f} mm of the target")
 
-    # kill -9 one actuator process: the coordinator holds, the supervisor restarts it.
+    # kill -9 one actuator process (once it has been estimating for a while, so its recording has
+    # rows): the coordinator holds, the supervisor restarts it.
+    w.until(lambda w: w.a2 is not None and w.a2.seq > 1500, 30, "a2 estimating for 3 s")
     info = [r.ok for r in session.get(wire.Keys(desc.name).info("a2"), timeout=5.0) if r.ok]
     pid = json.loads(info[0].payload.to_bytes())["pid"]
     t_kill = time.time_ns()
