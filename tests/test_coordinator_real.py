@@ -73,7 +73,9 @@ def test_real_actuators_follow_target_and_hold_on_kill(tmp_path):
         tip = w.shapes[-1][1].points_m[-1]
         print(f"setpoints {sp.round(3)}, estimates {[st['estimated_forces_n'][a] for a in IDS]}, "
               f"tip {np.linalg.norm(tip - target) * 1e3:.2f} mm from the target")
-        assert np.linalg.norm(tip - target) < 5e-3  # the estimated shape: within 5 mm
+        # The estimated shape: within 8 mm (forces within FORCE_TOL_N of their setpoints move this tip by
+        # up to ~2.5 mm per tendon).
+        assert np.linalg.norm(tip - target) < 8e-3
 
         t_kill = time.monotonic()
         acts["a3"].signal(signal.SIGKILL)
