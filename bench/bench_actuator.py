@@ -92,9 +92,7 @@ def main() -> None:
     lat_total, lat_zenoh = [], []
     end = t0 + args.seconds
     while time.monotonic() < end:
-        s = sub.try_recv()
-        if s is None:
-            continue
+        s = sub.recv()  # blocking: a spin on try_recv() would starve the in-process rig's pacer thread
         now = time.time_ns()
         st = wire.decode(s.payload.to_bytes())
         lat_zenoh.append((now - st.t_pub_ns) / 1e3)
@@ -118,9 +116,7 @@ def main() -> None:
     lat_bare = []
     end = time.monotonic() + args.seconds
     while time.monotonic() < end:
-        s = bare_sub.try_recv()
-        if s is None:
-            continue
+        s = bare_sub.recv()
         lat_bare.append((time.time_ns() - int.from_bytes(s.payload.to_bytes()[:8], "little")) / 1e3)
     pub.stop()
     session.close()
