@@ -77,10 +77,10 @@ def findings(results: dict, paper: dict) -> list[str]:
                f"calibration set (paper {paper['fit']['r2']}, {paper['fit']['rmse_uh']} µH) and "
                f"{fit['r2_isometric']:.4f} / {fit['rmse_isometric_uh']:.4f} µH on the held-out isometric set. "
                + ("It scores above the sim's own true parameters "
-                  f"(R² {fit['r2_true_p']:.4f}) because it also absorbs part of the ripple the sim adds."
+                  f"(R² {fit['r2_true_p']:.4f}) because it also absorbs part of the model-form error the sim adds."
                   if fit["r2"] > fit["r2_true_p"] else ""))
     pf = paper["fig7"]["force"]["rmse"]
-    slope_fall, slope_ripple = _sim_slopes(float(np.nanmax(f7["true_force_n"])))
+    slope_fall, _ = _sim_slopes(float(np.nanmax(f7["true_force_n"])))
     fr = f7["force"]["rmse"]
     if fr > 2 * pf:
         out.append(
@@ -88,13 +88,13 @@ def findings(results: dict, paper: dict) -> list[str]:
             f"first reaches the peak of L(F), the observer tracks ({f7['force_before_peak']['rmse']:.3f} N RMSE); "
             f"from there to the end of the cycle ({100 * f7['after_peak_fraction']:.0f} % of the samples) it "
             f"loses the branch ({f7['force_after_peak']['rmse']:.3f} N RMSE): the estimate runs to a bound of "
-            "Ω_F or stays on the rising side, and on unloading it comes back late. In the sim the falling "
-            f"side of L(F) is nearly flat (mean slope {slope_fall:.3f} µH/N between the peak and the largest "
-            "force, true parameters, mid pressure) while the ripple of sim/data/actuator.json has slopes up "
-            f"to ±{slope_ripple:.3f} µH/N, so past the peak the "
-            "measured inductance is not monotonic in force and J_fit has several minima. This needs a "
-            "decision between the sim (ripple amplitude/period) and the observer (a stronger continuity "
-            "prior past the peak), not a change in the reproduction.")
+            "Ω_F or stays on the rising side, and on unloading it comes back late. The simulated sensor is "
+            "invertible (one peak of L(F) at every pressure, tested in tests/test_sim_physics.py), but "
+            f"its falling side is shallow (mean slope {slope_fall:.3f} µH/N between the peak and the largest "
+            "force, true parameters, mid pressure) and near the peak the force is unobservable "
+            "(L − L_peak ≈ −a (F − F_peak)²): where the true force turns round just below the peak the "
+            "observer crosses to the mirror branch. That is the observer's open problem (issue 2, "
+            "docs/observer.md), not a change in the reproduction.")
     else:
         out.append(f"* Fig. 7 force: RMSE {fr:.3f} N (paper {pf} N).")
     lr, lpi = f7["length"]["rmse"], f7["length_pi"]["rmse"]
