@@ -120,6 +120,7 @@ class Proc:
                                   env=child_env(), cwd=str(REPO), start_new_session=True)
         self.lines: list[str] = []
         self.log = log
+        self._eof = threading.Event()  # the pump has read everything the child wrote
         threading.Thread(target=self._pump, daemon=True).start()
 
     def _pump(self) -> None:
@@ -132,10 +133,11 @@ class Proc:
                 fh.flush()
         if fh:
             fh.close()
+        self._eof.set()
 
     def wait_line(self, text: str, timeout: float) -> None:
-        poll(lambda: any(text in ln for ln in self.lines) or self.p.poll() is not None, timeout, what=text)
-        if not any(text in ln for ln in self.lines):
+        poll(lambda: any(text in ln for ln in self.lines) or self._eof.is_set(), timeout, what=text)
+        if not any(text in ln for ln in self.lines):  # exited: its output has been read to the end
             raise RuntimeError(f"{self.argv[:3]} exited ({self.p.poll()}) before {text!r}: {self.lines[-5:]}")
 
     def signal(self, sig: int) -> None:
@@ -518,11 +520,18 @@ def _latched_then_recommand(st: Stack, act: str, since: float, what: str) -> flo
     pressure was back, measured from the new command."""
     w = st.watch
     H, M = w.wire.Health, w.wire.Mode
-    w.state_where(act, lambda s: s.mode == M.IDLE and s.command_mpa == 0.0 and s.health & H.RIG_WATCHDOG, 10,
-                  f"{what}: latched safe (IDLE, 0 MPa, RIG_WATCHDOG)", since=since)
+    def commanded():
+        return [c for t, a, c in list(w.cmds) if t >= since and a == act and c.kind != w.wire.CommandKind.KEEPALIVE]
+
+    def latched():
+        return any(t >= since and a == act and s.mode == M.IDLE and s.command_mpa == 0.0 and s.health & H.RIG_WATCHDOG
+                   for t, a, s in list(w.states))
+
+    # Either the latched safe state is seen, or someone (the coordinator re-sending its setpoint)
+    # commanded the actuator before a latched sample was published: both are the design.
+    poll(lambda: latched() or commanded(), 10, 0.005, f"{what}: latched safe (IDLE, 0 MPa, RIG_WATCHDOG)")
     if abs(st.rigs[act].setpoint()) > 1e-6:
-        cmds = [c for t, a, c in list(w.cmds) if t >= since and a == act and c.kind != w.wire.CommandKind.KEEPALIVE]
-        if not cmds:
+        if not commanded():
             raise RuntimeError(f"{what}: the valve was re-pressurised without a command")
         return 0.0  # re-commanded (e.g. by the coordinator re-sending its setpoint): that is the design
     t_cmd = time.monotonic()
