@@ -492,6 +492,10 @@ class ActuatorNode:
             self._rig_vented("the rig link was down (its watchdog vents)")
         self.connected = True
         self.ever_connected = True
+        # A trip the rig reports before it has seen this session's SET_PRESSURE is history (it may
+        # have tripped while this process started up): only a clean sample followed by a flagged one
+        # counts as a new trip.
+        self.rig_tripped = True
         self._send_pressure(self.command_mpa if self.mode != Mode.STOPPED and not self.rig_vented else 0.0)
         return True
 
