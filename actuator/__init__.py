@@ -6,7 +6,8 @@ start-up — stays free of numpy/scipy.
 
 Modules: :mod:`actuator.model` (L(F,P), dynamic model), :mod:`actuator.params` (parameter file),
 :mod:`actuator.recording` (CSV contract), :mod:`actuator.calibration` (fit),
-:mod:`actuator.observer` (hybrid EKF-optimisation observer), :mod:`actuator.control` (PID +
+:mod:`actuator.observer` (hybrid EKF-optimisation observer), :mod:`actuator.length`
+(hysteresis-aware length estimator), :mod:`actuator.control` (PID +
 feedforward), :mod:`actuator.errors` (user-facing errors).
 """
 
@@ -51,6 +52,14 @@ _EXPORTS: dict[str, str] = {
     "calibrate": "actuator.calibration",
     "fit_inductance_model": "actuator.calibration",
     "fit_dynamic_model": "actuator.calibration",
+    # length (hysteresis-aware length estimator)
+    "PILengthModel": "actuator.length",
+    "PILengthEstimator": "actuator.length",
+    "LengthFit": "actuator.length",
+    "LengthModelError": "actuator.length",
+    "fit_pi_length": "actuator.length",
+    "identify_length_model": "actuator.length",
+    "estimator_for": "actuator.length",
     # observer
     "HybridObserver": "actuator.observer",
     "ObserverConfig": "actuator.observer",
@@ -111,6 +120,15 @@ if TYPE_CHECKING:  # for type checkers and IDEs: the same names, eagerly
         make_trajectory,
     )
     from actuator.errors import InputError, PtcaError  # noqa: F401
+    from actuator.length import (  # noqa: F401
+        LengthFit,
+        LengthModelError,
+        PILengthEstimator,
+        PILengthModel,
+        estimator_for,
+        fit_pi_length,
+        identify_length_model,
+    )
     from actuator.model import (  # noqa: F401
         FORCE_FLOOR_N,
         N_PARAMS,

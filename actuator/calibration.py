@@ -21,6 +21,10 @@ What is fitted (see ``docs/calibration.md`` for the full story):
    the second difference (/dt²) of the force after a 1 Hz zero-phase low-pass, pressure steps left out
    (the motion's acceleration; above 1 Hz it is load-cell noise); the default when no force is recorded.
 5. Ranges (the observer's Ω_F): the recorded force and pressure ranges, widened by ``range_margin``.
+6. The hysteresis-aware length model (:mod:`actuator.length`, beyond the paper): a Prandtl–Ishlinskii
+   model of length from F − cP, identified where the recordings have both ``force_N`` and
+   ``length_mm``; its fit RMSE is reported next to the dynamic model's (Eq. 1) length RMSE on the
+   same samples, and it is stored as the parameter file's optional ``hysteresis`` section.
 """
 
 from __future__ import annotations
@@ -36,6 +40,7 @@ import numpy as np
 from scipy import optimize, signal
 
 from actuator.errors import InputError
+from actuator.length import LengthFit, identify_length_model
 from actuator.model import FORCE_FLOOR_N, N_PARAMS, DynamicModel, InductanceModel, inductance_uh
 from actuator.params import ActuatorParams, NoiseLevels, Ranges
 from actuator.recording import FORCE_COL, Recording
@@ -97,6 +102,8 @@ class CalibrationOptions:
     slack_fraction: float = 0.02  #: dynamic fit ignores F below this fraction of max F
     fit_dynamic: bool = True
     force_process_n_per_s2: float | None = None  #: None → from the force data (or the default)
+    fit_length_model: bool = True  #: identify the PI length model where force and length are recorded
+    length_operators: int = 8  #: play operators of the PI length model
 
     def __post_init__(self) -> None:
         if self.loss not in ("soft_l1", "huber", "cauchy", "linear", "arctan"):
@@ -109,6 +116,8 @@ class CalibrationOptions:
             raise ValueError("range_margin and slack_fraction must be in [0, 1), level_tolerance_mpa > 0")
         if self.force_process_n_per_s2 is not None and not self.force_process_n_per_s2 > 0:
             raise ValueError("force_process_n_per_s2 must be > 0")
+        if not 1 <= self.length_operators <= 64:
+            raise ValueError(f"length_operators must be 1..64, got {self.length_operators}")
 
 
 @dataclass(frozen=True)
@@ -155,6 +164,7 @@ class CalibrationResult:
     warnings: tuple[str, ...] = ()
     elapsed_s: float = 0.0
     noise_sources: dict[str, str] = field(default_factory=dict)
+    length: LengthFit = LengthFit(None, "not attempted")  #: the hysteresis-aware length model
 
     def report(self) -> str:
         """A human-readable summary (the table ``ptca calibrate`` prints)."""
@@ -178,6 +188,7 @@ class CalibrationResult:
             f"c = {dm.c_n_per_mpa:.4g} N/MPa"
             + (f"  (fitted on {d.n} samples: RMSE {d.rmse_n:.4f} N, R^2 {d.r2:.4f})" if d.fitted
                else f"  (defaults kept: {d.note})"),
+            _length_report_line(self.length),
             f"noise: inductance {p.noise.inductance_uh:.4g} uH, pressure {p.noise.pressure_mpa:.4g} MPa, "
             f"force process {p.noise.force_process_n_per_s2:.4g} N/s^2",
             f"ranges: force {p.ranges.force_n[0]:.4g}..{p.ranges.force_n[1]:.4g} N, pressure "
@@ -187,6 +198,16 @@ class CalibrationResult:
         ]
         lines += [f"warning: {w}" for w in self.warnings]
         return "\n".join(lines)
+
+
+def _length_report_line(fit: LengthFit) -> str:
+    m = fit.model
+    if m is None:
+        return f"length model (Prandtl-Ishlinskii): not identified ({fit.note})"
+    gain = (f", {100 * (1 - m.rmse_mm / m.eq1_rmse_mm):.0f}% lower" if m.eq1_rmse_mm > 0 else "")
+    return (f"length model (Prandtl-Ishlinskii, {m.n_operators} plays on F - cP, c = {m.c_n_per_mpa:.4g} N/MPa): "
+            f"length RMSE {m.rmse_mm:.3f} mm vs Eq. 1 {m.eq1_rmse_mm:.3f} mm on the same {m.n} taut "
+            f"samples{gain}")
 
 
 # ------------------------------------------------------------------------------------------- helpers
@@ -647,6 +668,20 @@ def calibrate(recordings: Sequence[Recording], options: CalibrationOptions | Non
                         f"c = {default_dyn.c_n_per_mpa} N/MPa")
     elif dyn.note:
         warnings.append(f"dynamic model: {dyn.note}")
+    # Hysteresis-aware length model (on the same rows as the dynamic model, with its c and Eq. 1).
+    if not opt.fit_length_model:
+        length = LengthFit(None, "disabled")
+    elif not any(r.has_length for r in recs):
+        length = LengthFit(None, "no length_mm in the recordings")
+    else:
+        if progress:
+            progress(0.92, "length model")
+        length = identify_length_model(recs, dyn.model, n_operators=opt.length_operators,
+                                       slack_fraction=opt.slack_fraction)
+        if not length.fitted:
+            warnings.append(f"length model: not identified ({length.note})")
+        elif not dyn.fitted:
+            warnings.append("length model: identified around the default dynamic model's c")
     if progress:
         progress(0.95, "noise levels")
 
@@ -708,6 +743,9 @@ def calibrate(recordings: Sequence[Recording], options: CalibrationOptions | Non
         "best_start": fit.best_start,
         "nfev_polish": fit.nfev_polish,
         "dynamic": {"fitted": dyn.fitted, "n": dyn.n, "rmse_n": dyn.rmse_n, "r2": dyn.r2, "note": dyn.note},
+        "length_model": ({"fitted": True, "kind": "pi-length", "n": length.model.n, "rmse_mm": length.model.rmse_mm,
+                          "eq1_rmse_mm": length.model.eq1_rmse_mm, "note": ""} if length.fitted
+                         else {"fitted": False, "note": length.note}),
         "noise_sources": noise_sources,
         "warnings": warnings,
         "elapsed_s": elapsed,
@@ -722,11 +760,11 @@ def calibrate(recordings: Sequence[Recording], options: CalibrationOptions | Non
         "versions": {"numpy": np.__version__, "scipy": _scipy_version()},
     }
     params = ActuatorParams(inductance=fit.model, dynamic=dyn.model, noise=noise, ranges=ranges,
-                            fit=_json_safe(fit_doc), provenance=_json_safe(provenance))
+                            hysteresis=length.model, fit=_json_safe(fit_doc), provenance=_json_safe(provenance))
     if progress:
         progress(1.0, "done")
     return CalibrationResult(params=params, inductance=fit, dynamic=dyn, warnings=tuple(warnings),
-                             elapsed_s=elapsed, noise_sources=noise_sources)
+                             elapsed_s=elapsed, noise_sources=noise_sources, length=length)
 
 
 def _scipy_version() -> str:

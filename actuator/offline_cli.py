@@ -18,13 +18,17 @@ _CAL_EPILOG = """\
 recording format (CSV with a header; see docs/calibration.md):
   t_s, inductance_uH, pressure_MPa     required, finite, t_s strictly increasing
   force_N                              required for calibration (load cell); empty cells are skipped
-  length_mm                            optional; with it the dynamic model F = k(x - x0) + cP is fitted
+  length_mm                            optional; with it the dynamic model F = k(x - x0) + cP and the
+                                       hysteresis-aware (Prandtl-Ishlinskii) length model are fitted
 examples:
   ptca calibrate examples/data/fig7_calibration.csv -o params.json
   ptca calibrate a.csv b.csv -o params.json --starts 12 --loss huber
 """
 
 _EST_EPILOG = """\
+length model (--length-model): 'auto' (default) uses the parameter file's hysteresis-aware
+Prandtl-Ishlinskii length model when it has one -- as the live actuator process does -- else the
+dynamic model x = x0 + (F - cP)/k (paper Eq. 1); 'pi' requires the model, 'dynamic' forces Eq. 1.
 output columns: t_s, force_est_N, length_est_mm, then the observer's diagnostics (force_std_N,
 dforce_est_N_per_s, pseudo_force_N, filtered_inductance_uH, innovation_N, nis, slope_uH_per_N, branch,
 confidence, rejected, gap, ...) and the recording's inductance_uH, pressure_MPa, force_N, length_mm,
@@ -125,6 +129,7 @@ def _arg_type(convert, ok, requirement: str):
 _positive_float = _arg_type(float, lambda v: 0 < v < float("inf"), "a finite number > 0")
 _fraction = _arg_type(float, lambda v: 0 <= v < 1, "in [0, 1)")
 _positive_int = _arg_type(int, lambda v: v >= 1, "an integer >= 1")
+_operators = _arg_type(int, lambda v: 1 <= v <= 64, "an integer from 1 to 64")
 
 
 def _cmd_calibrate(args: argparse.Namespace) -> int:
@@ -142,6 +147,7 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
         loss=args.loss, f_scale_uh=args.f_scale, n_starts=args.starts, seed=args.seed,
         subsample=args.subsample, level_tolerance_mpa=args.level_tolerance, range_margin=args.range_margin,
         fit_dynamic=not args.no_dynamic, force_process_n_per_s2=args.force_process_noise,
+        fit_length_model=not args.no_length_model, length_operators=args.length_operators,
     )
     result = calibrate(recs, opts, progress=lambda f, m: bar(0.1 + 0.9 * f, m))
     bar.done()
@@ -161,6 +167,7 @@ _RENAMES = {
     "length_mm": "length_est_mm",
     "dforce_n_per_s": "dforce_est_N_per_s",
     "forward_force_n": "forward_force_est_N",
+    "length_dynamic_mm": "length_dynamic_est_mm",
 }
 
 
@@ -198,12 +205,20 @@ def _cmd_estimate(args: argparse.Namespace) -> int:
     import numpy as np
 
     from actuator.errors import InputError
+    from actuator.length import estimator_for
     from actuator.observer import Estimate, HybridObserver, ObserverConfig, smooth_rts
     from actuator.params import ActuatorParams
     from actuator.recording import read_recording, write_recording
 
     _check_output(args.output, [args.recording, args.params])
     params = ActuatorParams.load(args.params)
+    length_model = args.length_model
+    if length_model == "auto":
+        length_model = "pi" if params.hysteresis is not None else "dynamic"
+    elif length_model == "pi" and params.hysteresis is None:
+        raise InputError("key 'hysteresis': --length-model pi needs the hysteresis-aware length model, which "
+                         "this parameter file does not have; re-run 'ptca calibrate' on recordings with "
+                         "force_N and length_mm, or use --length-model dynamic", path=args.params)
     rec = read_recording(args.recording)
     try:
         config = ObserverConfig(cutoff_hz=args.cutoff) if args.cutoff is not None else None
@@ -216,8 +231,11 @@ def _cmd_estimate(args: argparse.Namespace) -> int:
         bar(0.0, "forward pass + RTS smoother")
         cols = smooth_rts(params, rec.t_s, rec.inductance_uh, rec.pressure_mpa, config,
                           initial_force_n=args.initial_force)
+        if length_model == "pi":  # the PI model over the smoothed force (in time order, so still valid)
+            cols["length_mm"] = params.hysteresis.length_mm(cols["force_n"], rec.pressure_mpa)
     else:
-        obs = HybridObserver(params, config, initial_force_n=args.initial_force)
+        obs = HybridObserver(params, config, initial_force_n=args.initial_force,
+                             length_estimator=estimator_for(params) if length_model == "pi" else None)
         rows = []
         n = rec.n_rows
         chunk = max(n // 100, 1)
@@ -228,6 +246,8 @@ def _cmd_estimate(args: argparse.Namespace) -> int:
             if k % chunk == 0:
                 bar(k / n, f"{k}/{n} samples")
         cols = {name: np.array([getattr(r, name) for r in rows]) for name in names}
+    if length_model == "pi":  # Eq. 1 on the same force estimate, for comparison
+        cols["length_dynamic_mm"] = np.asarray(params.dynamic.length_mm(cols["force_n"], rec.pressure_mpa), float)
     bar.done()
     elapsed = time.perf_counter() - t0
 
@@ -246,9 +266,13 @@ def _cmd_estimate(args: argparse.Namespace) -> int:
         rej = int(np.sum(cols["rejected"]))
         print(f"estimated {rec.n_rows} samples of {rec.path} in {elapsed:.2f} s ({rate:,.0f} samples/s)"
               f"{' with RTS smoothing' if args.smooth else ''}; {rej} samples without an update")
+        print("  length model: " + ("Prandtl-Ishlinskii (the parameter file's hysteresis section)"
+                                    if length_model == "pi" else "dynamic, x = x0 + (F - cP)/k (Eq. 1)"))
         lines = []
-        for label, est, ref, unit in (("force", cols["force_n"], rec.force_n, "N"),
-                                      ("length", cols["length_mm"], rec.length_mm, "mm")):
+        rows_m = [("force", cols["force_n"], rec.force_n, "N"), ("length", cols["length_mm"], rec.length_mm, "mm")]
+        if "length_dynamic_mm" in cols:
+            rows_m.append(("Eq. 1", cols["length_dynamic_mm"], rec.length_mm, "mm"))
+        for label, est, ref, unit in rows_m:
             m = tracking_metrics(est, ref)
             if m is not None:
                 lines.append(f"  {label:<7}{m['n']:>8d} {m['rmse']:>10.4f} {m['mae']:>10.4f} "
@@ -297,6 +321,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="keep the default dynamic model instead of fitting it")
     g.add_argument("--force-process-noise", type=_positive_float, default=None, metavar="N/S2",
                    help="observer force process noise (default: from the force data)")
+    g.add_argument("--no-length-model", action="store_true",
+                   help="do not identify the hysteresis-aware (Prandtl-Ishlinskii) length model")
+    g.add_argument("--length-operators", type=_operators, default=8, metavar="N",
+                   help="play operators of the PI length model (default: %(default)s, at most 64)")
     cal.add_argument("--progress", action="store_true", help=_PROGRESS_HELP)
     cal.add_argument("-q", "--quiet", action="store_true", help="print nothing but errors")
     cal.set_defaults(func=_cmd_calibrate)
@@ -316,6 +344,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                      help="known force at the first sample (default: start on the rising side of L(F))")
     est.add_argument("--cutoff", type=_positive_float, default=None, metavar="HZ",
                      help="inductance low-pass cutoff (default: the observer's 10 Hz)")
+    est.add_argument("--length-model", choices=["auto", "dynamic", "pi"], default="auto",
+                     help="length from the hysteresis-aware PI model ('pi') or the dynamic model, Eq. 1 "
+                     "('dynamic'); 'auto' (default): PI when the parameter file has it, as the live process")
     est.add_argument("--progress", action="store_true", help=_PROGRESS_HELP)
     est.add_argument("-q", "--quiet", action="store_true", help="print nothing but errors")
     est.set_defaults(func=_cmd_estimate)

@@ -9,13 +9,18 @@ A versioned JSON document (``"format": "ptca-params"``, ``"version": 1``)::
       "dynamic_model": {"k_n_per_m": .., "x0_mm": .., "c_n_per_mpa": ..},
       "noise": {"inductance_uh": .., "pressure_mpa": .., "force_process_n_per_s2": ..},
       "ranges": {"force_n": [lo, hi], "pressure_mpa": [lo, hi], "length_mm": [lo, hi]},
-      "hysteresis": null | {...},                       # optional length estimator, see actuator.hysteresis
+      "hysteresis": null | {"kind": "pi-length", ...},  # optional length model, see actuator.length
       "fit": {...},                                     # statistics of the fit (R², RMSE, per level)
       "provenance": {...}                               # source files, dates, tool version
     }
 
 Loading validates every field and raises :class:`actuator.errors.InputError` naming the file and the
 key; a file of another format version is refused with a clear message.
+
+``hysteresis`` (the hysteresis-aware length model, :class:`actuator.length.PILengthModel`) is
+optional and has been part of version 1 from the start (``null`` until ``ptca calibrate`` learnt to
+identify it; earlier readers pass it through unread), so files with and without it are both
+version 1.  When present it is validated like every other section.
 """
 
 from __future__ import annotations
@@ -27,6 +32,7 @@ from pathlib import Path
 from typing import Any
 
 from actuator.errors import InputError
+from actuator.length import LengthModelError, PILengthModel
 from actuator.model import N_PARAMS, DynamicModel, InductanceModel
 
 __all__ = ["PARAMS_FORMAT", "PARAMS_VERSION", "NoiseLevels", "Ranges", "ActuatorParams"]
@@ -90,9 +96,15 @@ class ActuatorParams:
     dynamic: DynamicModel = DynamicModel()
     noise: NoiseLevels = NoiseLevels()
     ranges: Ranges = Ranges()
-    hysteresis: dict[str, Any] | None = None
+    hysteresis: PILengthModel | None = None  #: optional hysteresis-aware length model (actuator.length)
     fit: dict[str, Any] = field(default_factory=dict)
     provenance: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if isinstance(self.hysteresis, dict):  # the section as read from JSON
+            object.__setattr__(self, "hysteresis", PILengthModel.from_json_dict(self.hysteresis))
+        elif self.hysteresis is not None and not isinstance(self.hysteresis, PILengthModel):
+            raise ValueError(f"hysteresis must be a PILengthModel or None, got {type(self.hysteresis).__name__}")
 
     # ------------------------------------------------------------------ JSON
     def to_json_dict(self) -> dict[str, Any]:
@@ -107,7 +119,7 @@ class ActuatorParams:
             "dynamic_model": asdict(self.dynamic),
             "noise": asdict(self.noise),
             "ranges": {k: list(v) for k, v in asdict(self.ranges).items()},
-            "hysteresis": self.hysteresis,
+            "hysteresis": None if self.hysteresis is None else self.hysteresis.to_json_dict(),
             "fit": self.fit,
             "provenance": self.provenance,
         }
@@ -167,12 +179,18 @@ class ActuatorParams:
                     raise bad("must be [low, high]", f"ranges.{k}")
                 rkw[k] = (num({"v": v[0]}, "v", f"ranges.{k}[0]"), num({"v": v[1]}, "v", f"ranges.{k}[1]"))
             ranges = Ranges(**rkw)
+            hyst = doc.get("hysteresis")
+            if hyst is not None:
+                try:
+                    hyst = PILengthModel.from_json_dict(hyst)
+                except LengthModelError as exc:
+                    raise bad(exc.reason, "hysteresis" + (f".{exc.key}" if exc.key else "")) from None
             return cls(
                 inductance=InductanceModel(tuple(pvals)),
                 dynamic=dynamic,
                 noise=noise,
                 ranges=ranges,
-                hysteresis=doc.get("hysteresis"),
+                hysteresis=hyst,
                 fit=doc.get("fit") or {},
                 provenance=doc.get("provenance") or {},
             )

@@ -25,6 +25,7 @@ import numpy as np
 
 from actuator.calibration import CalibrationOptions, calibrate
 from actuator.control import Controller, ControllerConfig, ControlMode, Feedback, make_trajectory
+from actuator.length import PILengthEstimator, fit_pi_length
 from actuator.model import inductance_uh
 from actuator.observer import HybridObserver, peak_force_n, run_observer
 from actuator.params import ActuatorParams
@@ -32,7 +33,6 @@ from actuator.recording import Recording
 from sim import datasets
 from sim.physics import load_params
 from sim.plant import RigConfig, RigPlant
-from sim.reproduce.length_pi import PILengthEstimator, fit_pi_length
 
 __all__ = ["Settings", "settings", "metrics", "characterise", "fig7", "table1", "fig11",
            "closed_loop", "FORCE_TRAJECTORIES", "LENGTH_TRAJECTORIES"]

@@ -306,8 +306,8 @@ def write_report(results: dict, figures: dict[str, str], out: Path, *, command: 
         "The PI length model (extra row) is "
         f"x = b + Σ w_i play_r_i(F − cP) + a2 u² + a3 u³ with {len(pim.thresholds_n)} plays, identified by "
         f"non-negative least squares on the calibration recording (fit RMSE {pim.rmse_mm:.2f} mm, "
-        f"c = {pim.c_n_per_mpa:.3f} N/MPa); it lives in `sim/reproduce/length_pi.py` because `actuator/` has "
-        "the PI operators and the observer's `length_estimator` seam but no estimator class.",
+        f"c = {pim.c_n_per_mpa:.3f} N/MPa): `actuator/length.py`, the model `ptca calibrate` stores in the "
+        "parameter file's `hysteresis` section and `ptca estimate` uses by default.",
         "",
         f"![Fig. 7]({figures['fig7']})",
         "",
