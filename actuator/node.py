@@ -53,6 +53,16 @@ RECORD_COLUMNS = (
     "force_est_N", "length_est_mm", "force_std_N", "command_MPa", "setpoint", "mode", "feedback",
     "rig_seq", "lost_before", "other_before", "health", "t_host_ns",
 )
+#: Their kinds (RecordingWriter's cheap template): floats, then integers.
+RECORD_KINDS = "g" * 10 + "d" * 7
+_U32 = 0xFFFFFFFF
+_NAN_EST = (math.nan,) * 4
+_S_HOST_SEEN, _S_WATCHDOG = int(proto.SampleStatus.HOST_SEEN), int(proto.SampleStatus.WATCHDOG_TRIPPED)
+(_H_SEQ_GAP, _H_RIG_WATCHDOG, _H_OBSERVER_REJECTED, _H_OBSERVER_LOW_CONFIDENCE, _H_CROSSTALK_STALE,
+ _H_COMMAND_TIMEOUT, _H_STOPPED, _H_PRESSURE_LIMITED, _H_RECORDING_ERROR) = (int(h) for h in (
+    Health.SEQ_GAP, Health.RIG_WATCHDOG, Health.OBSERVER_REJECTED, Health.OBSERVER_LOW_CONFIDENCE,
+    Health.CROSSTALK_STALE, Health.COMMAND_TIMEOUT, Health.STOPPED, Health.PRESSURE_LIMITED,
+    Health.RECORDING_ERROR))
 
 
 @dataclass(frozen=True)
@@ -186,10 +196,14 @@ class ActuatorNode:
         self.cfg = config
         self.session = session
         self.params = ActuatorParams.load(config.params_path) if config.params_path else None
-        # The observer is built at the first handshake, when the rig's sample rate is known, so the
-        # Butterworth design (and scipy.signal's import, seconds on a busy machine) never stalls the loop.
+        # The observer is built before the port is opened (run(): scipy.signal's import and the filter
+        # design take seconds on a busy machine, and the loop reads the port itself, so a stall while
+        # connected would overflow the port's buffer), for the asked rate or 500 Hz; the handshake
+        # rebuilds it (milliseconds) only if the rig's rate differs.
         self.observer: HybridObserver | None = None
-        self.transport = transport or SerialTransport(config.port)
+        # No reader thread: the loop reads the port itself, every byte available at each wake-up (one
+        # thread hand-off less per sample; the loop never blocks on anything but the port).
+        self.transport = transport or SerialTransport(config.port, reader_thread=False)
         self.rig = RigClient(self.transport, sample_rate_hz=config.sample_rate_hz)
         self.dynamic = self.params.dynamic if self.params else DynamicModel()
         self.controller: Controller | None = None
@@ -240,6 +254,8 @@ class ActuatorNode:
         self.record_error: str | None = None
         self.health_extra = Health.OK
         self.crosstalk = _CrosstalkLink(config) if config.crosstalk_path else None
+        self._enc_state = wire.fields_encoder(wire.ActuatorState)
+        self._enc_raw = wire.fields_encoder(wire.RawInductance)
 
     # ------------------------------------------------------------------------------ zenoh side
     def _declare(self) -> None:
@@ -519,7 +535,8 @@ class ActuatorNode:
 
     def _on_sample(self, s: proto.Sample, t_host_ns: int) -> None:
         info = self.rig.info
-        host_seen = bool(s.status & proto.SampleStatus.HOST_SEEN)
+        status = int(s.status)  # plain ints on the per-sample path (IntFlag arithmetic is slow)
+        host_seen = bool(status & _S_HOST_SEEN)
         if host_seen:
             self.host_seen = True
             if info is not None and self.boot_id is not None and info.boot_id != self.boot_id:
@@ -567,13 +584,13 @@ class ActuatorNode:
         if self.observer is not None:
             est = self.observer.step(ind, s.pressure_mpa, t_rig)
             self.last_est = est
-        health = Health.OK
+        health = 0
         if lost or boundary:
-            health |= Health.SEQ_GAP
-        tripped = bool(s.status & proto.SampleStatus.WATCHDOG_TRIPPED)
+            health |= _H_SEQ_GAP
+        tripped = bool(status & _S_WATCHDOG)
         new_trip, self.rig_tripped = tripped and not self.rig_tripped, tripped
         if tripped:
-            health |= Health.RIG_WATCHDOG
+            health |= _H_RIG_WATCHDOG
             # Only a new trip counts: samples queued before the rig saw our next SET_PRESSURE still
             # carry the flag, and must not undo a command that came after it.
             if new_trip and not self.rig_vented and (self.command_mpa > 0.0 or self.mode in _ACTIVE):
@@ -581,13 +598,13 @@ class ActuatorNode:
                 # re-pressurise on our own after that: go IDLE at 0 MPa until the next command.
                 self._rig_vented("the rig's watchdog vented the valve")
         if self.rig_vented:
-            health |= Health.RIG_WATCHDOG
+            health |= _H_RIG_WATCHDOG
         if est is not None and est.rejected:
-            health |= Health.OBSERVER_REJECTED
+            health |= _H_OBSERVER_REJECTED
         if est is not None and est.confidence < 0.2:
-            health |= Health.OBSERVER_LOW_CONFIDENCE
+            health |= _H_OBSERVER_LOW_CONFIDENCE
         if xt_stale:
-            health |= Health.CROSSTALK_STALE
+            health |= _H_CROSSTALK_STALE
         # command timeout → safe mode
         active = self.mode in _ACTIVE
         if (active and self.cfg.command_timeout_s > 0 and not self.timed_out
@@ -600,9 +617,9 @@ class ActuatorNode:
             if self.cfg.safe_mode == "vent":
                 self._send_pressure(0.0)
         if self.timed_out:
-            health |= Health.COMMAND_TIMEOUT
+            health |= _H_COMMAND_TIMEOUT
         if self.mode == Mode.STOPPED:
-            health |= Health.STOPPED
+            health |= _H_STOPPED
         if self._tick_due(t_rig):
             self._control(t_rig, est, s)
             lat = (time.time_ns() - t_host_ns) * 1e-9
@@ -610,17 +627,17 @@ class ActuatorNode:
             if lat > 1.0 / self.cfg.control_rate_hz:
                 self.deadline_misses += 1
         if self.command_mpa >= self.cfg.pressure_limit_mpa - 1e-9 and active:
-            health |= Health.PRESSURE_LIMITED
+            health |= _H_PRESSURE_LIMITED
         if self.record_error:
-            health |= Health.RECORDING_ERROR
-        health |= self.health_extra
+            health |= _H_RECORDING_ERROR
+        health |= int(self.health_extra)
         setpoint = self._current_setpoint(t_rig)
         if self.recorder is not None:
             self._record(t_rig, ind, s, est, setpoint, rig_seq, lost, other, health, t_host_ns)
         if self.samples % self.cfg.publish_every == 0:
             self._publish(t_rig, rig_seq, ind, s, est, setpoint, health, t_host_ns)
-            self.pub_raw.put(wire.encode(wire.RawInductance(
-                rig_seq & 0xFFFFFFFF, t_rig, t_host_ns, raw_ind, s.pressure_mpa, self.command_mpa, s.force_n)))
+            self.pub_raw.put(self._enc_raw(rig_seq & _U32, t_rig, t_host_ns, raw_ind, s.pressure_mpa,
+                                           self.command_mpa, s.force_n))
 
     def _current_setpoint(self, t_rig: float) -> float:
         if self.mode in (Mode.IDLE, Mode.STOPPED):
@@ -664,35 +681,48 @@ class ActuatorNode:
         self._send_pressure(out)
 
     def _publish(self, t_rig, rig_seq, ind, s, est, setpoint, health, t_host_ns) -> None:
-        nan = math.nan
-        msg = wire.ActuatorState(
-            seq=self.seq & 0xFFFFFFFF, rig_seq=rig_seq & 0xFFFFFFFF, t_rig_s=t_rig, t_host_ns=t_host_ns,
-            t_pub_ns=time.time_ns(),
-            force_est_n=est.force_n if est else nan, dforce_est_n_per_s=est.dforce_n_per_s if est else nan,
-            force_std_n=est.force_std_n if est else nan, length_est_mm=est.length_mm if est else nan,
-            inductance_uh=ind, inductance_filtered_uh=est.filtered_inductance_uh if est else nan,
-            pressure_mpa=s.pressure_mpa, command_mpa=self.command_mpa, setpoint=setpoint,
-            force_sensor_n=s.force_n, length_sensor_mm=s.length_mm,
-            confidence=est.confidence if est else 0.0, nis=est.nis if est else nan,
-            mode=int(self.mode), feedback=int(self.feedback), branch=int(est.branch) if est else 0,
-            health=int(health), lost_frames=self.lost_frames & 0xFFFFFFFF,
-            rejected_cmds=self.rejected_cmds & 0xFFFFFFFF)
+        # One encode straight from the values (wire.fields_encoder: the ActuatorState layout, in order).
+        if est is not None:
+            payload = self._enc_state(
+                self.seq & _U32, rig_seq & _U32, t_rig, t_host_ns, time.time_ns(),
+                est.force_n, est.dforce_n_per_s, est.force_std_n, est.length_mm,
+                ind, est.filtered_inductance_uh, s.pressure_mpa, self.command_mpa, setpoint,
+                s.force_n, s.length_mm, est.confidence, est.nis,
+                int(self.mode), int(self.feedback), int(est.branch), int(health),
+                self.lost_frames & _U32, self.rejected_cmds & _U32)
+        else:
+            nan = math.nan
+            payload = self._enc_state(
+                self.seq & _U32, rig_seq & _U32, t_rig, t_host_ns, time.time_ns(), *_NAN_EST,
+                ind, nan, s.pressure_mpa, self.command_mpa, setpoint, s.force_n, s.length_mm, 0.0, nan,
+                int(self.mode), int(self.feedback), 0, int(health), self.lost_frames & _U32,
+                self.rejected_cmds & _U32)
         self.seq += 1
-        self.pub_state.put(wire.encode(msg))
+        self.pub_state.put(payload)
 
     def _record(self, t_rig, ind, s, est, setpoint, rig_seq, lost, other, health, t_host_ns) -> None:
-        nan = math.nan
-        row = (t_rig, ind, s.pressure_mpa, s.force_n, s.length_mm,
-               est.force_n if est else nan, est.length_mm if est else nan, est.force_std_n if est else nan,
-               self.command_mpa, setpoint, int(self.mode), int(self.feedback), rig_seq, lost, other, int(health),
-               t_host_ns)
+        if est is not None:
+            f, x, fstd = est.force_n, est.length_mm, est.force_std_n
+        else:
+            f = x = fstd = math.nan
         try:
-            self.recorder.append(row)
+            self.recorder.append_values((t_rig, ind, s.pressure_mpa, s.force_n, s.length_mm, f, x, fstd,
+                                         self.command_mpa, setpoint, int(self.mode), int(self.feedback),
+                                         rig_seq, lost, other, int(health), t_host_ns))
         except OSError as exc:
             # Disk full or gone: say so once, go safe, keep what was written readable.
             self.record_error = f"recording stopped: {exc.strerror or exc}"
             self._close_recorder()
             self._stop(self.record_error)
+
+    def _flush_recording(self) -> None:
+        if self.recorder is not None:
+            try:
+                self.recorder.flush_if_due()
+            except OSError as exc:
+                self.record_error = f"recording stopped: {exc.strerror or exc}"
+                self._close_recorder()
+                self._stop(self.record_error)
 
     def _close_recorder(self) -> None:
         if self.recorder is not None:
@@ -721,11 +751,15 @@ class ActuatorNode:
         if self.cfg.record_path:
             self.record_file = _fresh_path(self.cfg.record_path)
             try:
-                self.recorder = RecordingWriter(self.record_file, RECORD_COLUMNS)
+                self.recorder = RecordingWriter(self.record_file, RECORD_COLUMNS, kinds=RECORD_KINDS)
             except OSError as exc:
                 raise PtcaError(f"{self.cfg.record_path}: cannot record: {exc.strerror or exc}") from None
+        if self.params is not None and self.observer is None:
+            rate = float(self.cfg.sample_rate_hz or 500)
+            self.observer = HybridObserver(self.params, initial_force_n=self.cfg.initial_force_n, sample_rate_hz=rate)
         next_try = 0.0
         last_disc_pub = 0.0
+        sample_type = proto.Sample
         try:
             while not self.stop_event.is_set():
                 if not self.connected:
@@ -737,28 +771,25 @@ class ActuatorNode:
                     if now - last_disc_pub > 0.2:
                         last_disc_pub = now
                         self._publish_disconnected()
+                        self._flush_recording()  # no rows arrive while away: flush on the timer
                     self._poll_zenoh()
                     self.stop_event.wait(0.02)
                     continue
+                # One wake-up per burst: every frame the port has (the loop's only blocking wait).
                 try:
-                    frame = self.rig.recv(0.02)
+                    frames = self.rig.recv_batch(0.02, 256)
                 except (Disconnected, TransportError):
                     self._lost_link()
                     continue
                 n = 0
-                while frame is not None:
-                    if isinstance(frame, proto.Sample):
+                for frame in frames:
+                    if isinstance(frame, sample_type):
                         self._on_sample(frame, time.time_ns())
                     else:
                         self.other_frames += 1
                     n += 1
                     if n % 32 == 0:  # a backlog of rig frames must not hold commands back
                         self._poll_zenoh()
-                    try:
-                        frame = self.rig.recv(0.0)
-                    except (Disconnected, TransportError):
-                        self._lost_link()
-                        frame = None
                 self._poll_zenoh()
         finally:
             self.shutdown()
@@ -789,11 +820,57 @@ class ActuatorNode:
                 setattr(self, name, None)
 
 
+def _start_profiling(out_dir: str):
+    """cProfile in every Python thread of this process (``PTCA_PROFILE=DIR``, a debugging aid).
+
+    Threads started from now on get their own profile; :func:`_dump` writes ``DIR/<pid>.<thread>.prof``
+    for each (the loop thread included) at exit: ``python -m pstats FILE``."""
+    import cProfile
+
+    profiles: list[tuple[str, cProfile.Profile]] = []
+    orig_run = threading.Thread.run
+
+    def run(self):  # a thread's profile is complete when its run() returns (readers are joined at close)
+        prof = cProfile.Profile()
+        profiles.append((self.name, prof))
+        prof.enable()
+        try:
+            orig_run(self)
+        finally:
+            prof.disable()
+
+    threading.Thread.run = run
+    main_prof = cProfile.Profile()
+    profiles.append(("loop", main_prof))
+    main_prof.enable()
+
+    def _dump() -> None:
+        main_prof.disable()
+        os.makedirs(out_dir, exist_ok=True)
+        for i, (name, prof) in enumerate(profiles):
+            safe = "".join(ch if ch.isalnum() or ch in "-_" else "_" for ch in name)
+            prof.dump_stats(os.path.join(out_dir, f"{os.getpid()}.{i:02d}.{safe}.prof"))
+
+    return _dump
+
+
 def main(config: NodeConfig) -> int:
-    """Run one actuator process until SIGINT/SIGTERM."""
+    """Run one actuator process until SIGINT/SIGTERM.
+
+    ``PTCA_PROFILE=DIR`` in the environment profiles the process (cProfile, every Python thread) and
+    writes the statistics to DIR at exit (``bench/bench_actuator.py --profile``)."""
     import faulthandler
 
     faulthandler.register(signal.SIGUSR1)  # `kill -USR1 PID` prints every thread's stack (debugging)
+    dump = _start_profiling(os.environ["PTCA_PROFILE"]) if os.environ.get("PTCA_PROFILE") else None
+    try:
+        return _main(config)
+    finally:
+        if dump is not None:
+            dump()
+
+
+def _main(config: NodeConfig) -> int:
     with open_session(config.zenoh_config) as session:
         node = ActuatorNode(config, session)
 

@@ -26,6 +26,7 @@ import csv
 import hashlib
 import math
 import os
+import re
 import time
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -62,6 +63,8 @@ OPTIONAL_COLUMNS = (FORCE_COL, LENGTH_COL)
 STANDARD_COLUMNS = REQUIRED_COLUMNS + OPTIONAL_COLUMNS
 
 _MISSING = frozenset({"", "nan", "NaN", "NAN"})
+#: A non-finite cell of a %-formatted row (``%.10g`` writes nan, inf, -inf).
+_NONFINITE_RX = re.compile(r"(?<![^,])-?(?:nan|inf)(?=,|\n)")
 _SKIP_FIRST = frozenset(" \t#")
 
 
@@ -332,12 +335,21 @@ class RecordingWriter:
     added at the end; otherwise the file is created (truncated) with the header.
 
     Rows are given as a mapping (missing keys -> empty cell) or as a sequence in header order.
+
+    ``kinds`` (one letter per column: ``g`` a float, ``d`` an int) enables :meth:`append_values`, the
+    cheap path of a live recorder: the row is formatted with one precompiled ``%`` template (the
+    same text :meth:`append` writes: 10 significant digits, NaN/inf as an empty cell).
     """
 
     def __init__(self, path: str | os.PathLike[str], columns: Sequence[str] = STANDARD_COLUMNS, *,
-                 append: bool = False, flush_every_rows: int = 100, flush_every_s: float = 1.0) -> None:
+                 append: bool = False, flush_every_rows: int = 100, flush_every_s: float = 1.0,
+                 kinds: str | None = None) -> None:
         self.path = Path(path)
         self.columns = _check_header(columns)
+        if kinds is not None and (len(kinds) != len(self.columns) or set(kinds) - {"g", "d"}):
+            raise ValueError(f"kinds must be one of 'g'/'d' per column ({len(self.columns)}), got {kinds!r}")
+        self._template = None if kinds is None else \
+            ",".join("%.10g" if k == "g" else "%d" for k in kinds) + "\n"
         if flush_every_rows < 1 or not flush_every_s > 0:
             raise ValueError("flush_every_rows must be >= 1 and flush_every_s > 0")
         self.flush_every_rows = int(flush_every_rows)
@@ -397,6 +409,37 @@ class RecordingWriter:
         self._pending += 1
         now = time.monotonic()
         if self._pending >= self.flush_every_rows or now - self._last_flush >= self.flush_every_s:
+            self.flush()
+
+    def append_values(self, row: tuple) -> None:
+        """Write one row given as a tuple in header order, through the ``kinds`` template (same text
+        as :meth:`append`; a value the template cannot take goes the general way)."""
+        template = self._template
+        if template is None:
+            self.append(row)
+            return
+        try:
+            line = template % row
+        except (TypeError, ValueError, OverflowError):
+            self.append(row)
+            return
+        if "n" in line:  # only 'nan', 'inf' and '-inf' contain an n: they become empty cells
+            line = _NONFINITE_RX.sub("", line)
+        if self._fh.closed:
+            raise ValueError("RecordingWriter is closed")
+        try:
+            self._fh.write(line)
+        except OSError:
+            self._repair()
+            raise
+        self.rows_written += 1
+        self._pending += 1
+        if self._pending >= self.flush_every_rows or time.monotonic() - self._last_flush >= self.flush_every_s:
+            self.flush()
+
+    def flush_if_due(self) -> None:
+        """Flush rows older than ``flush_every_s`` (a live recorder calls this when no rows arrive)."""
+        if self._pending and time.monotonic() - self._last_flush >= self.flush_every_s:
             self.flush()
 
     def extend(self, rows: Iterable[Mapping[str, object] | Sequence[object]]) -> None:

@@ -2,9 +2,11 @@
 
 * :class:`Transport` is the one interface (open/close/send/recv/stats/reopen).  Subclasses only move
   bytes; framing, sequence numbers, counters and the receive queue live here.
-* :class:`SerialTransport` uses pyserial.  A reader thread only frames bytes and queues complete
-  frames; an unplugged port (``SerialException``/``OSError``/EOF) becomes the *disconnected* state
-  and a :class:`Disconnected` error at the next ``recv``/``send``, never a crash.
+* :class:`SerialTransport` uses pyserial.  By default a reader thread only frames bytes and queues
+  complete frames; with ``reader_thread=False`` (the actuator process) ``recv`` itself waits on the
+  port and frames every byte available at each wake-up, in the caller's thread (no thread hand-off
+  per frame).  An unplugged port (``SerialException``/``OSError``/EOF) becomes the *disconnected*
+  state and a :class:`Disconnected` error at the next ``recv``/``send``, never a crash.
 * :class:`PipeTransport` is an in-process pair (host end, device end) for tests and simulators.
 * :class:`RigClient` does the host-initiated hello handshake, keeps the rig's 250 ms watchdog fed
   and notices rig reboots.
@@ -13,8 +15,10 @@
 from __future__ import annotations
 
 import collections
+import os
 import queue
 import random
+import select
 import threading
 import time
 from abc import ABC, abstractmethod
@@ -27,6 +31,9 @@ from actuator.errors import PtcaError
 
 __all__ = ["TransportError", "Disconnected", "HandshakeError", "TransportStats", "Transport",
            "SerialTransport", "PipeTransport", "RigClient"]
+
+
+_HOST_SEEN = int(p.SampleStatus.HOST_SEEN)
 
 
 class TransportError(PtcaError):
@@ -151,6 +158,12 @@ class Transport(ABC):
                 pass
             self._raise_if_down()
             left = None if deadline is None else deadline - time.monotonic()
+            if self._pulls:  # no reader thread: wait on the link here (at most 50 ms per wait)
+                self._pull(0.05 if left is None else min(max(left, 0.0), 0.05))
+                if left is not None and left <= 0 and self._queue.empty():
+                    self._raise_if_down()
+                    return None
+                continue
             if left is not None and left <= 0:
                 return None
             try:  # wake at least every 50 ms to notice a disconnect
@@ -161,12 +174,15 @@ class Transport(ABC):
     def recv_batch(self, timeout_s: float = 0.0, max_frames: int = 1024) -> list[p.Frame]:
         """Every queued frame (up to ``max_frames``), waiting up to ``timeout_s`` for the first."""
         first = self.recv(timeout_s)
-        out = [] if first is None else [first]
-        while len(out) < max_frames:
-            try:
-                out.append(self._queue.get_nowait()[1])
-            except queue.Empty:
-                break
+        if first is None:
+            return []
+        out = [first]
+        q = self._queue
+        with q.mutex:  # one lock for the whole burst (what get_nowait does per frame)
+            items = q.queue
+            while items and len(out) < max_frames:
+                out.append(items.popleft()[1])
+            q.not_full.notify_all()
         return out
 
     def reset_seq(self) -> None:
@@ -175,6 +191,13 @@ class Transport(ABC):
             self._decoder.reset_seq()
 
     # -- shared plumbing -----------------------------------------------------------------------------
+    #: True when ``recv`` must read the link itself (:meth:`_pull`) instead of waiting on the queue.
+    _pulls = False
+
+    def _pull(self, timeout_s: float) -> None:
+        """Wait up to ``timeout_s`` for bytes and frame all that are available (pulling transports)."""
+        raise NotImplementedError
+
     def _raise_if_down(self) -> None:
         if self.disconnected.is_set():
             raise Disconnected(f"{self}: {self.stats.last_error or 'disconnected'}")
@@ -219,10 +242,14 @@ class Transport(ABC):
 class SerialTransport(Transport):
     """A rig on a serial port (USB CDC, UART, pty).  Baud rate is ignored by ptys."""
 
-    def __init__(self, port: str, baudrate: int = p.DEFAULT_BAUD, *, queue_size: int = 4096) -> None:
+    def __init__(self, port: str, baudrate: int = p.DEFAULT_BAUD, *, queue_size: int = 4096,
+                 reader_thread: bool = True) -> None:
         super().__init__(queue_size)
         self.port = port
         self.baudrate = baudrate
+        #: Without a reader thread ``recv`` reads the port in the consumer's thread (see the module doc).
+        self.reader_thread = reader_thread
+        self._pulls = not reader_thread
         self._ser: serial.Serial | None = None
         self._thread: threading.Thread | None = None
 
@@ -242,9 +269,10 @@ class SerialTransport(Transport):
         except (OSError, serial.SerialException, ValueError) as exc:
             raise TransportError(f"cannot open serial port {self.port!r}: {exc}") from None
         self._ser = ser
-        self._thread = threading.Thread(target=self._reader, args=(ser,), name=f"ptca-rx {self.port}",
-                                        daemon=True)
-        self._thread.start()
+        if self.reader_thread:
+            self._thread = threading.Thread(target=self._reader, args=(ser,), name=f"ptca-rx {self.port}",
+                                            daemon=True)
+            self._thread.start()
 
     def _close_io(self) -> None:
         ser, self._ser = self._ser, None
@@ -266,6 +294,26 @@ class SerialTransport(Transport):
         if ser is None:
             raise serial.SerialException("port closed")
         ser.write(data)
+
+    def _pull(self, timeout_s: float) -> None:
+        ser = self._ser
+        fd = None if ser is None else ser.fd
+        if fd is None:
+            return
+        try:
+            ready, _, _ = select.select((fd,), (), (), timeout_s)
+            if not ready:
+                return
+            data = os.read(fd, 1 << 16)  # everything the line has (the fd is non-blocking)
+        except (BlockingIOError, InterruptedError):
+            return
+        except (OSError, ValueError) as exc:  # EIO: the other end of a pty closed; unplugged device
+            self._link_lost(exc)
+            return
+        if not data:
+            self._link_lost("end of file on the serial port")
+            return
+        self._on_bytes(data)
 
     def _reader(self, ser: serial.Serial) -> None:
         """Only frames bytes: everything else happens in the consumer's thread."""
@@ -396,11 +444,26 @@ class RigClient:
     def recv(self, timeout_s: float | None = 0.0) -> p.Frame | None:
         """Next frame from the rig (see class docstring); raises :class:`Disconnected`."""
         frame = self._pending.popleft() if self._pending else self.transport.recv(timeout_s)
+        return self._track(frame)
+
+    def recv_batch(self, timeout_s: float = 0.0, max_frames: int = 1024) -> list[p.Frame]:
+        """Every frame available (up to ``max_frames``), waiting up to ``timeout_s`` for the first:
+        one wake-up per burst of frames (the actuator loop).  Raises :class:`Disconnected` only when
+        nothing is left to return."""
+        if self._pending:
+            frames = [self._pending.popleft() for _ in range(min(len(self._pending), max_frames))]
+        else:
+            frames = self.transport.recv_batch(timeout_s, max_frames)
+        for f in frames:
+            self._track(f)
+        return frames
+
+    def _track(self, frame: p.Frame | None) -> p.Frame | None:
         if isinstance(frame, p.HelloReply):
             if frame.nonce == self._nonce:
                 self._accept_reply(frame)
         elif isinstance(frame, p.Sample):
-            if self.info is not None and not frame.status & p.SampleStatus.HOST_SEEN \
+            if self.info is not None and not int(frame.status) & _HOST_SEEN \
                     and time.monotonic() - self._last_hello > self.hello_timeout_s:
                 self._send_hello()  # the rig forgot us: it rebooted; the reply updates info
         elif isinstance(frame, p.Error):

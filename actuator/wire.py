@@ -29,6 +29,7 @@ import json
 import math
 import re
 import struct
+from collections.abc import Callable
 from dataclasses import dataclass
 from enum import IntEnum, IntFlag
 from typing import Any, ClassVar
@@ -49,6 +50,7 @@ __all__ = [
     "ReplyCode",
     "ActuatorState",
     "ActuatorCommand",
+    "fields_encoder",
     "CommandReply",
     "TipTarget",
     "Stop",
@@ -349,6 +351,25 @@ def encode(msg: Any) -> bytes:
     if codec is None:
         raise WireError(f"not a wire message: {type(msg).__name__}")
     return codec.encode(msg)
+
+
+def fields_encoder(cls: type) -> Callable[..., bytes]:
+    """A fast encoder of a fixed-layout message (no ``str`` fields) from its field values, positional
+    in dataclass order: ``fields_encoder(ActuatorState)(seq, rig_seq, …)`` returns the bytes that
+    ``encode(ActuatorState(seq, rig_seq, …))`` returns, without building the dataclass (the actuator's
+    per-sample path).  Raises :class:`WireError` like :func:`encode`."""
+    codec = _CODECS.get(cls)
+    if codec is None or codec.strings:
+        raise WireError(f"no fixed-layout encoder for {getattr(cls, '__name__', cls)}")
+    header, pack = codec.header, codec.struct.pack
+
+    def encode_fields(*values: Any) -> bytes:
+        try:
+            return header + pack(*values)
+        except (struct.error, OverflowError) as exc:
+            raise WireError(f"cannot encode {cls.__name__}: {exc}") from None
+
+    return encode_fields
 
 
 def decode(payload: bytes | bytearray | memoryview, expect: type | None = None) -> Any:

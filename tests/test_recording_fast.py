@@ -1,0 +1,88 @@
+"""RecordingWriter.append_values (the actuator's cheap path): the same text as append, same failure rules."""
+
+from __future__ import annotations
+
+import math
+import subprocess
+import sys
+import textwrap
+import time
+
+import numpy as np
+import pytest
+
+from actuator.recording import RecordingWriter, read_recording
+
+COLS = ("t_s", "inductance_uH", "pressure_MPa", "force_N", "length_mm", "mode", "t_host_ns")
+KINDS = "gggggdd"
+
+
+def test_append_values_writes_what_append_writes(tmp_path):
+    rows = [(0.0, 10.123456789012, 0.3, math.nan, 140.0, 2, 1_700_000_000_123_456_789),
+            (0.002, 1e-7, -0.0, math.inf, -math.inf, 0, 1),
+            (1e12, 123456.7890123, 5e-324, 1.5, math.nan, True, 0),
+            (0.004, math.nan, 0.1, np.float64(2.5), np.float32(1.25), np.int64(3), 2)]
+    a, b = tmp_path / "a.csv", tmp_path / "b.csv"
+    with RecordingWriter(a, COLS) as wa, RecordingWriter(b, COLS, kinds=KINDS) as wb:
+        for r in rows:
+            wa.append(r)
+            wb.append_values(r)
+        wb.append_values((0.005, 1.0, 0.1, None, 1.0, 1, 3))  # None: the general path
+        wa.append((0.005, 1.0, 0.1, None, 1.0, 1, 3))
+    assert a.read_text() == b.read_text()
+    assert ",,," in a.read_text().splitlines()[2]  # inf, -inf: empty cells, never 'inf'
+    assert "nan" not in b.read_text() and "inf" not in b.read_text()
+
+
+def test_kinds_are_checked_and_without_kinds_append_values_is_append(tmp_path):
+    with pytest.raises(ValueError):
+        RecordingWriter(tmp_path / "x.csv", COLS, kinds="gg")
+    with pytest.raises(ValueError):
+        RecordingWriter(tmp_path / "y.csv", COLS, kinds="gggggdx")
+    with RecordingWriter(tmp_path / "z.csv", COLS) as w:
+        w.append_values((0.0, 1.0, 0.1, math.nan, 1.0, 1, 3))
+    assert read_recording(tmp_path / "z.csv").n_rows == 1
+
+
+def test_rows_flushed_by_count_and_by_the_timer(tmp_path):
+    p = tmp_path / "rec.csv"
+    w = RecordingWriter(p, COLS, kinds=KINDS, flush_every_rows=10, flush_every_s=0.05)
+    for i in range(10):
+        w.append_values((i * 0.002, 10.0, 0.1, math.nan, 1.0, 0, i))
+    assert len(p.read_text().splitlines()) == 11  # header + 10 rows handed to the OS
+    w.append_values((0.02, 10.0, 0.1, math.nan, 1.0, 0, 10))
+    w.flush_if_due()  # not due yet: the row stays buffered
+    deadline = time.monotonic() + 5
+    while len(p.read_text().splitlines()) < 12 and time.monotonic() < deadline:
+        time.sleep(0.01)  # polling interval; flush_if_due is what the node's loop calls when idle
+        w.flush_if_due()
+    assert len(p.read_text().splitlines()) == 12
+    w.close()
+
+
+def test_append_values_cuts_back_to_the_last_complete_row_when_writes_fail(tmp_path):
+    """RLIMIT_FSIZE makes the OS refuse writes mid-row (EFBIG), as a full disk does with ENOSPC."""
+    path = tmp_path / "rec.csv"
+    code = textwrap.dedent(f"""
+        import math, resource, signal
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+        resource.setrlimit(resource.RLIMIT_FSIZE, (20000, 20000))
+        from actuator.recording import RecordingWriter
+        w = RecordingWriter({str(path)!r}, {COLS!r}, kinds={KINDS!r}, flush_every_rows=7)
+        n = 0
+        try:
+            while True:
+                w.append_values((n * 0.01, 10.123456, 0.3, math.nan, 120.25, 1, 1700000000123456789 + n))
+                n += 1
+        except OSError as exc:
+            print("failed after", n, "rows:", exc.errno, flush=True)
+        w.close()
+    """)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert "failed after" in out.stdout, out.stderr
+    assert path.stat().st_size <= 20000
+    rec = read_recording(path)
+    assert rec.n_rows > 100
+    assert rec.t_s[-1] == pytest.approx((rec.n_rows - 1) * 0.01)
+    last = path.read_text().splitlines()[-1].split(",")
+    assert int(last[-1]) == 1700000000123456789 + rec.n_rows - 1  # the ints are exact (no float round trip)

@@ -1,0 +1,65 @@
+"""SerialTransport without a reader thread (the actuator's mode): recv reads the pty itself."""
+
+from __future__ import annotations
+
+import os
+import threading
+
+import pytest
+
+from actuator import protocol as p
+from actuator.transport import Disconnected, RigClient, SerialTransport
+from tests.test_transport import FakeRig, make_pty, next_of
+
+
+@pytest.fixture
+def pulled():
+    master, slave, name = make_pty()
+    fake = FakeRig(master, rate_hz=500.0)
+    tr = SerialTransport(name, reader_thread=False)
+    yield fake, tr
+    tr.close()
+    if not fake.stop_evt.is_set():
+        fake.close()
+    os.close(slave)
+
+
+def test_pull_mode_handshake_batches_and_no_reader_thread(pulled):
+    fake, tr = pulled
+    before = {t.name for t in threading.enumerate()}
+    client = RigClient(tr)
+    info = client.connect()
+    assert info.boot_id == fake.boot_id
+    assert not any(n.startswith("ptca-rx") for n in {t.name for t in threading.enumerate()} - before)
+    seq = client.set_pressure(0.2)
+    got: list[p.Frame] = []
+    while not any(isinstance(f, p.Ack) and f.acked_seq == seq for f in got):
+        batch = client.recv_batch(1.0)
+        assert batch, "nothing within 1 s"
+        got += batch
+    samples = [f for f in got if isinstance(f, p.Sample)]
+    assert samples and all(s.status & p.SampleStatus.HOST_SEEN for s in samples[-1:])
+    assert tr.stats.decoder.frames_lost == 0
+    client.close()
+
+
+def test_pull_mode_recv_zero_timeout_reads_the_port(pulled):
+    fake, tr = pulled
+    tr.open()
+    next_of(tr, p.Sample)  # blocking recv pulls
+    n = tr.stats.frames_rx
+    for _ in range(200_000):  # recv(0.0) alone (no blocking wait) must still read what arrived
+        if tr.recv(0.0) is not None and tr.stats.frames_rx > n + 3:
+            break
+    assert tr.stats.frames_rx > n + 3
+
+
+def test_pull_mode_detects_the_other_end_closing(pulled):
+    fake, tr = pulled
+    client = RigClient(tr)
+    client.connect()
+    fake.close()  # the pty master closes: the host side reads EIO / EOF
+    with pytest.raises(Disconnected):
+        for _ in range(10_000):
+            client.recv_batch(0.5)
+    assert tr.stats.disconnects == 1 and not tr.connected
