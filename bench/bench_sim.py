@@ -1,13 +1,20 @@
 """Simulator benchmark: speed × real time, real-time pacing jitter, 8 rigs in one process.
 
-    .venv/bin/python bench/bench_sim.py [--seconds 10]
+    .venv/bin/python bench/bench_sim.py [--seconds 10] [--repeat N] [--spin-us US]
+                                        [--realtime-priority N] [--floor]
 
 1. sim speed: one rig at 500 Hz — physics + sensors only (``RigPlant.step``), and with the protocol
    (``VirtualRig.step``: SAMPLE encoding into an in-process pipe, heartbeats, watchdog).
 2. real-time jitter: ``ptca sim rig`` with one rig on a pty; a pyserial host keeps the session
-   alive and timestamps every SAMPLE on arrival.  Reported: the rig's step lateness behind its
-   deadline (``--stats``) and the host-side inter-arrival jitter |Δt − 2 ms|.
+   alive and timestamps every SAMPLE on arrival.  Reported separately:
+   * rig side (``--stats``, ``--timing-log``): when the frames went out against their absolute
+     deadline (write lateness) and |interval between writes − 2 ms| (write jitter);
+   * host side: inter-arrival jitter |Δt − 2 ms| of the SAMPLEs, and the host's wake-up latency
+     (arrival − the rig's write time of the same frame: both are ``time.monotonic``);
+   * the CPU the rig process used (% of one core) and the scheduling its pacer got.
 3. eight rigs in one ``ptca sim rig`` process (one pacer thread), a host reading every port.
+4. ``--floor``: the same host against a bare writer process (no physics, no Python in the way between
+   deadline and write but a spin) — the machine's own floor for the host-side figures.
 """
 
 from __future__ import annotations
@@ -16,6 +23,7 @@ import argparse
 import json
 import os
 import re
+import select
 import subprocess
 import sys
 import tempfile
@@ -62,102 +70,244 @@ def speed_protocol(seconds: float) -> float:
     return seconds / el
 
 
-class _Reader(threading.Thread):
-    """pyserial host on one port: hello, heartbeats every 100 ms, arrival times of SAMPLEs."""
+class _Port:
+    """One pyserial port of the host: decoder, arrival times and rig timestamps of its SAMPLEs."""
 
-    def __init__(self, path: str, stop: threading.Event) -> None:
-        super().__init__(daemon=True)
+    def __init__(self, path: str) -> None:
         import serial
 
-        self.ser = serial.Serial(path, p.DEFAULT_BAUD, timeout=0.02)
-        self.stop_ev = stop
+        self.ser = serial.Serial(path, p.DEFAULT_BAUD, timeout=0)
+        self.dec = p.FrameDecoder()
+        self.enc = p.FrameEncoder()
         self.arrivals: list[int] = []
         self.t_us: list[int] = []
         self.tripped = 0
 
+
+class _Host(threading.Thread):
+    """pyserial host on every port from one thread (``select`` on all of them, so the host's own
+    figures are not made of GIL hand-overs between reader threads): HELLO, a HEARTBEAT every 100 ms,
+    the arrival time of every SAMPLE (``time.monotonic_ns`` right after the read that completed it)."""
+
+    def __init__(self, paths: list[str], stop: threading.Event) -> None:
+        super().__init__(daemon=True)
+        self.ports = [_Port(pth) for pth in paths]
+        self.stop_ev = stop
+
     def run(self) -> None:
-        dec = p.FrameDecoder()
-        enc = p.FrameEncoder()
-        self.ser.write(enc.encode(p.Hello(nonce=3, sample_rate_hz=500)))
+        by_fd = {pt.ser.fileno(): pt for pt in self.ports}
+        fds = list(by_fd)
+        for pt in self.ports:
+            pt.ser.write(pt.enc.encode(p.Hello(nonce=3, sample_rate_hz=500)))
         last_hb = time.monotonic()
         while not self.stop_ev.is_set():
-            data = self.ser.read(max(1, self.ser.in_waiting))  # returns as soon as a byte is there
-            now = time.monotonic_ns()
-            for f in dec.feed(data):
-                if isinstance(f, p.Sample):
-                    self.arrivals.append(now)
-                    self.t_us.append(f.t_us)
-                    if f.status & p.SampleStatus.WATCHDOG_TRIPPED:
-                        self.tripped += 1
+            ready, _, _ = select.select(fds, [], [], 0.02)
+            for fd in ready:
+                pt = by_fd[fd]
+                data = pt.ser.read(max(1, pt.ser.in_waiting))
+                now = time.monotonic_ns()
+                for f in pt.dec.feed(data):
+                    if isinstance(f, p.Sample):
+                        pt.arrivals.append(now)
+                        pt.t_us.append(f.t_us)
+                        if f.status & p.SampleStatus.WATCHDOG_TRIPPED:
+                            pt.tripped += 1
             if time.monotonic() - last_hb > 0.1:
-                self.ser.write(enc.encode(p.Heartbeat()))
+                for pt in self.ports:
+                    pt.ser.write(pt.enc.encode(p.Heartbeat()))
                 last_hb = time.monotonic()
-        self.ser.close()
+        for pt in self.ports:
+            pt.ser.close()
 
 
-def run_rigs(n_rigs: int, seconds: float) -> dict:
+_STATS = re.compile(r"(\d+) steps, (\d+) deadline misses, lateness p50 ([\d.]+) ms p99 ([\d.]+) ms max "
+                    r"([\d.]+) ms; write lateness p50 ([\d.]+) ms p99 ([\d.]+) ms max ([\d.]+) ms; write "
+                    r"jitter p50 ([\d.]+) ms p99 ([\d.]+) ms max ([\d.]+) ms; cpu ([\d.]+) s in ([\d.]+) s "
+                    r"\(([\d.]+) % of a core, pacer thread ([\d.]+) %\); (.*)")
+_STAT_KEYS = ("rig_steps", "misses", "late_p50_ms", "late_p99_ms", "late_max_ms", "write_p50_ms",
+              "write_p99_ms", "write_max_ms", "wjit_p50_ms", "wjit_p99_ms", "wjit_max_ms", "cpu_s", "wall_s",
+              "cpu_pct", "pacer_cpu_pct")
+
+# The floor's writer: a SAMPLE every 2 ms at absolute deadlines, reached by a spin (SCHED_FIFO if
+# permitted), nothing else in the loop.  argv: seconds, timing-log path.
+_FLOOR_WRITER = r"""
+import os, sys, time, tty
+from actuator import protocol as p
+try:
+    os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))
+except OSError:
+    pass
+m, s = os.openpty(); tty.setraw(s)
+print("f1", os.ttyname(s), flush=True)
+secs, log = float(sys.argv[1]), sys.argv[2]
+enc = p.FrameEncoder(); t0 = time.monotonic() + 0.3; rows = []
+for k in range(int(secs * 500)):
+    d = t0 + k * 0.002
+    left = d - time.monotonic() - 300e-6
+    if left > 0:
+        time.sleep(left)
+    while time.monotonic() < d:
+        pass
+    t_us = k * 2000
+    try:
+        os.write(m, enc.encode(p.Sample(t_us=t_us, ldc_code=12345, pressure_mpa=0.1)))
+    except OSError:
+        pass
+    rows.append(f"f1,{t_us},{d:.7f},{time.monotonic():.7f}\n")
+with open(log, "w") as fh:
+    fh.write("rig,t_us,deadline_s,written_s\n"); fh.writelines(rows)
+"""
+
+
+def _cpu_times() -> list[int]:
+    """The machine's CPU time counters (/proc/stat: user nice system idle iowait irq softirq steal)."""
+    try:
+        with open("/proc/stat") as fh:
+            return [int(v) for v in fh.readline().split()[1:9]]
+    except (OSError, ValueError):
+        return [0] * 8
+
+
+def _machine(before: list[int], after: list[int]) -> dict:
+    """Busy and steal (time the hypervisor gave the vCPUs to someone else) as % of all CPU time."""
+    d = [b - a for a, b in zip(before, after, strict=True)]
+    total = sum(d) or 1
+    return {"busy_pct": 100.0 * (total - d[3] - d[4] - d[7]) / total, "steal_pct": 100.0 * d[7] / total}
+
+
+def _pcts(a) -> tuple[float, float, float]:
+    a = np.asarray(a, dtype=float)
+    if a.size == 0:
+        return (float("nan"),) * 3
+    return float(np.percentile(a, 50)), float(np.percentile(a, 99)), float(a.max())
+
+
+def run_rigs(n_rigs: int, seconds: float, spin_us: float | None = None, priority: int | None = None,
+             floor: bool = False) -> dict:
+    load0, cpu0 = os.getloadavg()[0], _cpu_times()
     with tempfile.TemporaryDirectory() as d:
         cfg = Path(d) / "rigs.json"
+        log = Path(d) / "timing.csv"
         cfg.write_text(json.dumps({"rigs": [{"id": f"a{i + 1}", "fixture": "isometric", "seed": i}
                                             for i in range(n_rigs)],
                                    "crosstalk": {"matrix": [[0.0 if i == j else 0.01 for j in range(n_rigs)]
                                                             for i in range(n_rigs)]}}))
-        proc = subprocess.Popen([PTCA, "sim", "rig", str(cfg), "--stats", "--duration", str(seconds + 1.5)],
-                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                                env=dict(os.environ, PYTHONUNBUFFERED="1"))
-        paths = [proc.stdout.readline().split()[1] for _ in range(n_rigs)]
+        if floor:
+            cmd = [sys.executable, "-c", _FLOOR_WRITER, str(seconds + 1.0), str(log)]
+        else:
+            cmd = [PTCA, "sim", "rig", str(cfg), "--stats", "--duration", str(seconds + 1.5),
+                   "--timing-log", str(log)]
+            if spin_us is not None:
+                cmd += ["--spin-us", str(spin_us)]
+            if priority is not None:
+                cmd += ["--realtime-priority", str(priority)]
+        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                env=dict(os.environ, PYTHONUNBUFFERED="1",
+                                         PYTHONPATH=str(Path(__file__).resolve().parents[1])))
+        ids_paths = [proc.stdout.readline().split() for _ in range(n_rigs)]
         stop = threading.Event()
-        readers = [_Reader(pth, stop) for pth in paths]
-        for r in readers:
-            r.start()
+        host = _Host([pth for _, pth in ids_paths], stop)
+        host.start()
         time.sleep(seconds + 0.5)  # the measurement window itself (not synchronisation)
         stop.set()
-        for r in readers:
-            r.join(2.0)
+        host.join(2.0)
+        readers = host.ports
         _, err = proc.communicate(timeout=30)
-    m = re.search(r"(\d+) steps, (\d+) deadline misses, lateness p50 ([\d.]+) ms "
-                  r"p99 ([\d.]+) ms max ([\d.]+)", err)
-    out = {"rig_steps": int(m.group(1)), "misses": int(m.group(2)), "late_p50_ms": float(m.group(3)),
-           "late_p99_ms": float(m.group(4)), "late_max_ms": float(m.group(5))} if m else {"stderr": err}
-    jit = []
+        written = {}
+        if log.exists():
+            for line in log.read_text().splitlines()[1:]:
+                rid, t_us, _, w = line.split(",")
+                written[(rid, int(t_us))] = float(w)
+    out: dict = {"load": max(load0, os.getloadavg()[0]), **_machine(cpu0, _cpu_times())}
+    m = _STATS.search(err)
+    if m:
+        out.update({k: (int(v) if k in ("rig_steps", "misses") else float(v))
+                    for k, v in zip(_STAT_KEYS, m.groups(), strict=False)})
+        out["sched"] = m.group(16).strip()
+    elif not floor:
+        out["stderr"] = err
+    jit, lat, wjit = [], [], []
     gaps = 0
-    for r in readers:
+    for (rid, _), r in zip(ids_paths, readers, strict=True):
         a = np.asarray(r.arrivals[100:], dtype=np.int64)  # skip the start-up
         tu = np.asarray(r.t_us[100:], dtype=np.int64)
         if a.size > 2:
             jit.append(np.abs(np.diff(a) / 1e6 - 2.0))
             gaps += int(np.sum(np.diff(tu) != 2000))
-    j = np.concatenate(jit) if jit else np.zeros(1)
-    out.update(host_jitter_p50_ms=float(np.percentile(j, 50)), host_jitter_p99_ms=float(np.percentile(j, 99)),
-               samples=int(sum(len(r.arrivals) for r in readers)), t_us_gaps=gaps,
+            w = np.array([written.get((rid, int(t)), np.nan) for t in tu])
+            ok = np.isfinite(w)
+            lat.append(a[ok] / 1e9 - w[ok])
+            wj = np.abs(np.diff(w) - 0.002)
+            wjit.append(wj[np.isfinite(wj)])
+    j = np.concatenate(jit) if jit else np.zeros(0)
+    hl = np.concatenate(lat) if lat else np.zeros(0)
+    wj = np.concatenate(wjit) if wjit else np.zeros(0)
+    out.update(zip(("host_jitter_p50_ms", "host_jitter_p99_ms", "host_jitter_max_ms"), _pcts(j), strict=True))
+    out.update(zip(("host_lat_p50_ms", "host_lat_p99_ms", "host_lat_max_ms"), _pcts(hl * 1e3), strict=True))
+    out.update(zip(("rxwjit_p50_ms", "rxwjit_p99_ms", "rxwjit_max_ms"), _pcts(wj * 1e3), strict=True))
+    out.update(samples=int(sum(len(r.arrivals) for r in readers)), t_us_gaps=gaps,
                watchdog_trips=sum(r.tripped for r in readers))
     return out
+
+
+_ROWS = (("load", "load average (1 min, worst of start/end)"),
+         ("busy_pct", "machine busy (% of both cores, others included)"),
+         ("steal_pct", "machine steal (% taken by the hypervisor)"),
+         ("sched", "rig pacer scheduling"),
+         ("late_p50_ms", "rig: step lateness p50 (ms)"), ("late_p99_ms", "rig: step lateness p99 (ms)"),
+         ("write_p50_ms", "rig: write lateness p50 (ms, last frame of a step)"),
+         ("write_p99_ms", "rig: write lateness p99 (ms)"), ("write_max_ms", "rig: write lateness max (ms)"),
+         ("wjit_p50_ms", "rig: write jitter |dt-2ms| p50 (ms)"), ("wjit_p99_ms", "rig: write jitter p99 (ms)"),
+         ("wjit_max_ms", "rig: write jitter max (ms)"),
+         ("rxwjit_p99_ms", "rig: write jitter p99, frames the host got (ms)"),
+         ("misses", "rig: deadline misses (> 1 period)"), ("rig_steps", "rig: steps"),
+         ("cpu_pct", "rig process CPU (% of one core)"), ("pacer_cpu_pct", "rig pacer thread CPU (%)"),
+         ("host_jitter_p50_ms", "host: inter-arrival |dt-2ms| p50 (ms)"),
+         ("host_jitter_p99_ms", "host: inter-arrival |dt-2ms| p99 (ms)"),
+         ("host_jitter_max_ms", "host: inter-arrival |dt-2ms| max (ms)"),
+         ("host_lat_p50_ms", "host: wake-up latency after write p50 (ms)"),
+         ("host_lat_p99_ms", "host: wake-up latency p99 (ms)"), ("host_lat_max_ms", "host: wake-up latency max (ms)"),
+         ("samples", "host: samples received (all ports)"), ("t_us_gaps", "host: rig-time gaps in samples"),
+         ("watchdog_trips", "host: samples with WATCHDOG_TRIPPED"))
+
+
+def _cell(v) -> str:
+    if isinstance(v, float):
+        return f"{v:12.3f}"
+    s = "?" if v is None else str(v).replace("SCHED_", "")
+    return f"{s[:12]:>12s}"
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seconds", type=float, default=10.0, help="simulated/measured seconds per test")
+    ap.add_argument("--repeat", type=int, default=1, help="real-time runs per column (default 1)")
+    ap.add_argument("--spin-us", type=float, default=None, help="ptca sim rig --spin-us (default: its own)")
+    ap.add_argument("--realtime-priority", type=int, default=None,
+                    help="ptca sim rig --realtime-priority (default: its own; 0 = normal scheduling)")
+    ap.add_argument("--floor", action="store_true", help="also measure the host against a bare writer")
+    ap.add_argument("--no-speed", action="store_true", help="skip the faster-than-real-time figures")
     args = ap.parse_args()
     load = os.getloadavg()[0]
     print(f"# bench_sim  (cores {os.cpu_count()}, load average {load:.2f})")
-    phys = speed_physics(args.seconds * 5)
-    proto = speed_protocol(args.seconds * 5)
-    print(f"{'sim speed, 1 rig @500 Hz, physics+sensors':52s} {phys:8.1f} x real time   (target >= 50)")
-    print(f"{'sim speed, 1 rig @500 Hz, + protocol frames':52s} {proto:8.1f} x real time")
-    one = run_rigs(1, args.seconds)
-    eight = run_rigs(8, args.seconds)
-    print(f"{'':52s} {'1 rig':>12s} {'8 rigs':>12s}")
-    for key, label in (("late_p50_ms", "step lateness p50 (ms)"), ("late_p99_ms", "step lateness p99 (ms)"),
-                       ("late_max_ms", "step lateness max (ms)"), ("misses", "deadline misses (> 1 period)"),
-                       ("rig_steps", "steps"),
-                       ("host_jitter_p50_ms", "host inter-arrival |dt-2ms| p50 (ms)"),
-                       ("host_jitter_p99_ms", "host inter-arrival |dt-2ms| p99 (ms)"),
-                       ("samples", "samples received (all ports)"), ("t_us_gaps", "rig-time gaps in samples"),
-                       ("watchdog_trips", "samples with WATCHDOG_TRIPPED")):
-        a, b = one.get(key, "?"), eight.get(key, "?")
-        fa = f"{a:12.3f}" if isinstance(a, float) else f"{a!s:>12s}"
-        fb = f"{b:12.3f}" if isinstance(b, float) else f"{b!s:>12s}"
-        print(f"{label:52s} {fa} {fb}")
+    if not args.no_speed:
+        phys = speed_physics(args.seconds * 5)
+        proto = speed_protocol(args.seconds * 5)
+        print(f"{'sim speed, 1 rig @500 Hz, physics+sensors':52s} {phys:8.1f} x real time   (target >= 50)")
+        print(f"{'sim speed, 1 rig @500 Hz, + protocol frames':52s} {proto:8.1f} x real time")
+    cols: list[tuple[str, dict]] = []
+    for k in range(args.repeat):
+        tag = f" #{k + 1}" if args.repeat > 1 else ""
+        if args.floor:
+            cols.append((f"floor{tag}", run_rigs(1, args.seconds, floor=True)))
+        cols.append((f"1 rig{tag}", run_rigs(1, args.seconds, args.spin_us, args.realtime_priority)))
+        cols.append((f"8 rigs{tag}", run_rigs(8, args.seconds, args.spin_us, args.realtime_priority)))
+    print(f"{'':52s} " + " ".join(f"{name:>12s}" for name, _ in cols))
+    for key, label in _ROWS:
+        print(f"{label:52s} " + " ".join(_cell(c.get(key)) for _, c in cols))
+    for name, c in cols:
+        if "stderr" in c:
+            print(f"{name}: could not parse the rig's stats: {c['stderr'].strip()[-300:]}")
 
 
 if __name__ == "__main__":

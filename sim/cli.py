@@ -41,7 +41,17 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     rig.add_argument("--truth-dir", default=None, metavar="DIR",
                      help="write DIR/ID.csv per rig: measurements and ground truth of every step")
     rig.add_argument("--stats", action="store_true",
-                     help="print pacing statistics (jitter, deadline misses) on stderr at exit")
+                     help="print pacing statistics (write lateness and jitter, deadline misses, CPU) on "
+                     "stderr at exit")
+    rig.add_argument("--spin-us", type=float, default=200.0, metavar="US",
+                     help="sleep until US microseconds before each deadline, then spin on the clock "
+                     "(default 200; 0 = never spin; costs up to US per step of CPU)")
+    rig.add_argument("--realtime-priority", type=int, default=10, metavar="N",
+                     help="run the pacer SCHED_FIFO at priority N if permitted, else nice -10, else "
+                     "normally (default 10; 0 = normal scheduling)")
+    rig.add_argument("--timing-log", default=None, metavar="FILE",
+                     help="at exit write FILE (CSV rig,t_us,deadline_s,written_s): when each rig's "
+                     "frames of each step were written against their deadline (time.monotonic)")
     rig.set_defaults(func=_rig)
 
 
@@ -79,4 +89,5 @@ def _rig(args: argparse.Namespace) -> int:
     from sim import rig
 
     return rig.main_rig(args.config, speed=args.speed, duration_s=args.duration,
-                        truth_dir=args.truth_dir, stats=args.stats)
+                        truth_dir=args.truth_dir, stats=args.stats, spin_us=args.spin_us,
+                        realtime_priority=args.realtime_priority, timing_log=args.timing_log)

@@ -8,8 +8,11 @@
 * :class:`RigBench` — several rigs stepped together (one :class:`sim.plant.PlantGroup`, so their
   inductance sensors share a crosstalk matrix).
 * :class:`Pacer` — one thread stepping every bench against absolute ``time.monotonic`` deadlines
-  (``speed`` × real time), waking early on pty input so commands are answered at once; it records
-  how late each step started (jitter) and counts deadline misses.
+  (``speed`` × real time), waking early on pty input so commands are answered at once.  A step's
+  physics is computed right after the previous frames went out, so at the deadline only the frames
+  are written (every due bench, in deadline order); the wait ends in a short spin, and the thread
+  asks for SCHED_FIFO when told to (falling back gracefully).  It records when each step's frames
+  went out (lateness, write jitter), deadline misses and its CPU time.
 
 Ground truth stays on this side: ``rig.last_reading`` / ``rig.readings`` / ``on_reading`` callbacks
 and the ``--truth-dir`` CSVs; SAMPLE frames carry only what a real rig measures.
@@ -29,12 +32,14 @@ import os
 import random
 import select
 import signal
+import struct
 import sys
 import threading
 import time
 import tty
 from collections import deque
 from collections.abc import Callable, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -53,6 +58,29 @@ _MIN_RATE, _MAX_RATE = 10, 500
 _WD, _STOPPED = int(S.WATCHDOG_TRIPPED), int(S.STOPPED)
 _OVERP, _MOVING = int(S.OVERPRESSURE), int(S.STAGE_MOVING)
 _CLAMPED, _TXO, _HOST = int(S.SETPOINT_CLAMPED), int(S.TX_OVERFLOW), int(S.HOST_SEEN)
+
+# SAMPLE is the one frame sent at the sample rate: it is packed here with the codec's own layout
+# (``p.LAYOUTS``), CRC and COBS rules but without the generic path's per-field work (≈ 3× cheaper);
+# tests/test_sim_rig.py checks the bytes against ``p.FrameEncoder``.  Any value the struct rejects
+# takes the codec's path, so errors stay the codec's.
+_SAMPLE_LAYOUT = p.LAYOUTS[int(p.FrameType.SAMPLE)]
+_FAST_SAMPLE = (_SAMPLE_LAYOUT.names == ("t_us", "ldc_code", "inductance_uh", "pressure_mpa",
+                                         "pressure_setpoint_mpa", "force_n", "length_mm", "status")
+                and _SAMPLE_LAYOUT.struct.size + 2 < 254)  # one COBS block per zero-free run
+_SAMPLE_PACK = _SAMPLE_LAYOUT.struct.pack
+_SAMPLE_HEAD = (p.PROTOCOL_VERSION, int(p.FrameType.SAMPLE))
+_CRC_PACK = struct.Struct("<H").pack
+_COBS_CODE = [bytes((n + 1,)) for n in range(254)]
+
+
+def _encode_sample(seq: int, t_us: int, ldc_code: int, inductance_uh: float, pressure_mpa: float,
+                   setpoint_mpa: float, force_n: float, length_mm: float, status: int) -> bytes:
+    """The SAMPLE frame ``p.FrameEncoder`` would produce with sequence number ``seq``."""
+    payload = _SAMPLE_PACK(*_SAMPLE_HEAD, seq, t_us, ldc_code, inductance_uh, pressure_mpa, setpoint_mpa,
+                           force_n, length_mm, status)
+    payload += _CRC_PACK(p.crc16(payload))
+    code = _COBS_CODE
+    return b"".join([code[len(c)] + c for c in payload.split(b"\x00")]) + b"\x00"
 
 
 class _RigPipeEnd(PipeTransport):
@@ -234,7 +262,9 @@ class VirtualRig:
                 self._pipe = None
 
     def _send(self, frame: p.Frame) -> None:
-        data = self.encoder.encode(frame)  # seq is consumed even when the frame is dropped
+        self._write_frame(self.encoder.encode(frame))  # seq is consumed even when the frame is dropped
+
+    def _write_frame(self, data: bytes) -> None:
         w = self._write
         if w is None:
             return
@@ -401,7 +431,20 @@ class VirtualRig:
         status = self.status()
         self.tx_overflow = False
         ind = r.inductance_uh if self.cfg.inductance_on_rig else math.nan
-        self._send(p.Sample(t_us=self.t_us, ldc_code=int(r.ldc_code) if self.cfg.ldc else 0,
+        code = int(r.ldc_code) if self.cfg.ldc else 0
+        if _FAST_SAMPLE:
+            enc = self.encoder
+            seq = enc.next_seq
+            try:
+                data = _encode_sample(seq, self.t_us, code, ind, r.pressure_mpa, self.plant.valve.setpoint_mpa,
+                                      r.force_n, r.length_mm, status)
+            except (struct.error, OverflowError, TypeError):
+                pass  # the codec's path below names the bad field
+            else:
+                enc.next_seq = (seq + 1) & 0xFFFF
+                self._write_frame(data)
+                return
+        self._send(p.Sample(t_us=self.t_us, ldc_code=code,
                             inductance_uh=ind, pressure_mpa=r.pressure_mpa,
                             pressure_setpoint_mpa=self.plant.valve.setpoint_mpa, force_n=r.force_n,
                             length_mm=r.length_mm, status=status))
@@ -425,18 +468,44 @@ class RigBench:
                 return r
         raise KeyError(rig_id)
 
-    def step(self, n: int = 1) -> None:
-        rigs = self.rigs
-        locks = [r._lock for r in rigs]
-        for _ in range(n):
+    @contextmanager
+    def _locked(self):
+        """All the rigs' locks (host frames from pipe senders wait while the bench steps)."""
+        locks = [r._lock for r in self.rigs]
+        for lk in locks:
+            lk.acquire()
+        try:
+            yield
+        finally:
             for lk in locks:
-                lk.acquire()
-            try:
-                for r, reading in zip(rigs, self.group.step(), strict=True):
+                lk.release()
+
+    def advance(self) -> list[Reading]:
+        """The physics of the next step only (under the rigs' locks); :meth:`emit` must follow.
+
+        The pacer computes a step as soon as the previous frames are out and writes it at its
+        deadline, so the physics never delays a write.  ``step()`` is ``emit(advance())``.
+        """
+        with self._locked():
+            return self.group.step()
+
+    def emit(self, readings: Sequence[Reading], stamps: list | None = None) -> None:
+        """Rig-side logic of a step computed by :meth:`advance`: watchdog, SAMPLE, heartbeat.
+
+        ``stamps``: append ``(rig, t_us, time.monotonic())`` after each rig's frames are written.
+        """
+        with self._locked():
+            clock = time.monotonic
+            for r, reading in zip(self.rigs, readings, strict=True):
+                r.after_step(reading)
+                if stamps is not None:
+                    stamps.append((r, r.t_us, clock()))
+
+    def step(self, n: int = 1) -> None:
+        for _ in range(n):
+            with self._locked():
+                for r, reading in zip(self.rigs, self.group.step(), strict=True):
                     r.after_step(reading)
-            finally:
-                for lk in locks:
-                    lk.release()
 
     def run_for(self, seconds: float) -> None:
         self.step(max(1, int(round(seconds / self.dt_s))))
@@ -448,40 +517,131 @@ class RigBench:
 
 @dataclass
 class PacerStats:
-    """Pacing figures: lateness of each step's start behind its deadline (s)."""
+    """Pacing figures (s).  ``lateness_s``: how late each step's frames started to go out behind the
+    deadline; ``write_lateness_s``: when the bench's last frame of the step was written;
+    ``write_jitter_s``: |interval between a bench's consecutive writes − period|, the rig-side twin
+    of a host's inter-arrival jitter.  ``cpu_s``/``wall_s``: the pacer thread's CPU and wall time;
+    ``sched``: the scheduling the thread got (``Pacer(realtime=...)``)."""
 
     steps: int = 0
     misses: int = 0  # steps started more than one period late
     lateness_s: deque = field(default_factory=lambda: deque(maxlen=200_000))
+    write_lateness_s: deque = field(default_factory=lambda: deque(maxlen=200_000))
+    write_jitter_s: deque = field(default_factory=lambda: deque(maxlen=200_000))
+    cpu_s: float = 0.0
+    wall_s: float = 0.0
+    sched: str = "SCHED_OTHER"
 
     def summary(self) -> dict:
         import numpy as np
 
-        lat = np.asarray(self.lateness_s) if self.lateness_s else np.zeros(1)
-        return {"steps": self.steps, "misses": self.misses,
-                "p50_ms": float(np.percentile(lat, 50) * 1e3), "p99_ms": float(np.percentile(lat, 99) * 1e3),
-                "max_ms": float(lat.max() * 1e3)}
+        def pct(d: deque) -> tuple[float, float, float]:
+            a = np.asarray(d) if d else np.zeros(1)
+            return (float(np.percentile(a, 50) * 1e3), float(np.percentile(a, 99) * 1e3), float(a.max() * 1e3))
+
+        (p50, p99, mx), w, j = pct(self.lateness_s), pct(self.write_lateness_s), pct(self.write_jitter_s)
+        return {"steps": self.steps, "misses": self.misses, "p50_ms": p50, "p99_ms": p99, "max_ms": mx,
+                "write_p50_ms": w[0], "write_p99_ms": w[1], "write_max_ms": w[2],
+                "jitter_p50_ms": j[0], "jitter_p99_ms": j[1], "jitter_max_ms": j[2],
+                "cpu_s": self.cpu_s, "wall_s": self.wall_s,
+                "cpu_pct": 100.0 * self.cpu_s / self.wall_s if self.wall_s > 0 else 0.0, "sched": self.sched}
+
+
+_PR_SET_TIMERSLACK = 29
+
+
+def _timer_slack(ns: int) -> bool:
+    """Set the calling thread's timer slack (Linux; 0 = back to the default).  The default 50 µs
+    slack is added to every timed wait; a pacer wants its wake-ups on time."""
+    try:
+        import ctypes
+
+        return ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_TIMERSLACK, ns, 0, 0, 0) == 0
+    except (OSError, AttributeError):
+        return False
+
+
+def enter_realtime(priority: int) -> tuple[str, Callable[[], None]]:
+    """Ask for SCHED_FIFO ``priority`` for the calling thread, else nice −10, else nothing.
+
+    Returns (what was obtained, a function restoring the thread's previous scheduling).  Never raises:
+    without CAP_SYS_NICE (or RLIMIT_RTPRIO / RLIMIT_NICE) the thread simply keeps SCHED_OTHER.
+    """
+    if priority <= 0 or not hasattr(os, "sched_setscheduler"):
+        return "SCHED_OTHER", lambda: None
+    try:
+        old_policy, old_param = os.sched_getscheduler(0), os.sched_getparam(0)
+        prio = min(int(priority), os.sched_get_priority_max(os.SCHED_FIFO))
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
+
+        def restore_fifo() -> None:
+            try:
+                os.sched_setscheduler(0, old_policy, old_param)
+            except OSError:
+                pass
+
+        return f"SCHED_FIFO {prio}", restore_fifo
+    except (OSError, AttributeError):
+        pass
+    tid = threading.get_native_id()  # setpriority on a tid changes that thread only (Linux)
+    try:
+        old_nice = os.getpriority(os.PRIO_PROCESS, tid)
+        os.setpriority(os.PRIO_PROCESS, tid, max(-20, old_nice - 10))
+
+        def restore_nice() -> None:
+            try:
+                os.setpriority(os.PRIO_PROCESS, tid, old_nice)
+            except OSError:
+                pass
+
+        return f"nice {os.getpriority(os.PRIO_PROCESS, tid)}", restore_nice
+    except (OSError, AttributeError):
+        return "SCHED_OTHER (real-time priority not permitted)", lambda: None
+
+
+_DEMOTE_AFTER = 200  # consecutive missed deadlines before a real-time pacer gives its priority back
 
 
 class Pacer:
     """Steps benches at ``speed`` × real time against absolute monotonic deadlines, one thread.
 
-    Between deadlines it waits in ``select`` on the rigs' pty masters, so host commands are handled
-    as they arrive.  A step that starts more than one period late counts as a miss; the pacer then
-    catches up (steps back to back) to keep rig time locked to wall time.
+    * Deadlines are absolute (``t0 + k·period``); the pacer never sleeps a period after its work.
+    * A bench with ``advance``/``emit`` (:class:`RigBench`) has its next step's physics computed right
+      after its frames went out, so at the deadline only the frames are encoded and written; other
+      bench-like objects (``dt_s``, ``rigs``, ``step()``: the robot plant) are stepped at the deadline.
+    * Every bench due at a wake-up is written first, in deadline order, then their physics is run.
+    * Between deadlines it waits in ``select`` on the rigs' pty masters (host commands are handled as
+      they arrive) until ``spin_s`` before the deadline, then spins on the clock (``spin_s`` of CPU
+      per step at most; 0 = no spin).  The thread's timer slack is set to 1 ns while it runs.
+    * ``realtime``: a SCHED_FIFO priority to ask for the pacer thread (0 = leave it alone); without
+      the privilege it falls back to nice −10, then to normal scheduling (``stats.sched`` says which).
+      A pacer that cannot keep up (``_DEMOTE_AFTER`` consecutive misses: too many rigs, too high a
+      ``speed``) gives the priority back rather than hog a core at real-time priority.
+    * The spin is at most a tenth of a period (a fast ``speed`` does not turn it into a busy loop).
+    * A step that starts more than one period late counts as a miss; the pacer then catches up (steps
+      back to back, still taking the host's frames) to keep rig time locked to wall time.
+    * ``trace``: a list to which ``(rig_id, t_us, deadline_s, written_s)`` (``time.monotonic``) is
+      appended for every step of every rig of a :class:`RigBench` (``ptca sim rig --timing-log``).
     """
 
-    def __init__(self, benches: Sequence[RigBench], speed: float = 1.0) -> None:
+    def __init__(self, benches: Sequence[RigBench], speed: float = 1.0, *, spin_s: float = 0.0,
+                 realtime: int = 0, trace: list | None = None) -> None:
         if not speed > 0:
             raise ValueError("speed must be > 0")
+        if not spin_s >= 0:
+            raise ValueError("spin_s must be >= 0")
         self.benches = list(benches)
         self.speed = float(speed)
+        self.spin_s = float(spin_s)
+        self.realtime = int(realtime)
+        self.trace = trace
         for b in self.benches:
             for r in b.rigs:
                 r.watchdog_scale = self.speed
         self.stats = PacerStats()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
+        self._demote: Callable[[], None] = lambda: None
 
     def start(self) -> Pacer:
         self._thread = threading.Thread(target=self.run, name="ptca-sim-pacer", daemon=True)
@@ -495,51 +655,119 @@ class Pacer:
             self._thread = None
 
     def run(self, duration_s: float | None = None) -> None:
+        sched, restore = enter_realtime(self.realtime)
+        self.stats.sched = sched
+        done = [False]
+
+        def demote() -> None:
+            if not done[0]:
+                done[0] = True
+                restore()
+
+        self._demote = demote
+        slack = _timer_slack(1)
+        cpu0 = time.thread_time()
+        try:
+            self._run(duration_s)
+        finally:
+            self.stats.cpu_s += time.thread_time() - cpu0
+            if slack:
+                _timer_slack(0)
+            demote()
+
+    def _run(self, duration_s: float | None) -> None:
         benches = self.benches
+        nb = len(benches)
         periods = [b.dt_s / self.speed for b in benches]
+        split = [callable(getattr(b, "advance", None)) and callable(getattr(b, "emit", None)) for b in benches]
         rigs = [r for b in benches for r in b.rigs]
         fds = {r.fileno: r for r in rigs if r.fileno is not None}
-        t0 = time.monotonic()
-        k = [1] * len(benches)
+        fdl = list(fds)
+        st, stop, trace = self.stats, self._stop, self.trace
+        spin = min(self.spin_s, 0.1 * min(periods)) if periods else 0.0
+        behind = 0
+        demote_after = _DEMOTE_AFTER if st.sched.startswith(("SCHED_FIFO", "nice")) else math.inf
+        clock = time.monotonic
+        pending: list = [b.advance() if s else None for b, s in zip(benches, split, strict=True)]
+        last_w: list[float | None] = [None] * nb
+        t0 = clock()
+        k = [1] * nb
         nxt = [t0 + pd for pd in periods]
         end = math.inf if duration_s is None else t0 + duration_s
-        st = self.stats
-        stop = self._stop
-        while not stop.is_set():
-            now = time.monotonic()
-            if now >= end:
-                break
-            i = min(range(len(nxt)), key=nxt.__getitem__)
-            due = nxt[i]
-            if now < due:
-                if fds:
-                    try:
-                        ready, _, _ = select.select(list(fds), [], [], due - now)
-                    except InterruptedError:
+
+        def poll(timeout: float) -> None:
+            try:
+                ready, _, _ = select.select(fdl, [], [], timeout)
+            except InterruptedError:
+                return
+            for fd in ready:
+                fds[fd].poll_pty()
+
+        try:
+            while not stop.is_set():
+                now = clock()
+                if now >= end:
+                    break
+                due = min(nxt)
+                if now < due:
+                    wait = due - now - spin
+                    if wait > 0:
+                        if fdl:
+                            poll(wait)
+                        else:
+                            stop.wait(wait)
                         continue
-                    for fd in ready:
-                        fds[fd].poll_pty()
-                else:
-                    stop.wait(due - now)
-                continue
-            late = now - due
-            st.lateness_s.append(late)
-            st.steps += 1
-            if late > periods[i]:
-                st.misses += 1
-                # Catching up: still take the host's frames before each step, else the steps run
-                # back to back with the host's commands waiting unread and the watchdog (rig time)
-                # trips although the host was never silent.
-                if fds:
-                    try:
-                        ready, _, _ = select.select(list(fds), [], [], 0)
-                    except InterruptedError:
-                        ready = []
-                    for fd in ready:
-                        fds[fd].poll_pty()
-            benches[i].step()
-            k[i] += 1
-            nxt[i] = t0 + k[i] * periods[i]
+                    while clock() < due:  # the last ``spin`` seconds: no wake-up latency
+                        pass
+                    now = clock()
+                order = sorted((j for j in range(nb) if nxt[j] <= now), key=nxt.__getitem__)
+                polled = False
+                for i in order:
+                    d = nxt[i]
+                    start = clock()
+                    late = start - d
+                    st.lateness_s.append(late)
+                    st.steps += 1
+                    if late > periods[i]:
+                        st.misses += 1
+                        behind += 1
+                        if behind >= demote_after:
+                            self._demote()
+                            st.sched += f" (given back after {behind} consecutive misses)"
+                            demote_after = math.inf
+                        # Catching up: still take the host's frames before each step, else the steps
+                        # run back to back with the host's commands waiting unread and the watchdog
+                        # (rig time) trips although the host was never silent.
+                        if fdl and not polled:
+                            poll(0)
+                            polled = True
+                    if split[i]:
+                        stamps = [] if trace is not None else None
+                        benches[i].emit(pending[i], stamps)
+                        pending[i] = None
+                        if stamps:
+                            trace.extend((r.cfg.id, t_us, d, w) for r, t_us, w in stamps)
+                    else:
+                        benches[i].step()
+                    if late <= periods[i]:
+                        behind = 0
+                    w = clock()
+                    st.write_lateness_s.append(w - d)
+                    if last_w[i] is not None:
+                        st.write_jitter_s.append(abs(w - last_w[i] - periods[i]))
+                    last_w[i] = w
+                for i in order:  # the next step's physics, now that this step's frames are out
+                    if split[i]:
+                        pending[i] = benches[i].advance()
+                    k[i] += 1
+                    nxt[i] = t0 + k[i] * periods[i]
+        finally:
+            # A step whose physics is done is still written, so every physics step of a bench has
+            # its rig-side logic run (readings, callbacks, frames) whoever steps the bench next.
+            for b, rd in zip(benches, pending, strict=True):
+                if rd is not None:
+                    b.emit(rd)
+            st.wall_s += clock() - t0
 
 
 # ---- config files --------------------------------------------------------------------------------
@@ -658,12 +886,17 @@ class _TruthWriter:
 
 
 def main_rig(config: str, speed: float | None = None, duration_s: float | None = None,
-             truth_dir: str | None = None, stats: bool = False) -> int:
+             truth_dir: str | None = None, stats: bool = False, spin_us: float = 0.0,
+             realtime_priority: int = 0, timing_log: str | None = None) -> int:
     """``ptca sim rig``: open a pty per rig, print ``ID PATH`` lines, pace until told to stop."""
     cfg = load_config(config)
     speed = cfg.speed if speed is None else speed
     if not speed > 0:
         raise PtcaError("--speed must be > 0")
+    if not 0.0 <= spin_us <= 1000.0:
+        raise PtcaError(f"--spin-us must be in 0..1000, got {spin_us}")
+    if not 0 <= realtime_priority <= 99:
+        raise PtcaError(f"--realtime-priority must be in 0..99, got {realtime_priority}")
     benches = cfg.benches()
     writers = []
     if truth_dir is not None:
@@ -678,7 +911,8 @@ def main_rig(config: str, speed: float | None = None, duration_s: float | None =
         for r in b.rigs:
             path = r.open_pty()
             print(f"{r.cfg.id} {path}", flush=True)
-    pacer = Pacer(benches, speed)
+    trace: list | None = [] if timing_log is not None else None
+    pacer = Pacer(benches, speed, spin_s=spin_us * 1e-6, realtime=realtime_priority, trace=trace)
     stop_sig = {"n": 0}
 
     def on_signal(signum, frame):
@@ -686,18 +920,32 @@ def main_rig(config: str, speed: float | None = None, duration_s: float | None =
         pacer._stop.set()
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    cpu0 = time.process_time()
     try:
         pacer.run(duration_s)
     finally:
+        cpu = time.process_time() - cpu0
         for s, h in old.items():
             signal.signal(s, h)
         for w in writers:
             w.close()
         for b in benches:
             b.close()
+    if trace is not None:
+        try:
+            with open(timing_log, "w") as fh:
+                fh.write("rig,t_us,deadline_s,written_s\n")
+                fh.writelines(f"{i},{t},{d:.7f},{w:.7f}\n" for i, t, d, w in trace)
+        except OSError as exc:
+            raise PtcaError(f"cannot write {timing_log}: {exc.strerror or exc}") from None
     if stats:
         s = pacer.stats.summary()
+        wall = s["wall_s"]
         print(f"sim rig: {s['steps']} steps, {s['misses']} deadline misses, lateness p50 "
-              f"{s['p50_ms']:.3f} ms p99 {s['p99_ms']:.3f} ms max {s['max_ms']:.3f} ms",
-              file=sys.stderr, flush=True)
+              f"{s['p50_ms']:.3f} ms p99 {s['p99_ms']:.3f} ms max {s['max_ms']:.3f} ms; "
+              f"write lateness p50 {s['write_p50_ms']:.3f} ms p99 {s['write_p99_ms']:.3f} ms max "
+              f"{s['write_max_ms']:.3f} ms; write jitter p50 {s['jitter_p50_ms']:.3f} ms p99 "
+              f"{s['jitter_p99_ms']:.3f} ms max {s['jitter_max_ms']:.3f} ms; cpu {cpu:.2f} s in "
+              f"{wall:.2f} s ({100.0 * cpu / wall if wall > 0 else 0.0:.1f} % of a core, pacer thread "
+              f"{s['cpu_pct']:.1f} %); {s['sched']}", file=sys.stderr, flush=True)
     return 0

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import time
 from collections import deque
 
@@ -14,7 +15,7 @@ from actuator import protocol as p
 from actuator.transport import RigClient
 from sim.plant import RigConfig
 from sim.rig import Pacer, RigBench, VirtualRig, load_config
-from tests.proc_util import ptca
+from tests.proc_util import poll, ptca
 
 S = p.SampleStatus
 
@@ -302,7 +303,8 @@ def test_pty_round_trip_with_pyserial(tmp_path):
     cfg = tmp_path / "rigs.json"
     cfg.write_text(json.dumps({"rigs": [{"id": "a1", "fixture": "isometric", "length_mm": 140},
                                         {"id": "a2", "fixture": "isobaric", "seed": 2}]}))
-    proc = ptca("sim", "rig", str(cfg), "--stats")
+    log = tmp_path / "timing.csv"
+    proc = ptca("sim", "rig", str(cfg), "--stats", "--timing-log", str(log))
     try:
         paths = {}
         for _ in range(2):
@@ -338,4 +340,122 @@ def test_pty_round_trip_with_pyserial(tmp_path):
         other.ser.close()
     finally:
         assert proc.stop() == 0
-    assert "deadline misses" in proc.output()
+    poll(lambda: "sim rig:" in proc.output(), timeout=5.0, what="the stats line")  # the pump thread's last line
+    assert re.search(r"sim rig: \d+ steps, \d+ deadline misses, lateness p50 .*; write lateness p50 .*; "
+                     r"write jitter p50 .*; cpu [\d.]+ s in [\d.]+ s \([\d.]+ % of a core", proc.output())
+    rows = log.read_text().splitlines()
+    assert rows[0] == "rig,t_us,deadline_s,written_s" and {r.split(",")[0] for r in rows[1:]} == {"a1", "a2"}
+    assert all(float(r.split(",")[3]) >= float(r.split(",")[2]) for r in rows[1:])
+
+
+# ---- real-time pacing: frames written at their deadline, byte-for-byte the codec's ------------------
+def test_fast_sample_encoding_is_the_codecs():
+    import random
+
+    from sim.rig import _encode_sample
+
+    rnd = random.Random(7)
+    enc = p.FrameEncoder(65500)  # wraps the sequence number on the way
+    specials = [math.nan, math.inf, -math.inf, 0.0, -0.0, 1e-40, 3.4e38]
+    for _ in range(3000):
+        vals = [rnd.choice([0, 2000, rnd.getrandbits(32)]), rnd.choice([0, rnd.getrandbits(28)])]
+        vals += [rnd.choice(specials + [rnd.uniform(-1e3, 1e3)] * 4) for _ in range(5)]
+        vals.append(rnd.choice([0, int(S.HOST_SEEN), rnd.getrandbits(16)]))
+        seq = enc.next_seq
+        assert _encode_sample(seq, *vals) == enc.encode(p.Sample(*vals))
+
+
+def _wire_bytes(step_with_split: bool) -> bytes:
+    bench = RigBench([RigConfig(id="a1", fixture="isobaric", seed=4), RigConfig(id="a2", seed=5)],
+                     [[0.0, 0.02], [0.01, 0.0]])
+    out = bytearray()
+    for r in bench.rigs:
+        r._write = out.extend
+    for r in bench.rigs:
+        r.receive_bytes(p.FrameEncoder().encode(p.Hello(nonce=9)))
+        r.receive_bytes(p.FrameEncoder(1).encode(p.SetPressure(pressure_mpa=0.3)))
+    for _ in range(600):  # 1.2 s: heartbeats, and the watchdog trips (nobody feeds it)
+        if step_with_split:
+            bench.emit(bench.advance())
+        else:
+            bench.step()
+    return bytes(out)
+
+
+def test_advance_then_emit_is_step():
+    a, b = _wire_bytes(True), _wire_bytes(False)
+    frames = p.FrameDecoder().feed(a)
+    assert a == b and sum(isinstance(f, p.Sample) for f in frames) == 1200
+    assert any(isinstance(f, p.RigHeartbeat) for f in frames)
+    assert any(isinstance(f, p.Sample) and f.status & S.WATCHDOG_TRIPPED for f in frames)
+
+
+def test_pacer_writes_at_deadlines_and_reports_them():
+    bench = RigBench([RigConfig(id="a1"), RigConfig(id="a2", seed=2)])
+    host = _host(bench.rigs[0])
+    trace: list = []
+    pacer = Pacer([bench], spin_s=100e-6, trace=trace)
+    pacer.run(0.3)
+    s = pacer.stats.summary()
+    n = bench.rigs[0].plant.n
+    # Every physics step was written, the one computed ahead included (flushed at exit).
+    assert len(_samples(_drain(host))) == n and s["steps"] >= 1
+    assert {r[0] for r in trace} == {"a1", "a2"} and len(trace) == 2 * s["steps"]
+    assert all(w >= d for _, _, d, w in trace)  # never before its deadline
+    assert s["write_p50_ms"] >= s["p50_ms"] >= 0.0 and s["jitter_max_ms"] >= s["jitter_p50_ms"] >= 0.0
+    assert 0.0 < s["cpu_pct"] <= 100.0 and s["sched"] == "SCHED_OTHER"
+
+
+def test_pacer_steps_bench_like_objects_without_advance():
+    class Plain:  # like sim.robot_plant.RobotPlant: dt_s, rigs, step()
+        dt_s, rigs, n = 0.002, [], 0
+
+        def step(self):
+            self.n += 1
+
+    b = Plain()
+    pacer = Pacer([b])
+    pacer.run(0.1)
+    assert b.n == pacer.stats.steps >= 1
+
+
+def test_realtime_falls_back_when_not_permitted(monkeypatch):
+    import os
+
+    from sim import rig as rig_mod
+
+    def refuse(*a):
+        raise PermissionError(1, "Operation not permitted")
+
+    monkeypatch.setattr(os, "sched_setscheduler", refuse)
+    monkeypatch.setattr(os, "setpriority", refuse)
+    got, restore = rig_mod.enter_realtime(10)
+    restore()
+    assert got == "SCHED_OTHER (real-time priority not permitted)"
+    assert rig_mod.enter_realtime(0)[0] == "SCHED_OTHER"
+    bench = RigBench([RigConfig(id="a1")])
+    pacer = Pacer([bench], realtime=10)
+    pacer.run(0.05)
+    assert pacer.stats.sched.startswith("SCHED_OTHER")
+
+
+def test_realtime_is_given_back_after_the_run():
+    import os
+    import threading
+
+    from sim import rig as rig_mod
+
+    seen = {}
+
+    def body():
+        before = (os.sched_getscheduler(0), os.getpriority(os.PRIO_PROCESS, threading.get_native_id()))
+        got, restore = rig_mod.enter_realtime(5)
+        seen["got"] = got
+        restore()
+        seen["same"] = before == (os.sched_getscheduler(0),
+                                  os.getpriority(os.PRIO_PROCESS, threading.get_native_id()))
+
+    t = threading.Thread(target=body)
+    t.start()
+    t.join()
+    assert seen["same"] and seen["got"].startswith(("SCHED_FIFO 5", "nice", "SCHED_OTHER"))
