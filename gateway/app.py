@@ -7,7 +7,12 @@ Threads:
 * Low-rate keys (liveliness, replies, target, stop, crosstalk, status) use Zenoh callbacks that
   decode one payload and :meth:`LatestStore.put` it — nothing else (no publishing, no GUI calls);
   decode errors are counted.
-* The GUI loop (:meth:`Gateway.run`) wakes at ``rate_hz``, takes what changed and pushes it to viser.
+* The GUI loop (:meth:`Gateway.run`) wakes at ``rate_hz`` (absolute deadlines), takes what changed
+  and pushes it to viser: first the GUI panel (tables, status, plots) as one websocket window, then the
+  3D scene as another.  viser's browser client applies a GUI-only window at once but holds anything
+  that touches the 3D scene until its next render frame (and everything queued behind it), so keeping
+  them apart lets the tables update at the loop's rate even when WebGL renders slowly (SwiftShader).
+  Only properties whose value changed are assigned (a viser assignment costs tens of microseconds).
 * viser's own threads run the GUI callbacks (buttons, gizmo): they publish on Zenoh.
 
 The gateway talks only Zenoh (``actuator.wire`` + ``actuator.session``): it works identically with
@@ -56,6 +61,13 @@ COMMAND_MODES = ("FORCE", "PRESSURE", "LENGTH", "IDLE")
 FEEDBACKS = ("SELF_SENSING", "SENSOR", "OPEN_LOOP")
 EST_COLOUR = (31, 119, 180)
 TRUE_COLOUR = (255, 127, 14)
+# After the GUI window has been queued: release the GIL this long so viser's event-loop thread sends it
+# on its own, before the scene messages are queued (if it has not, both share one window: still correct).
+SCENE_GAP_S = 0.003
+DISCOVER_DEPTH = 32  # the wildcard state ring that finds actuators without a liveliness token
+
+
+_UNSET = object()
 
 
 def _fmt_feedback(fb: int) -> str:
@@ -76,6 +88,7 @@ class _ActuatorPanel:
         gui = gw.server.gui
         self.act_id = act_id
         self.history = new_history(gw.config.history_s, gw.config.rate_hz)
+        self.status_key: tuple | None = None  # what the status line shows (rebuilt only when it changes)
         with gw.actuator_tab:
             self.folder = gui.add_folder(f"Actuator {act_id}", order=order)
         with self.folder:
@@ -115,6 +128,8 @@ class Gateway:
         self.ticks = 0
         self._next_plot = 0.0
         self._plot_due = False
+        self._next_scene = 0.0
+        self._scene_dirty: set[str] = set()  # scene keys changed since the last scene window
         self.panels: dict[str, _ActuatorPanel] = {}
         self._latest: dict[Any, Any] = {}
         self._version = 0
@@ -123,6 +138,8 @@ class Gateway:
         self._target_seq = itertools.count(1)
         self._subs: list[Any] = []
         self._state_rings: dict[str, Any] = {}
+        self._act_of_key: dict[str, str | None] = {}  # key expression -> actuator id (discovery)
+        self._assigned: dict[tuple[int, str], Any] = {}  # (handle, property) -> last value assigned
         self._pub_lock = threading.Lock()
         self._target_pub = session.declare_publisher(self.keys.target)
         self._stop_pub = session.declare_publisher(self.keys.stop)
@@ -135,7 +152,7 @@ class Gateway:
         # High-rate keys (state, shape) go to Zenoh's own ring buffers, polled by the GUI loop: no
         # Python runs per message, only the latest per key is taken and decoded, once per tick.  A small
         # wildcard ring discovers actuators that have no liveliness token (a sample of recent keys).
-        self._discover = s.declare_subscriber(k.state("*"), zenoh.handlers.RingChannel(32))
+        self._discover = s.declare_subscriber(k.state("*"), zenoh.handlers.RingChannel(DISCOVER_DEPTH))
         self._shape_ring = s.declare_subscriber(k.shape, zenoh.handlers.RingChannel(1))
         # Ground truth from a simulated robot plant (sim-robot), drawn beside the estimate.
         self._true_ring = s.declare_subscriber(k.true_shape, zenoh.handlers.RingChannel(1))
@@ -184,11 +201,15 @@ class Gateway:
         """Take the latest state of every actuator and the latest shape from the rings (GUI thread)."""
         now = time.monotonic()
         latest: dict[str, zenoh.Sample] = {}
-        for _ in range(64):
+        act_of_key = self._act_of_key
+        for _ in range(DISCOVER_DEPTH):
             sample = self._discover.try_recv()
             if sample is None:
                 break
-            act = Keys.actuator_id(str(sample.key_expr))
+            key = str(sample.key_expr)
+            act = act_of_key.get(key, "")
+            if act == "":
+                act = act_of_key[key] = Keys.actuator_id(key) if len(act_of_key) < 4096 else None
             if act is not None:
                 latest[act] = sample
         for act in latest:
@@ -311,9 +332,8 @@ class Gateway:
                                                         thickness=0.012 * length, visible=False)
         self.tip = scene.add_frame("/shape/tip", axes_length=0.15 * length, axes_radius=0.008 * length,
                                    position=(0.0, 0.0, length))
-        self.tip_std = scene.add_icosphere("/shape/tip_std", radius=1.0, color=EST_COLOUR, opacity=0.25,
-                                           scale=0.01, cast_shadow=False, receive_shadow=False,
-                                           position=(0.0, 0.0, length), visible=False)
+        self.tip_std = scene.add_icosphere("/shape/tip/std", radius=1.0, color=EST_COLOUR, opacity=0.25,
+                                           scale=0.01, cast_shadow=False, receive_shadow=False, visible=False)
         self.gizmo = scene.add_transform_controls("/target_gizmo", scale=0.5 * length, disable_rotations=True,
                                                   position=(0.0, 0.0, length), depth_test=False)
         self.commanded = scene.add_icosphere("/commanded_target", radius=0.03 * length, color=(214, 39, 40),
@@ -334,7 +354,15 @@ class Gateway:
 
     # ------------------------------------------------------------------ GUI loop
     def tick(self) -> None:
-        """One GUI update: take what changed in the store and push it to viser."""
+        """One GUI update: take what changed in the store and push it to viser.
+
+        Two websocket windows: the GUI panel first, then (after :data:`SCENE_GAP_S`, and at most at
+        ``scene_hz``) the 3D scene.  viser's client applies a window of GUI messages as soon as it
+        arrives, but a window with scene messages waits for the next WebGL frame, and so does any window
+        queued behind it; sent together, the tables would update only as often as the browser renders the
+        3D view, and a scene window every tick would keep GUI windows waiting whenever a frame takes
+        longer than a tick.
+        """
         self.poll()
         now = time.monotonic()
         self._version, changed = self.store.changes(self._version)
@@ -355,33 +383,53 @@ class Gateway:
         self._plot_due = now >= self._next_plot
         if self._plot_due:
             self._next_plot = max(self._next_plot + 1.0 / self.config.plot_hz, now)
-        with self.server.atomic():
+        with self.server.atomic():  # the GUI window
             rows = [self._update_actuator(act, now, t, changed) for act in ids]
-            self.table.content = self._table_html(rows)
-            if "shape" in changed:
-                self._update_shape(changed["shape"][0])
-            if "true_shape" in changed:
-                true_pts = np.asarray(changed["true_shape"][0].points_m, float)
+            self._set(self.table, "content", self._table_html(rows))
+            if "target" in changed:
+                tgt = changed["target"][0]
+                who = html.escape(tgt.sender) or "?"
+                self._set(self.target_info, "content", f'<div data-ptca="target">commanded target #{tgt.seq} '
+                          f"from {who}: ({tgt.x_m:.4f}, {tgt.y_m:.4f}, {tgt.z_m:.4f}) m</div>")
+            if "stop" in changed:
+                s = changed["stop"][0]
+                self._set(self.stop_info, "content", f'<div data-ptca="stop-info" style="color:#d62728">STOP '
+                          f"from {html.escape(s.sender) or '?'}: {html.escape(s.reason)}</div>")
+            if "crosstalk" in changed:
+                xt = changed["crosstalk"]
+                self._set(self.xt_map, "content", heatmap_html(xt))
+                self._set(self.xt_res, "content", residuals_html(xt))
+            if self.ticks % max(1, int(self.config.rate_hz)) == 1 or new:  # about once a second
+                self._set(self.header, "content", self._header_html(len(ids)))
+        self._scene_dirty.update(k for k in ("shape", "true_shape", "target") if k in changed)
+        if not self._scene_dirty or now < self._next_scene:
+            return
+        self._next_scene = max(self._next_scene + 1.0 / self.config.scene_hz, now)
+        dirty, self._scene_dirty = self._scene_dirty, set()
+        self.server.flush()
+        time.sleep(SCENE_GAP_S)  # lets viser's thread send the GUI window alone (see SCENE_GAP_S)
+        with self.server.atomic():  # the scene window
+            if "shape" in dirty:
+                self._update_shape(self._latest["shape"][0])
+            if "true_shape" in dirty:
+                true_pts = np.asarray(self._latest["true_shape"][0].points_m, float)
                 if len(true_pts) >= 2:
                     self.spline_true.points = true_pts
                     self.spline_true.visible = True
-            if "target" in changed:
-                tgt = changed["target"][0]
-                self.commanded.position = (tgt.x_m, tgt.y_m, tgt.z_m)
+            if "target" in dirty:
+                tgt = self._latest["target"][0]
+                self._set(self.commanded, "position", (float(tgt.x_m), float(tgt.y_m), float(tgt.z_m)))
                 self.commanded.visible = True
-                who = html.escape(tgt.sender) or "?"
-                self.target_info.content = (f'<div data-ptca="target">commanded target #{tgt.seq} from '
-                                            f"{who}: ({tgt.x_m:.4f}, {tgt.y_m:.4f}, {tgt.z_m:.4f}) m</div>")
-            if "stop" in changed:
-                s = changed["stop"][0]
-                self.stop_info.content = (f'<div data-ptca="stop-info" style="color:#d62728">STOP from '
-                                          f"{html.escape(s.sender) or '?'}: {html.escape(s.reason)}</div>")
-            if "crosstalk" in changed:
-                xt = changed["crosstalk"]
-                self.xt_map.content = heatmap_html(xt)
-                self.xt_res.content = residuals_html(xt)
-            if self.ticks % max(1, int(self.config.rate_hz)) == 1 or new:  # about once a second
-                self.header.content = self._header_html(len(ids))
+        self.server.flush()
+
+    def _set(self, handle: Any, name: str, value: Any) -> None:
+        """Assign ``handle.name = value`` unless the GUI loop last assigned this very value (plain values
+        only: str, bool, float tuples).  viser would drop an unchanged value too, but only after a costly
+        cast; most of the page does not change from one tick to the next."""
+        key = (id(handle), name)
+        if self._assigned.get(key, _UNSET) != value:
+            setattr(handle, name, value)
+            self._assigned[key] = value
 
     def _update_actuator(self, act: str, now: float, t: float, changed: dict) -> tuple:
         panel = self.panels[act]
@@ -394,14 +442,19 @@ class Gateway:
         if self._plot_due and act == self.plot_select.value:
             self.plots.push(panel.history, t)
         health = ", ".join(health_names(state.health)) if state else ""
-        # only slowly-changing fields here (the table carries the live numbers): an unchanged string is
-        # not re-sent, which keeps the browser's work per tick small
-        line = f'<div data-ptca-status="{act}" data-ptca-live="{st.liveness}"><b>{html.escape(st.label)}</b>'
-        if state is not None:
-            line += (f" · {mode_name(state.mode)} · {_fmt_feedback(state.feedback)} · lost "
-                     f"{state.lost_frames} · rejected {state.rejected_cmds} · health "
-                     f"{html.escape(health) or 'OK'}")
-        panel.status.content = line + "</div>"
+        # only slowly-changing fields here (the table carries the live numbers): the line is rebuilt and
+        # re-sent only when one of them changes, which keeps the work per tick small on both sides
+        key = (st.liveness, st.label) if state is None else (
+            st.liveness, st.label, state.mode, state.feedback, state.lost_frames, state.rejected_cmds, health)
+        if key != panel.status_key:
+            panel.status_key = key
+            line = (f'<div data-ptca-status="{act}" data-ptca-live="{st.liveness}"><b>'
+                    f"{html.escape(st.label)}</b>")
+            if state is not None:
+                line += (f" · {mode_name(state.mode)} · {_fmt_feedback(state.feedback)} · lost "
+                         f"{state.lost_frames} · rejected {state.rejected_cmds} · health "
+                         f"{html.escape(health) or 'OK'}")
+            self._set(panel.status, "content", line + "</div>")
         if ("reply", act) in changed:
             r: CommandReply = changed[("reply", act)][0]
             try:
@@ -409,8 +462,8 @@ class Gateway:
             except ValueError:
                 code = f"code {r.code}"
             colour = "#2ca02c" if r.code == ReplyCode.OK else "#d62728"
-            panel.reply.content = (f'<div data-ptca-reply="{act}" style="color:{colour}">reply to command '
-                                   f"#{r.cmd_seq}: {code} {html.escape(r.message)}</div>")
+            self._set(panel.reply, "content", f'<div data-ptca-reply="{act}" style="color:{colour}">reply to '
+                      f"command #{r.cmd_seq}: {code} {html.escape(r.message)}</div>")
         return st, rate, health
 
     @staticmethod
@@ -444,11 +497,14 @@ class Gateway:
         if pts.shape[0] >= 2:
             self.spline_est.points = pts
         if len(pts):
+            # the uncertainty sphere is a child of the tip frame: one pose moves both
             self.tip.position = pts[-1]
             self.tip.wxyz = shape.tip_quat_wxyz
-            self.tip_std.position = pts[-1]
-            self.tip_std.scale = max(float(shape.tip_std_m), 1e-4)
-            self.tip_std.visible = math.isfinite(shape.tip_std_m) and shape.tip_std_m > 0
+            std = float(shape.tip_std_m)
+            shown = math.isfinite(std) and std > 0
+            self._set(self.tip_std, "visible", shown)
+            if shown:
+                self._set(self.tip_std, "scale", max(std, 1e-4))
         if shape.true_points_m is not None and len(shape.true_points_m) >= 2:
             self.spline_true.points = np.asarray(shape.true_points_m, float)
             self.spline_true.visible = True

@@ -24,6 +24,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="robot file: name, actuator ids and backbone length (for drawing)")
     p.add_argument("--rate", type=float, default=25.0, help="GUI update rate in Hz (default 25)")
     p.add_argument("--plot-rate", type=float, default=10.0, help="plot refresh rate in Hz (default 10)")
+    p.add_argument("--scene-rate", type=float, default=12.5, help="3D view refresh rate in Hz (default "
+                   "12.5; at most the GUI rate)")
     p.add_argument("--history", type=float, default=10.0, help="plot window in seconds (default 10)")
     p.set_defaults(func=_handler)
 
@@ -41,10 +43,13 @@ def _handler(args: argparse.Namespace) -> int:
         raise PtcaError(f"--rate {args.rate}: use 1..200 Hz")
     if not 0.5 <= args.plot_rate <= 100.0:
         raise PtcaError(f"--plot-rate {args.plot_rate}: use 0.5..100 Hz")
+    if not 0.5 <= args.scene_rate <= 200.0:
+        raise PtcaError(f"--scene-rate {args.scene_rate}: use 0.5..200 Hz")
     if not args.history > 0:
         raise PtcaError("--history must be positive")
     config = GatewayConfig(robot=robot, zenoh_config=args.zenoh_config, host=args.host, port=args.port,
-                           rate_hz=args.rate, plot_hz=args.plot_rate, history_s=args.history, hints=hints)
+                           rate_hz=args.rate, plot_hz=args.plot_rate, scene_hz=args.scene_rate,
+                           history_s=args.history, hints=hints)
 
     from gateway.app import main
 

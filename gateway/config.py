@@ -28,14 +28,15 @@ class GatewayConfig:
     port: int = 8080
     rate_hz: float = 25.0  # GUI update loop (≥ 20 Hz): tables, status, 3D
     plot_hz: float = 10.0  # plot pushes (each sends the whole window of every chart)
+    scene_hz: float = 12.5  # 3D view updates (each makes the browser render a WebGL frame)
     history_s: float = 10.0  # width of the live plots
     stale_s: float = 1.0  # a state older than this is shown as stale
     sender: str = "gateway"
     hints: RobotHints = field(default_factory=RobotHints)
 
     def __post_init__(self) -> None:
-        if not (self.rate_hz > 0 and self.plot_hz > 0):
-            raise ValueError("rate_hz and plot_hz must be positive")
+        if not (self.rate_hz > 0 and self.plot_hz > 0 and self.scene_hz > 0):
+            raise ValueError("rate_hz, plot_hz and scene_hz must be positive")
         if not 0 < self.port < 65536:
             raise ValueError("port must be 1..65535")
 

@@ -8,6 +8,7 @@ holds at most one value per key.  Counters per key (messages, decode errors) let
 
 from __future__ import annotations
 
+import functools
 import math
 import threading
 from collections.abc import Hashable, Iterable
@@ -86,11 +87,16 @@ def actuator_ids(keys: Iterable[Hashable], expected: Iterable[str] = ()) -> list
 
 def health_names(flags: int) -> list[str]:
     """Names of the :class:`actuator.wire.Health` flags set in ``flags`` (``[]`` when OK)."""
+    return list(_health_names(int(flags)))
+
+
+@functools.lru_cache(maxsize=1024)
+def _health_names(flags: int) -> tuple[str, ...]:  # the GUI loop asks 8 x 25 times a second
     names = [f.name for f in Health if f.value and flags & f.value and f.name]
     unknown = flags & ~sum(f.value for f in Health)
     if unknown:
         names.append(f"UNKNOWN_0x{unknown:x}")
-    return names
+    return tuple(names)
 
 
 def mode_name(mode: int) -> str:

@@ -97,11 +97,11 @@ def test_shape_target_and_crosstalk_reach_the_scene(rig):
     gw, peer = rig
     keys = Keys(ROBOT)
     pts, quat = shape_points(np.array([2.0, 0.0, 0.0]), np.array([0.0, 2.1, 4.2]))
-    peer.put(keys.shape, encode(RobotShape(1, 0, pts, quat, 0.003, False, pts * 1.01)))
-    peer.put(keys.target, encode(TipTarget(0.01, 0.02, 0.15, 4, "cli")))
-    peer.put(keys.crosstalk, json.dumps({"ids": ["a1"], "matrix": [[1.0]], "residual_uh": {"a1": 0.0}}))
 
-    def done():
+    def done():  # re-published until the gateway's subscriptions have reached the peer
+        peer.put(keys.shape, encode(RobotShape(1, 0, pts, quat, 0.003, False, pts * 1.01)))
+        peer.put(keys.target, encode(TipTarget(0.01, 0.02, 0.15, 4, "cli")))
+        peer.put(keys.crosstalk, json.dumps({"ids": ["a1"], "matrix": [[1.0]], "residual_uh": {"a1": 0.0}}))
         gw.tick()
         return gw.spline_true.visible and gw.commanded.visible and "crosstalk-heatmap" in gw.xt_map.content
 
@@ -109,6 +109,7 @@ def test_shape_target_and_crosstalk_reach_the_scene(rig):
     np.testing.assert_allclose(gw.tip.position, pts[-1], atol=1e-6)
     np.testing.assert_allclose(gw.commanded.position, (0.01, 0.02, 0.15))
     assert "from cli" in gw.target_info.content
+    assert gw.tip_std.visible and gw.tip_std.scale == pytest.approx(0.003)  # the tip's 1-sigma sphere
 
 
 def test_decode_errors_are_counted_not_raised(rig):
