@@ -217,6 +217,8 @@ class ActuatorNode:
         self.deadline_misses = 0  # control ticks sent more than one period after their sample arrived
         self.max_tick_latency_s = 0.0
         self.cmd_dropped = 0  # commands discarded unread in a flood (rate limit)
+        self.max_pass_gap_s = 0.0  # longest time between two connected wake-ups (stalls, starvation)
+        self.loop_stalls = 0  # wake-ups more than 50 ms after the previous one
         self.keys = wire.Keys(config.robot)
         self.stop_event = threading.Event()
         # control state
@@ -414,8 +416,13 @@ class ActuatorNode:
 
     def _poll_zenoh(self) -> None:
         # Bounded per loop pass (count and time): a flood cannot starve the rig or the control ticks.
-        t_end = time.monotonic() + 0.002
-        for _ in range(64):
+        # Over the rate limit only a few are read per pass (counted, answered RATE_LIMITED once per
+        # 100 ms): the ring drops the rest, oldest first, without costing this loop anything.
+        now = time.monotonic()
+        t_end = now + 0.002
+        start, count = self.rate_window
+        n_max = 8 if count > self.cfg.max_commands_per_s and now - start < 1.0 else 64
+        for _ in range(n_max):
             s = self.sub_cmd.try_recv()
             if s is None:
                 break
@@ -465,6 +472,7 @@ class ActuatorNode:
                 "transport_queue_drops": st.queue_drops, "control_deadline_misses": self.deadline_misses,
                 "max_tick_latency_ms": round(self.max_tick_latency_s * 1e3, 3),
                 "commands_dropped_by_rate_limit": self.cmd_dropped,
+                "max_loop_gap_ms": round(self.max_pass_gap_s * 1e3, 3), "loop_stalls_50ms": self.loop_stalls,
                 "observer_rejected": self.observer.stats.rejected if self.observer else 0},
             "crosstalk": self.crosstalk.info() if self.crosstalk is not None else None,
         }
@@ -760,9 +768,11 @@ class ActuatorNode:
         next_try = 0.0
         last_disc_pub = 0.0
         sample_type = proto.Sample
+        last_pass = 0.0  # the last wake-up with the port connected
         try:
             while not self.stop_event.is_set():
                 if not self.connected:
+                    last_pass = 0.0
                     now = time.monotonic()
                     if now >= next_try:
                         next_try = now + self.cfg.reconnect_period_s
@@ -781,6 +791,13 @@ class ActuatorNode:
                 except (Disconnected, TransportError):
                     self._lost_link()
                     continue
+                now = time.monotonic()  # wake-ups come at the sample rate: a long gap is a stall
+                if last_pass > 0:
+                    gap = now - last_pass
+                    self.max_pass_gap_s = max(self.max_pass_gap_s, gap)
+                    if gap > 0.05:
+                        self.loop_stalls += 1
+                last_pass = now
                 n = 0
                 for frame in frames:
                     if isinstance(frame, sample_type):
