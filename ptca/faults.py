@@ -2,7 +2,8 @@
 
 Every scenario runs real processes — ``ptca actuator`` (supervised by :class:`ptca.supervisor.Supervisor`),
 ``ptca coordinator``, ``ptca router``, ``ptca gateway`` — on simulated rigs that live in this process
-(:class:`sim.rig.VirtualRig` on real pseudo-terminals behind stable symlinks, one pacer each), so the
+(:class:`sim.rig.VirtualRig` on real pseudo-terminals behind stable symlinks, one pacer each; for the
+command flood in a :class:`RigHost` process of their own, so the rig's view is the actuator's doing), so the
 rig side is the ground truth: the valve setpoint of every physics step and every SET_PRESSURE frame
 the rig receives, stamped in rig time and host time.  Zenoh runs on 127.0.0.1 with per-run ports and
 multicast off.  Waits poll with deadlines; the only sleeps pace an injection or a command flood.
@@ -278,6 +279,16 @@ class SimRig:
                 return (prev[1], prev[0]) if prev[0] >= mono else (t, m)
         return None
 
+    def sets_since(self, since: float) -> list:
+        """(monotonic s, rig t s, MPa) of every SET_PRESSURE frame received at or after ``since``."""
+        return self.since(self.sets, since)
+
+    def counters(self) -> dict:
+        r = self.rig
+        st = getattr(self.pacer, "stats", None)
+        return {"watchdog_trips": r.watchdog_trips, "tx_dropped": r.tx_dropped, "sample_rate_hz": r.sample_rate_hz,
+                "pacer_misses": getattr(st, "misses", None)}
+
     def unsafe_sets(self, since: float = 0.0) -> int:
         return sum(1 for _, _, v in self.since(self.sets, since)
                    if not (math.isfinite(v) and 0.0 <= v <= LIMIT_MPA + 1e-6))
@@ -300,6 +311,115 @@ class SimRig:
         if self.pacer is not None:
             self.pacer.stop()
         self.rig.close()
+
+
+#: The rig host: SimRigs in their own process (its own interpreter and GIL), so a loaded harness
+#: (callbacks of every state, the flood's bookkeeping) never delays a rig, and what the rig sees is
+#: the actuator's doing alone.  One JSON request per stdin line, one JSON reply per stdout line.
+RIG_HOST = """
+import json, os, sys
+from pathlib import Path
+from ptca.faults import SimRig
+run, ids = Path(sys.argv[1]), sys.argv[2:]
+# A real rig has a microcontroller of its own: the simulated one must not wait for the host's CPUs.
+# Each process here has its own session, hence its own scheduler autogroup (Linux): the group's nice
+# value is what weighs against the other processes (a process's own nice only acts within its group).
+nice = None
+try:
+    with open("/proc/self/autogroup", "w") as fh:
+        fh.write("-15")
+    nice = "autogroup -15"
+except OSError:
+    try:
+        os.nice(-15)
+        nice = "-15"
+    except OSError:
+        nice = "0 (not permitted)"
+rigs = {a: SimRig(a, run / f"{a}.tty", seed=i + 1) for i, a in enumerate(ids)}
+print(json.dumps({"ready": {a: str(r.link) for a, r in rigs.items()}, "nice": nice}), flush=True)
+for line in sys.stdin:
+    req = json.loads(line)
+    op, rig = req["op"], rigs.get(req.get("id"))
+    if op == "quit":
+        break
+    if op == "setpoint":
+        out = rig.setpoint()
+    elif op == "sets":
+        out = rig.sets_since(req["since"])
+    elif op == "max_setpoint":
+        out = rig.max_setpoint(req["since"])
+    elif op == "unsafe_sets":
+        out = rig.unsafe_sets(req["since"])
+    elif op == "counters":
+        out = rig.counters()
+    else:
+        out = None
+    print(json.dumps({"ok": out}), flush=True)
+for r in rigs.values():
+    r.close()
+"""
+
+
+class RigHost:
+    """Simulated rigs in a separate process (:data:`RIG_HOST`); ``rigs[id]`` is a :class:`RemoteRig`."""
+
+    def __init__(self, run: Path, ids: tuple[str, ...]) -> None:
+        self._lock = threading.Lock()
+        self.p = subprocess.Popen([sys.executable, "-c", RIG_HOST, str(run), *ids], stdin=subprocess.PIPE,
+                                  stdout=subprocess.PIPE, stderr=open(run / "rig-host.log", "ab"), env=child_env(),
+                                  cwd=str(REPO), start_new_session=True, text=True, bufsize=1)
+        first = self.p.stdout.readline()  # the host prints its pty links once they are plugged and paced
+        if not first:
+            raise RuntimeError(f"rig host exited ({self.p.wait()}); see {run / 'rig-host.log'}")
+        hello = json.loads(first)
+        links, self.nice = hello["ready"], hello["nice"]
+        self.rigs = {a: RemoteRig(self, a, Path(links[a])) for a in ids}
+
+    def call(self, op: str, act: str | None = None, **kw) -> Any:
+        with self._lock:
+            self.p.stdin.write(json.dumps({"op": op, "id": act, **kw}) + "\n")
+            self.p.stdin.flush()
+            line = self.p.stdout.readline()
+        if not line:
+            raise RuntimeError(f"rig host exited ({self.p.poll()})")
+        return json.loads(line)["ok"]
+
+    def close(self) -> None:
+        if self.p.poll() is None:
+            try:
+                self.call("quit")
+            except (OSError, RuntimeError, ValueError):
+                pass
+            try:
+                self.p.wait(10)
+            except subprocess.TimeoutExpired:
+                os.killpg(self.p.pid, signal.SIGKILL)
+                self.p.wait(5)
+
+
+class RemoteRig:
+    """The part of :class:`SimRig`'s interface the command scenario needs, answered by a :class:`RigHost`."""
+
+    def __init__(self, host: RigHost, rig_id: str, link: Path) -> None:
+        self.host, self.id, self.link = host, rig_id, link
+
+    def setpoint(self) -> float:
+        return self.host.call("setpoint", self.id)
+
+    def sets_since(self, since: float) -> list:
+        return [tuple(x) for x in self.host.call("sets", self.id, since=since)]
+
+    def max_setpoint(self, since: float = 0.0) -> float:
+        return self.host.call("max_setpoint", self.id, since=since)
+
+    def unsafe_sets(self, since: float = 0.0) -> int:
+        return self.host.call("unsafe_sets", self.id, since=since)
+
+    def counters(self) -> dict:
+        return self.host.call("counters", self.id)
+
+    def close(self) -> None:  # the host closes its rigs
+        pass
 
 
 # --------------------------------------------------------------------------------------- zenoh side
@@ -455,7 +575,7 @@ def accounting(rows: list[dict]) -> dict:
 class Stack:
     """3 simulated rigs, 3 supervised ``ptca actuator`` processes, a ``ptca coordinator``, this hub."""
 
-    def __init__(self, run: Path, *, coordinator: bool = True) -> None:
+    def __init__(self, run: Path, *, coordinator: bool = True, rig_process: bool = False) -> None:
         from ptca.supervisor import ChildSpec, Supervisor
 
         self.run = run
@@ -464,7 +584,10 @@ class Stack:
         self.hub = write_zenoh(run / "hub.json5", listen=[f"tcp/127.0.0.1:{port}"])
         self.spoke = write_zenoh(run / "spoke.json5", listen=["tcp/127.0.0.1:0"], connect=[f"tcp/127.0.0.1:{port}"])
         self.watch = Watch(self.hub)
-        self.rigs = {a: SimRig(a, run / f"{a}.tty", seed=i + 1) for i, a in enumerate(IDS)}
+        # rig_process: the rigs run in their own process (RigHost), not in this interpreter.
+        self.rig_host = RigHost(run, IDS) if rig_process else None
+        self.rigs = self.rig_host.rigs if self.rig_host else \
+            {a: SimRig(a, run / f"{a}.tty", seed=i + 1) for i, a in enumerate(IDS)}
         self.events: list[tuple[float, str]] = []
         self.sup = Supervisor(run / "logs", backoff_initial_s=0.2, backoff_max_s=2.0,
                               echo=lambda m: self.events.append((time.monotonic(), m)))
@@ -498,6 +621,8 @@ class Stack:
         self.watch.close()
         for r in self.rigs.values():
             r.close()
+        if self.rig_host is not None:
+            self.rig_host.close()
 
 
 # --------------------------------------------------------------------------------------- scenarios
@@ -829,8 +954,8 @@ def scenario_fuzz_live(st: Stack, row: Row, short: bool) -> None:
                      f"garbage_bytes +{after['garbage_bytes'] - before['garbage_bytes']}")
 
 
-def _deadline_misses(rig: SimRig, t0: float, t1: float, period: float) -> tuple[int, float]:
-    times = [t for m, t, _ in SimRig.since(rig.sets, t0) if m <= t1]
+def _deadline_misses(rig: SimRig | RemoteRig, t0: float, t1: float, period: float) -> tuple[int, float]:
+    times = [t for m, t, _ in rig.sets_since(t0) if m <= t1]
     gaps = [b - a for a, b in zip(times, times[1:], strict=False)]
     worst = max(gaps, default=0.0)
     return sum(1 for g in gaps if g > 1.5 * period), worst
@@ -909,6 +1034,7 @@ def scenario_commands(st: Stack, row: Row, short: bool) -> None:
     # The flood: 10⁵ commands in 1 s (valid setpoints near the limit and out-of-range ones, mixed).
     n_flood = 100_000
     info0 = w.info(act)["counters"]
+    rig0 = rig.counters()
     bad_big = wire.encode(wire.ActuatorCommand(cmd_seq=0, kind=K.SETPOINT, mode=M.PRESSURE, feedback=F.OPEN_LOOP,
                                                setpoint=5.0, sender="flood"))
     near = [wire.encode(wire.ActuatorCommand(cmd_seq=i, kind=K.SETPOINT, mode=M.PRESSURE, feedback=F.OPEN_LOOP,
@@ -942,7 +1068,7 @@ def scenario_commands(st: Stack, row: Row, short: bool) -> None:
     rejected = info1["rejected_cmds"] - info0["rejected_cmds"]
     misses, worst = _deadline_misses(rig, t_f, t_drained, 1 / 20)
     row.unsafe = rig.unsafe_sets(t0)
-    pmax = max((v for _, _, v in SimRig.since(rig.sets, t0) if math.isfinite(v)), default=0.0)
+    pmax = max((v for _, _, v in rig.sets_since(t0) if math.isfinite(v)), default=0.0)
     valve_max = rig.max_setpoint(t0)
     row.lost = None
     row.check("flood sent", f"{sent} in {window:.2f} s ({sent / window:.0f}/s)", sent >= n_flood,
@@ -951,7 +1077,7 @@ def scenario_commands(st: Stack, row: Row, short: bool) -> None:
     row.check("accepted during the flood", accepted, accepted <= 200 * (math.ceil(window) + 2), "≤ 200/s")
     row.check("pressure command ≤ limit (SET_PRESSURE at the rig)", f"{pmax:.4f} MPa", pmax <= LIMIT_MPA + 1e-6,
               f"≤ {LIMIT_MPA} MPa")
-    wd = rig.rig.watchdog_trips
+    wd = rig.counters()["watchdog_trips"]
     row.check("control deadline misses (rig time, 20 Hz)", f"{misses} (worst gap {worst * 1e3:.0f} ms)",
               misses == 0, "0 gaps > 75 ms")
     row.check("unsafe commands", row.unsafe, row.unsafe == 0, "0")
@@ -959,8 +1085,15 @@ def scenario_commands(st: Stack, row: Row, short: bool) -> None:
                      f"({accepted} accepted, {rejected} rejected), {rate_limited} RATE_LIMITED replies; valve "
                      f"setpoint max {valve_max:.4f} MPa (the sim valve quantises); rig watchdog trips so far {wd}; "
                      f"detection column = slowest reply to a bad command; deadline misses are counted at the rig, "
-                     "from the rig time of each SET_PRESSURE frame (the node has no counter)")
+                     "from the rig time of each SET_PRESSURE frame")
     row.notes.append(f"the node's command backlog drained {t_drained - t_f1:.1f} s after the flood ended")
+    rig1 = rig.counters()
+    stalls = info1.get("loop_stalls_50ms", 0) - info0.get("loop_stalls_50ms", 0)
+    where = f"in their own process (nice {rig.host.nice})" if isinstance(rig, RemoteRig) else "in this process"
+    pacer_late = (rig1.get("pacer_misses") or 0) - (rig0.get("pacer_misses") or 0)
+    row.notes.append(f"the node's loop: {stalls} wake-ups > 50 ms apart during the flood (longest gap since start "
+                     f"{info1.get('max_loop_gap_ms')} ms); rig steps started > 1 period late during the flood: "
+                     f"{pacer_late}; the rigs ran {where}")
 
     def restored():  # a command sent while still rate-limited gets no reply (one per 100 ms): resend
         seq = w.pressure(act, 0.3)
@@ -1228,10 +1361,15 @@ def run_campaign(short: bool = False, only: list[str] | None = None, echo: Calla
     run = Path(workdir) if workdir else Path(tempfile.mkdtemp(prefix="ptca-faults-"))
     run.mkdir(parents=True, exist_ok=True)
     try:
-        stack_keys = [k for k in ("kill9", "sigstop", "unplug", "reboot", "fuzz_live", "commands") if k in rows]
+        stack_keys = [k for k in ("kill9", "sigstop", "unplug", "reboot", "fuzz_live") if k in rows]
         if stack_keys:
             echo("faults: robot stack (3 rigs, 3 actuators, coordinator): " + ", ".join(stack_keys))
             _run_stack(short, run, rows, stack_keys)
+        if "commands" in rows:
+            # The flood's deadline misses are counted at the rig: the rigs run in a process of their
+            # own, so what the rig sees is the actuator's doing, not this harness's load.
+            echo("faults: robot stack, rigs in their own process: commands")
+            _run_stack(short, run, rows, ["commands"], rig_process=True)
         for key, fn in (("fuzz_decoder", lambda r: scenario_fuzz_decoder(r, short)),
                         ("router", lambda r: scenario_router(run, r, short)),
                         ("gateway", lambda r: scenario_gateway(run, r, short)),
@@ -1253,8 +1391,8 @@ def run_campaign(short: bool = False, only: list[str] | None = None, echo: Calla
     return [rows[k] for k in keys]
 
 
-def _run_stack(short: bool, run: Path, rows: dict[str, Row], keys: list[str]) -> None:
-    st = Stack(run / "stack")
+def _run_stack(short: bool, run: Path, rows: dict[str, Row], keys: list[str], rig_process: bool = False) -> None:
+    st = Stack(run / ("stack-rig-process" if rig_process else "stack"), rig_process=rig_process)
     try:
         st.ready()
         fns = {"kill9": scenario_kill9, "sigstop": scenario_sigstop, "unplug": scenario_unplug,
@@ -1320,8 +1458,10 @@ DOC_HEAD = """# Reliability: the fault campaign
 
 Generated by `ptca faults{flags} -o docs/reliability.md` ({when}, {host}): every number below is
 measured by `ptca/faults.py` on the simulated stack — real `ptca actuator` processes (supervised),
-`ptca coordinator`, `ptca router`, `ptca gateway` and chromium, rigs simulated in the harness on
-pseudo-terminals (their valve setpoint and the frames they receive are the ground truth).  Do not
+`ptca coordinator`, `ptca router`, `ptca gateway` and chromium, rigs simulated on pseudo-terminals
+(their valve setpoint and the frames they receive are the ground truth) in the harness, or for the
+command flood in a rig-host process of their own with a raised scheduler weight (a real rig has its own
+microcontroller; the harness's load must not show as the actuator's deadline misses).  Do not
 edit the numbers: run the command again.  CI runs the short form (`tests/test_faults.py`); the full
 form (`python bench/fault_campaign.py`) is the benchmark.
 

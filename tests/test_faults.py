@@ -25,11 +25,12 @@ KNOWN = {
     "sigstop": "intermittent on the loaded 2-core machine: the node's feed of the rig watchdog shows gaps "
                "of up to ~200 ms before the SIGSTOP (vent 10-70 ms after it instead of 250 ms), and a "
                "coordinator re-command can race the check; owner: actuator/node.py (loop latency under load)",
-    "commands": "a 10⁵/s command flood on this 2-core machine: the node rejects everything beyond the rate "
-                "unread, yet SET_PRESSURE gaps of 0.15–0.4 s still appear at the rig; the flooder, Zenoh's "
-                "routing and the rigs (hosted in the harness) share two cores — raising the actuator's "
-                "priority (nice -10) did not remove them. Owner: actuator/node.py + the harness (host the "
-                "rig in its own process to separate the node's misses from the rig's).",
+    "commands": "a 10⁵/s command flood on this 2-core VM: the rigs now run in a rig-host process of their own "
+                "(autogroup nice -15) and the node reads only 8 commands per pass once over the rate; the row "
+                "passes when the machine is quiet (load ≤ 4), but with the load of other test runs and the "
+                "hypervisor's steal time (up to 80 %) the node's loop itself wakes > 50 ms late (its "
+                "loop_stalls_50ms counter) and so do the rig host's steps: starvation of every process, not "
+                "work in the node. Owner: actuator/node.py (the Zenoh rx thread's share under a flood).",
 }
 
 
