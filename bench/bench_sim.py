@@ -1,7 +1,8 @@
 """Simulator benchmark: speed × real time, real-time pacing jitter, 8 rigs in one process.
 
     .venv/bin/python bench/bench_sim.py [--seconds 10] [--repeat N] [--spin-us US]
-                                        [--realtime-priority N] [--floor]
+                                        [--realtime-priority N] [--host-realtime-priority N]
+                                        [--floor] [--no-speed]
 
 1. sim speed: one rig at 500 Hz — physics + sensors only (``RigPlant.step``), and with the protocol
    (``VirtualRig.step``: SAMPLE encoding into an in-process pipe, heartbeats, watchdog).
@@ -11,7 +12,9 @@
      deadline (write lateness) and |interval between writes − 2 ms| (write jitter);
    * host side: inter-arrival jitter |Δt − 2 ms| of the SAMPLEs, and the host's wake-up latency
      (arrival − the rig's write time of the same frame: both are ``time.monotonic``);
-   * the CPU the rig process used (% of one core) and the scheduling its pacer got.
+   * the CPU the rig process used (% of one core) and the scheduling its pacer got;
+   * the machine during the run: load average, busy and steal (%, /proc/stat) — on a shared VM the
+     hypervisor's steal and the other tenants' load decide the p99 more than anything in the rig.
 3. eight rigs in one ``ptca sim rig`` process (one pacer thread), a host reading every port.
 4. ``--floor``: the same host against a bare writer process (no physics, no Python in the way between
    deadline and write but a spin) — the machine's own floor for the host-side figures.
@@ -37,7 +40,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from actuator import protocol as p  # noqa: E402
 from sim.plant import RigConfig, RigPlant  # noqa: E402
-from sim.rig import VirtualRig  # noqa: E402
+from sim.rig import VirtualRig, enter_realtime  # noqa: E402
 
 PTCA = str(Path(sys.executable).with_name("ptca"))
 
@@ -89,12 +92,21 @@ class _Host(threading.Thread):
     figures are not made of GIL hand-overs between reader threads): HELLO, a HEARTBEAT every 100 ms,
     the arrival time of every SAMPLE (``time.monotonic_ns`` right after the read that completed it)."""
 
-    def __init__(self, paths: list[str], stop: threading.Event) -> None:
+    def __init__(self, paths: list[str], stop: threading.Event, priority: int = 0) -> None:
         super().__init__(daemon=True)
         self.ports = [_Port(pth) for pth in paths]
         self.stop_ev = stop
+        self.priority = priority
+        self.sched = "SCHED_OTHER"
 
     def run(self) -> None:
+        self.sched, restore = enter_realtime(self.priority)
+        try:
+            self._run()
+        finally:
+            restore()
+
+    def _run(self) -> None:
         by_fd = {pt.ser.fileno(): pt for pt in self.ports}
         fds = list(by_fd)
         for pt in self.ports:
@@ -183,7 +195,7 @@ def _pcts(a) -> tuple[float, float, float]:
 
 
 def run_rigs(n_rigs: int, seconds: float, spin_us: float | None = None, priority: int | None = None,
-             floor: bool = False) -> dict:
+             floor: bool = False, host_priority: int = 0) -> dict:
     load0, cpu0 = os.getloadavg()[0], _cpu_times()
     with tempfile.TemporaryDirectory() as d:
         cfg = Path(d) / "rigs.json"
@@ -206,7 +218,7 @@ def run_rigs(n_rigs: int, seconds: float, spin_us: float | None = None, priority
                                          PYTHONPATH=str(Path(__file__).resolve().parents[1])))
         ids_paths = [proc.stdout.readline().split() for _ in range(n_rigs)]
         stop = threading.Event()
-        host = _Host([pth for _, pth in ids_paths], stop)
+        host = _Host([pth for _, pth in ids_paths], stop, host_priority)
         host.start()
         time.sleep(seconds + 0.5)  # the measurement window itself (not synchronisation)
         stop.set()
@@ -218,7 +230,7 @@ def run_rigs(n_rigs: int, seconds: float, spin_us: float | None = None, priority
             for line in log.read_text().splitlines()[1:]:
                 rid, t_us, _, w = line.split(",")
                 written[(rid, int(t_us))] = float(w)
-    out: dict = {"load": max(load0, os.getloadavg()[0]), **_machine(cpu0, _cpu_times())}
+    out: dict = {"load": max(load0, os.getloadavg()[0]), **_machine(cpu0, _cpu_times()), "host_sched": host.sched}
     m = _STATS.search(err)
     if m:
         out.update({k: (int(v) if k in ("rig_steps", "misses") else float(v))
@@ -253,7 +265,7 @@ def run_rigs(n_rigs: int, seconds: float, spin_us: float | None = None, priority
 _ROWS = (("load", "load average (1 min, worst of start/end)"),
          ("busy_pct", "machine busy (% of both cores, others included)"),
          ("steal_pct", "machine steal (% taken by the hypervisor)"),
-         ("sched", "rig pacer scheduling"),
+         ("sched", "rig pacer scheduling"), ("host_sched", "host thread scheduling"),
          ("late_p50_ms", "rig: step lateness p50 (ms)"), ("late_p99_ms", "rig: step lateness p99 (ms)"),
          ("write_p50_ms", "rig: write lateness p50 (ms, last frame of a step)"),
          ("write_p99_ms", "rig: write lateness p99 (ms)"), ("write_max_ms", "rig: write lateness max (ms)"),
@@ -285,6 +297,9 @@ def main() -> None:
     ap.add_argument("--spin-us", type=float, default=None, help="ptca sim rig --spin-us (default: its own)")
     ap.add_argument("--realtime-priority", type=int, default=None,
                     help="ptca sim rig --realtime-priority (default: its own; 0 = normal scheduling)")
+    ap.add_argument("--host-realtime-priority", type=int, default=0, metavar="N",
+                    help="run the bench's host thread SCHED_FIFO N if permitted (default 0: normally, as "
+                    "an actuator process runs)")
     ap.add_argument("--floor", action="store_true", help="also measure the host against a bare writer")
     ap.add_argument("--no-speed", action="store_true", help="skip the faster-than-real-time figures")
     args = ap.parse_args()
@@ -296,12 +311,13 @@ def main() -> None:
         print(f"{'sim speed, 1 rig @500 Hz, physics+sensors':52s} {phys:8.1f} x real time   (target >= 50)")
         print(f"{'sim speed, 1 rig @500 Hz, + protocol frames':52s} {proto:8.1f} x real time")
     cols: list[tuple[str, dict]] = []
+    hp = args.host_realtime_priority
     for k in range(args.repeat):
         tag = f" #{k + 1}" if args.repeat > 1 else ""
         if args.floor:
-            cols.append((f"floor{tag}", run_rigs(1, args.seconds, floor=True)))
-        cols.append((f"1 rig{tag}", run_rigs(1, args.seconds, args.spin_us, args.realtime_priority)))
-        cols.append((f"8 rigs{tag}", run_rigs(8, args.seconds, args.spin_us, args.realtime_priority)))
+            cols.append((f"floor{tag}", run_rigs(1, args.seconds, floor=True, host_priority=hp)))
+        cols.append((f"1 rig{tag}", run_rigs(1, args.seconds, args.spin_us, args.realtime_priority, host_priority=hp)))
+        cols.append((f"8 rigs{tag}", run_rigs(8, args.seconds, args.spin_us, args.realtime_priority, host_priority=hp)))
     print(f"{'':52s} " + " ".join(f"{name:>12s}" for name, _ in cols))
     for key, label in _ROWS:
         print(f"{label:52s} " + " ".join(_cell(c.get(key)) for _, c in cols))

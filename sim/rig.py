@@ -620,12 +620,12 @@ class Pacer:
     * The spin is at most a tenth of a period (a fast ``speed`` does not turn it into a busy loop).
     * A step that starts more than one period late counts as a miss; the pacer then catches up (steps
       back to back, still taking the host's frames) to keep rig time locked to wall time.
-    * ``trace``: a list to which ``(rig_id, t_us, deadline_s, written_s)`` (``time.monotonic``) is
+    * ``trace``: a list/deque to which ``(rig_id, t_us, deadline_s, written_s)`` (``time.monotonic``) is
       appended for every step of every rig of a :class:`RigBench` (``ptca sim rig --timing-log``).
     """
 
     def __init__(self, benches: Sequence[RigBench], speed: float = 1.0, *, spin_s: float = 0.0,
-                 realtime: int = 0, trace: list | None = None) -> None:
+                 realtime: int = 0, trace: list | deque | None = None) -> None:
         if not speed > 0:
             raise ValueError("speed must be > 0")
         if not spin_s >= 0:
@@ -911,7 +911,8 @@ def main_rig(config: str, speed: float | None = None, duration_s: float | None =
         for r in b.rigs:
             path = r.open_pty()
             print(f"{r.cfg.id} {path}", flush=True)
-    trace: list | None = [] if timing_log is not None else None
+    # The last 2 M rows (8 rigs at 500 Hz: ~8 minutes) — a long run must not grow without bound.
+    trace: deque | None = deque(maxlen=2_000_000) if timing_log is not None else None
     pacer = Pacer(benches, speed, spin_s=spin_us * 1e-6, realtime=realtime_priority, trace=trace)
     stop_sig = {"n": 0}
 
