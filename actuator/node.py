@@ -37,6 +37,7 @@ from actuator import wire
 from actuator.control import Controller, ControllerConfig, ControlMode
 from actuator.control import Feedback as CtlFeedback
 from actuator.errors import PtcaError
+from actuator.length import estimator_for
 from actuator.model import DynamicModel
 from actuator.observer import Estimate, HybridObserver
 from actuator.params import ActuatorParams
@@ -510,7 +511,8 @@ class ActuatorNode:
                                         self.observer.sample_rate_hz != float(info.sample_rate_hz)):
             f0 = self.last_est.force_n if self.last_est is not None else self.cfg.initial_force_n
             rate = float(info.sample_rate_hz) if info.sample_rate_hz > 0 else None
-            self.observer = HybridObserver(self.params, initial_force_n=f0, sample_rate_hz=rate)
+            self.observer = HybridObserver(self.params, initial_force_n=f0, sample_rate_hz=rate,
+                                           length_estimator=estimator_for(self.params))
         if self.ever_connected and not self.rig_vented and (self.mode in _ACTIVE or self.command_mpa > 0.0):
             # The link was down: the rig's watchdog has vented (or will have) — same rule as a trip.
             self._rig_vented("the rig link was down (its watchdog vents)")
@@ -764,7 +766,8 @@ class ActuatorNode:
                 raise PtcaError(f"{self.cfg.record_path}: cannot record: {exc.strerror or exc}") from None
         if self.params is not None and self.observer is None:
             rate = float(self.cfg.sample_rate_hz or 500)
-            self.observer = HybridObserver(self.params, initial_force_n=self.cfg.initial_force_n, sample_rate_hz=rate)
+            self.observer = HybridObserver(self.params, initial_force_n=self.cfg.initial_force_n, sample_rate_hz=rate,
+                                           length_estimator=estimator_for(self.params))
         next_try = 0.0
         last_disc_pub = 0.0
         sample_type = proto.Sample
