@@ -65,6 +65,7 @@ TRUE_COLOUR = (255, 127, 14)
 # on its own, before the scene messages are queued (if it has not, both share one window: still correct).
 SCENE_GAP_S = 0.003
 DISCOVER_DEPTH = 32  # the wildcard state ring that finds actuators without a liveliness token
+DISCOVER_PERIOD_S = 0.2
 
 
 _UNSET = object()
@@ -139,6 +140,7 @@ class Gateway:
         self._subs: list[Any] = []
         self._state_rings: dict[str, Any] = {}
         self._act_of_key: dict[str, str | None] = {}  # key expression -> actuator id (discovery)
+        self._next_discover = 0.0
         self._assigned: dict[tuple[int, str], Any] = {}  # (handle, property) -> last value assigned
         self._pub_lock = threading.Lock()
         self._target_pub = session.declare_publisher(self.keys.target)
@@ -202,7 +204,11 @@ class Gateway:
         now = time.monotonic()
         latest: dict[str, zenoh.Sample] = {}
         act_of_key = self._act_of_key
-        for _ in range(DISCOVER_DEPTH):
+        # the wildcard ring holds the last DISCOVER_DEPTH states of any actuator: looked at 5 times a second
+        n_discover = DISCOVER_DEPTH if now >= self._next_discover else 0
+        if n_discover:
+            self._next_discover = now + DISCOVER_PERIOD_S
+        for _ in range(n_discover):
             sample = self._discover.try_recv()
             if sample is None:
                 break

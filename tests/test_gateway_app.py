@@ -180,6 +180,8 @@ def test_cli_rejects_bad_arguments(capsys):
     assert main(["gateway", "--port", "0"]) == 2
     assert "--port" in capsys.readouterr().err
     assert main(["gateway", "--robot", "bad/name"]) == 2
+    assert main(["gateway", "--scene-rate", "0"]) == 2
+    assert "--scene-rate" in capsys.readouterr().err
 
 
 def test_state_type_is_checked(rig):
