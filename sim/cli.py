@@ -43,9 +43,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     rig.add_argument("--stats", action="store_true",
                      help="print pacing statistics (write lateness and jitter, deadline misses, CPU) on "
                      "stderr at exit")
-    rig.add_argument("--spin-us", type=float, default=200.0, metavar="US",
+    rig.add_argument("--spin-us", type=float, default=100.0, metavar="US",
                      help="sleep until US microseconds before each deadline, then spin on the clock "
-                     "(default 200; 0 = never spin; costs up to US per step of CPU)")
+                     "(default 100; 0 = never spin; costs up to US of CPU per step)")
     rig.add_argument("--realtime-priority", type=int, default=10, metavar="N",
                      help="run the pacer SCHED_FIFO at priority N if permitted, else nice -10, else "
                      "normally (default 10; 0 = normal scheduling)")
