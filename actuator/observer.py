@@ -68,6 +68,7 @@ import numpy as np
 from actuator.filters import SampleClock, SOSFilter, design_lowpass_sos, sos_dc_group_delay_s
 from actuator.model import FORCE_FLOOR_N
 from actuator.params import ActuatorParams
+from actuator.passage import passage_watch, passage_window, reset_passage
 
 __all__ = [
     "ObserverConfig",
@@ -108,12 +109,15 @@ class ObserverConfig:
     initial_velocity_std_n_per_s: σ of the initial dF/dt (N/s; None → |Ω_F| per second).
     nis_window_s: time constant of the running ``recent_nis`` (s).
     pressure_step_inflation: add (c·ΔP)² to the prior variance on a pressure step.
-    two_hypotheses: near the peak run one hypothesis per side of it (see docs/observer.md).
-    branch_band_factor: the two-hypothesis band is this × δF(P) around the peak F_peak(P).
-    branch_commit_ratio: evidence ratio at which the losing hypothesis is dropped (outside the band).
-    envelope: use the feasible force envelope of the dynamic model and the calibrated length range.
-    envelope_margin_n: its margin (N; None → 3 × the dynamic fit's RMSE; no envelope without a fit).
-    pressure_cache_mpa: the peak and envelope are recomputed when the filtered pressure moved by more
+    passage_check: after the estimate passes through the band around the peak of L(F), also run the
+    mirror hypothesis (the other side) for ``passage_window_s`` and keep the one whose velocity history
+    is the more plausible (see :mod:`actuator.passage`, docs/observer.md).
+    passage_band_factor: the band is this × δF_f(P) = sqrt(2σ_f/|∂²L/∂F²|) around F_peak(P), σ_f the
+    low-passed inductance noise.
+    passage_window_s: how long the two hypotheses run after leaving the band (s).
+    passage_accel_fraction: the acceleration std of the plausibility test, as a fraction of q (the
+    calibration sets q to 3 × the RMS force acceleration, so 1/3 is that RMS acceleration).
+    pressure_cache_mpa: the peak and band are recomputed when the filtered pressure moved by more
     than this (MPa; None → 0.1 % of the calibrated pressure range: F_peak moves by < 1e-3 N).
     """
 
@@ -135,11 +139,10 @@ class ObserverConfig:
     initial_velocity_std_n_per_s: float | None = None
     nis_window_s: float = 1.0
     pressure_step_inflation: bool = True
-    two_hypotheses: bool = False
-    branch_band_factor: float = 1.0
-    branch_commit_ratio: float = 1000.0
-    envelope: bool = True
-    envelope_margin_n: float | None = None
+    passage_check: bool = True
+    passage_band_factor: float = 1.0
+    passage_window_s: float = 1.0
+    passage_accel_fraction: float = 1.0 / 3.0
     pressure_cache_mpa: float | None = None
 
     def __post_init__(self) -> None:
@@ -153,14 +156,9 @@ class ObserverConfig:
                                  f"{'>= 0' if allow_zero else '> 0'}, got {v!r}")
 
         for name in ("cutoff_hz", "spike_nis_threshold", "reacquire_after_s", "newton_tol_n", "nis_window_s",
-                     "branch_band_factor"):
+                     "passage_band_factor", "passage_window_s", "passage_accel_fraction"):
             pos(name)
-        pos("envelope_margin_n", allow_none=True, allow_zero=True)
         pos("pressure_cache_mpa", allow_none=True, allow_zero=True)
-        if not (isinstance(self.branch_commit_ratio, int | float) and self.branch_commit_ratio > 1.0
-                and math.isfinite(self.branch_commit_ratio)):
-            raise ValueError(f"observer config branch_commit_ratio must be a finite number > 1, "
-                             f"got {self.branch_commit_ratio!r}")
         pos("lambda_fit", allow_none=True)
         for name in ("lambda_dyn", "lambda_reg", "gamma_per_n2"):
             pos(name, allow_none=True, allow_zero=True)
@@ -191,8 +189,8 @@ class Estimate:
     gap: a gap preceded this sample.  inductance_nis: the raw-inductance gate statistic.
     measurement_n, measurement_var_n2: the de-biased pseudo-measurement z_k and its variance R_k fed
     to the EKF update (z = prior, R = 0 when no pseudo-measurement was formed).
-    branch_probability: probability that the force is on the rising side of the peak (1 or 0 with one
-    hypothesis; the two hypotheses' posterior probability near the peak).  hypotheses: 1 or 2 running.
+    branch_probability: 1 if the reported estimate is on the rising side of the peak, else 0.
+    hypotheses: 1, or 2 while a passage check runs (see :mod:`actuator.passage`).
     """
 
     t_s: float
@@ -242,7 +240,8 @@ class ObserverStats:
     on the prior, so expect below 1).  recent_nis: the same, exponentially weighted over nis_window_s.
     spikes: raw-inductance gate rejections.  outliers: force-innovation gate rejections.
     invalid: non-finite inputs.  reacquisitions: forced re-acquisitions after long rejection runs.
-    consecutive_rejected: the current run of rejections.
+    consecutive_rejected: the current run of rejections.  splits: passage checks started (the mirror
+    hypothesis forked).  branch_switches: passage checks that kept the mirror.
     """
 
     n: int
@@ -472,23 +471,11 @@ class HybridObserver:
         self._v0_std = (cfg.initial_velocity_std_n_per_s if cfg.initial_velocity_std_n_per_s is not None
                         else span)
         self._sig_ref2 = (0.02 * span) ** 2
-        self._two_on = bool(cfg.two_hypotheses)
-        self._band_k = cfg.branch_band_factor
-        self._log_commit = math.log(cfg.branch_commit_ratio)
-        self._log_max = 2.0 * self._log_commit
+        self._pc_on = bool(cfg.passage_check)
+        self._band_k = cfg.passage_band_factor
+        self._pc_qe2 = (cfg.passage_accel_fraction ** 2) * self._q2
         self._p_tol = (cfg.pressure_cache_mpa if cfg.pressure_cache_mpa is not None
                        else 1e-3 * (params.ranges.pressure_mpa[1] - params.ranges.pressure_mpa[0]))
-        # feasible force envelope of the dynamic model over the calibrated length range (see docs)
-        self._env = None
-        margin = cfg.envelope_margin_n
-        if margin is None:
-            dfit = (params.fit or {}).get("dynamic") if isinstance(params.fit, dict) else None
-            rm = dfit.get("rmse_n") if isinstance(dfit, dict) and dfit.get("fitted") else None
-            if isinstance(rm, int | float) and math.isfinite(rm) and rm >= 0:
-                margin = 3.0 * float(rm) + 0.01 * span
-        if cfg.envelope and margin is not None:
-            xl, xh = params.ranges.length_mm
-            self._env = (self._k_mm * (xl - self._x0) - margin, self._k_mm * (xh - self._x0) + margin)
         self._cp = math.nan
         self._set_noise_gain(None)
         self._clock = SampleClock(sample_rate_hz=sample_rate_hz, gap_factor=cfg.gap_factor,
@@ -560,15 +547,8 @@ class HybridObserver:
         # record of the last prediction (for smooth_rts): dt and Q
         self._last_dt = 0.0
         self._last_q = (0.0, 0.0, 0.0)
-        self._two = False
-        self._inband = False
-        self._lreach = -math.inf
-        self._h2: list[float] = [0.0, 0.0, 0.0, 0.0, 0.0]
-        self._s1 = 1
-        self._lo12 = 0.0
-        self._splits = self._switches = 0
-        self._bp = 1.0
-        self._nh = 1
+        self._slo, self._shi = self._lo, self._hi  # search bounds (one side during a passage check)
+        reset_passage(self)
         self._cp = math.nan
         self._lam_p = math.nan
         self._lam = _lams(self._p, 0.0)
@@ -591,8 +571,7 @@ class HybridObserver:
                 np.array([[self._p00, self._p01], [self._p01, self._p11]]))
 
     def _set_noise_gain(self, sos) -> None:
-        """σ of the low-passed inductance noise, σ_f = σ_L·sqrt(Σ h²); the L_peak reach tolerance
-        (2 σ_f) and the resolution u_res of a reversal hidden at the peak (a·u_res² = 2 σ_f)."""
+        """σ of the low-passed inductance noise, σ_f = σ_L·sqrt(Σ h²) (sets the passage band)."""
         g = 1.0
         if sos is not None:
             from scipy.signal import sosfilt
@@ -601,14 +580,11 @@ class HybridObserver:
             imp[0] = 1.0
             g = float(np.sqrt(np.sum(sosfilt(sos, imp) ** 2)))
         self._sig_f = math.sqrt(self._sig2) * g
-        # correlation time of the low-passed noise, 1/(2·ENBW) = 1/(Σh² · f_s)
-        self._tau_l = 1.0 / (g * g * self._clock.sample_rate_hz) if sos is not None else 0.05
-        self._reach_tol = 2.0 * self._sig_f
-        self._cp = math.nan  # recompute u_res with the peak
+        self._cp = math.nan  # recompute the band with the peak
 
     # ------------------------------------------------------------------ per-pressure cache
     def _peak_at(self, pres: float) -> None:
-        """Cache F_peak(P), the two-hypothesis band and the force envelope at pressure ``pres``."""
+        """Cache F_peak(P) and the passage band half-width at pressure ``pres``."""
         self._cp = pres
         lam = _lams(self._p, pres)
         fpk = peak_force_n(lam[1], lam[2], lam[3])
@@ -616,26 +592,11 @@ class HybridObserver:
         if self._lo < fpk < self._hi:
             curv = abs(_ind3(fpk, *lam)[2])
             if curv > 0.0 and math.isfinite(curv):
-                band = self._band_k * math.sqrt(2.0 * math.sqrt(self._sig2) / curv)
+                band = self._band_k * math.sqrt(2.0 * self._sig_f / curv)
             else:
-                band = self._band_k * 0.25 * (self._hi - self._lo)
+                band = self._band_k * 0.1 * (self._hi - self._lo)
         self._fpk = fpk
         self._band = band
-        ures = 0.25 * (self._hi - self._lo)
-        if self._lo < fpk < self._hi:
-            curv = abs(_ind3(fpk, *lam)[2])
-            if curv > 0.0 and math.isfinite(curv):
-                ures = min(math.sqrt(4.0 * self._sig_f / curv), ures)
-        self._ures = ures if ures > 1e-9 else 1e-9
-        env = self._env
-        if env is not None:
-            cp = self._c * pres
-            self._elo = max(self._lo, env[0] + cp)
-            self._ehi = min(self._hi, env[1] + cp)
-            if self._ehi < self._elo:  # the model says nothing is feasible here: ignore it
-                self._elo, self._ehi = self._lo, self._hi
-        else:
-            self._elo, self._ehi = self._lo, self._hi
 
     # ------------------------------------------------------------------ outputs
     def _estimate(self, t: float, pres: float, pseudo: float, lfilt: float, innov: float, nis: float,
@@ -646,13 +607,9 @@ class HybridObserver:
         l1, l2, l3, l4, l5 = _lams(self._p, pres) if lam is None else lam
         if slope is None:
             slope = _ind3(f, l1, l2, l3, l4, l5)[1]
-        if self._inband:
-            branch = self._s1
-        else:
-            if abs(pres - self._cp) > self._p_tol or self._cp != self._cp:
-                self._peak_at(pres)
-            branch = 1 if f < self._fpk else -1
-            self._bp = 1.0 if branch == 1 else 0.0
+        if abs(pres - self._cp) > self._p_tol or self._cp != self._cp:
+            self._peak_at(pres)
+        branch = 1 if f < self._fpk else -1
         le = self.length_estimator
         length = le.update(f, pres) if le is not None else self._x0 + (f - self._c * pres) / self._k_mm
         p00 = self._p00
@@ -660,9 +617,7 @@ class HybridObserver:
         rn = self._nis_recent
         if rn > 3.0:
             conf *= 3.0 / rn
-        bp = self._bp
-        if self._two:
-            conf *= abs(2.0 * bp - 1.0)
+        bp = 1.0 if branch == 1 else 0.0
         return _new_estimate(t, f, self._v, math.sqrt(p00), length, pseudo, lfilt, innov, nis, slope, branch,
                              conf, rejected, gap, nis_l, f if z is None else z, r, bp, self._nh)
 
@@ -697,6 +652,15 @@ class HybridObserver:
 
     # ------------------------------------------------------------------ the hot path
     def step(self, inductance_uh: float, pressure_mpa: float, t_s: float) -> Estimate:
+        """Process one sample (raw inductance µH, pressure MPa, rig time s) → :class:`Estimate`
+        (:meth:`_step1`, then the passage check of :mod:`actuator.passage` when enabled)."""
+        if self._pc_shadow is not None:
+            return passage_window(self, self._step1(inductance_uh, pressure_mpa, t_s),
+                                  self._pc_shadow._step1(inductance_uh, pressure_mpa, t_s))
+        est = self._step1(inductance_uh, pressure_mpa, t_s)
+        return passage_watch(self, est) if self._pc_on else est
+
+    def _step1(self, inductance_uh: float, pressure_mpa: float, t_s: float) -> Estimate:
         """Process one sample (raw inductance µH, pressure MPa, rig time s) → :class:`Estimate`.
 
         Never raises for bad data: a non-finite L or P is rejected (prediction only, counted), a
@@ -734,7 +698,7 @@ class HybridObserver:
         # ---- EKF predict (constant velocity, white acceleration)
         f, v = self._F, self._v
         p00, p01, p11 = self._p00, self._p01, self._p11
-        q00 = q01 = q11 = q00b = 0.0
+        q00 = q01 = q11 = 0.0
         dt2 = dt * dt
         if dt > 0.0:
             q2 = self._q2
@@ -742,7 +706,6 @@ class HybridObserver:
             q00 = 0.25 * q2 * dt2 * dt2
             q01 = 0.5 * q2 * dt2 * dt
             q11 = q2 * dt2
-            q00b = q00
             f += dt * v
             p00 += 2.0 * dt * p01 + dt2 * p11 + q00
             p01 += dt * p11 + q01
@@ -765,19 +728,6 @@ class HybridObserver:
         self._last_dt = dt
         self._last_q = (q00, q01, q11)
         self._F, self._v, self._p00, self._p01, self._p11 = f, v, p00, p01, p11
-        if self._two:
-            h = self._h2
-            if dt > 0.0:
-                h[0] += dt * h[1]
-                h[2] += 2.0 * dt * h[3] + dt2 * h[4] + q00b
-                h[3] += dt * h[4] + q01
-                h[4] += q11
-            if h[2] < self._step_var:
-                h[2] = self._step_var
-            if gap or self._run >= self._reacq_n:
-                self._collapse()
-        if gap or self._run >= self._reacq_n:
-            self._inband = False
         if not valid:
             self._invalid += 1
             self._rejected += 1
@@ -785,7 +735,7 @@ class HybridObserver:
             self._clip_state()
             return self._estimate(t, self._pf, self._F, self._lhold, 0.0, 0.0, True, gap, 0.0)
         self._last_pres = praw
-        lo, hi = self._lo, self._hi
+        lo, hi = self._slo, self._shi
         thr = self._thr
         reacquire = self._run >= self._reacq_n
 
@@ -824,14 +774,6 @@ class HybridObserver:
             self._run += 1
             self._clip_state()
             return self._estimate(t, pf, f, lf, 0.0, 0.0, True, gap, nis_l)
-
-        # ---- near the peak: one hypothesis per side (see _step_two)
-        if self._two_on and not reacquire and not gap:
-            if abs(pf - self._cp) > self._p_tol or self._cp != self._cp:
-                self._peak_at(pf)
-            if self._inband or abs(f - self._fpk) < self._band:
-                return self._step_two(t, dt, lf, pf, gap, nis_l)
-        self._inband = False
 
         # ---- pseudo-measurement: global argmin of J over Ω_F
         if reacquire:
@@ -892,155 +834,15 @@ class HybridObserver:
         s = p00 + r
         return r, z, y, s, y * y / s
 
-    # ------------------------------------------------------------------ two hypotheses
-    def _collapse(self) -> None:
-        """Keep the primary (most probable) hypothesis only."""
-        self._two = False
-        self._nh = 1
-        self._lo12 = 0.0
-
-    def _hyp_update(self, f: float, v: float, p00: float, p01: float, p11: float, side: int, lf: float,
-                    lam: tuple[float, ...], dt: float):
-        """The paper's pseudo-measurement + EKF update of one hypothesis, restricted to its side of the
-        peak (∩ Ω_F ∩ the force envelope).  Returns None if its side is empty, else (F, v, P00, P01, P11,
-        log-likelihood, F*, z, R, y, NIS, ∂L/∂F(F*), ∂²L/∂F²(F*), reflected)."""
-        lo, hi = self._elo, self._ehi
-        fpk = self._fpk
-        if side > 0:
-            hi = fpk if fpk < hi else hi
-        else:
-            lo = fpk if fpk > lo else lo
-        if hi <= lo:
-            return None
-        w1 = self.lambda_fit
-        w2 = self.lambda_dyn if self.lambda_dyn is not None else 1.0 / p00
-        fs, _, tri = _global_argmin(lo, hi, f, lf, lam, w1, w2, self.lambda_reg, self.gamma_per_n2,
-                                    self._h_max, self._tol)
-        lv, d1, d2 = _ind3(fs, *lam) if tri is None else tri
-        e = lv - lf
-        d = fs - f
-        # log p(L_k | hypothesis), Laplace: −½ min over the side of the posterior exponent
-        ll = -0.5 * (w1 * e * e + d * d / p00)
-        r, z, y, s, nis = self._pseudo(f, fs, e, d1, w2, p00)
-        # a minimiser on the peak bound is not a stationary point of J (the de-biasing assumes
-        # J'(F*) = 0): no pseudo-measurement then, the state coasts (and reflects below)
-        tol = self._tol
-        at_peak = abs(fs - fpk) <= tol
-        if nis <= self._thr and not at_peak:
-            k0 = p00 / s
-            k1 = p01 / s
-            f += k0 * y
-            v += k1 * y
-            p11 = p11 - k1 * p01
-            p01 = p01 * (1.0 - k0)
-            p00 = p00 * (1.0 - k0)
-        refl = False
-        if (f - fpk) * side > 0.0:
-            # the state would leave its side over the peak: on this hypothesis the force turned
-            # round there — reflect (F, v) → (2 F_peak − F, −v) and charge the white-acceleration
-            # prior for reversing v within the time τ_L the low-passed L cannot resolve:
-            # ½ (2v)² / (q² τ_L)
-            f = fpk - (f - fpk)
-            ll -= 2.0 * v * v / (self._q2 * self._tau_l)
-            v = -v
-            refl = True
-        if f < lo:
-            f = lo
-            if v < 0.0:
-                v = 0.0
-        elif f > hi:
-            f = hi
-            if v > 0.0:
-                v = 0.0
-        return f, v, p00, p01, p11, ll, fs, z, r, y, nis, d1, d2, refl
-
-    def _step_two(self, t: float, dt: float, lf: float, pf: float, gap: bool, nis_l: float) -> Estimate:
-        """In the band around the peak: the primary hypothesis (side s1) and, after a fork, the other."""
-        lam = _lams(self._p, pf)
-        fpk = self._fpk
-        if not self._inband:
-            self._inband = True
-            self._s1 = 1 if self._F < fpk else -1
-            self._lreach = -math.inf
-        dl = lf - _ind(fpk, *lam)
-        if dl > self._lreach:
-            self._lreach = dl
-        s1 = self._s1
-        f0, v0, q0, q1, q2 = self._F, self._v, self._p00, self._p01, self._p11
-        r1 = self._hyp_update(f0, v0, q0, q1, q2, s1, lf, lam, dt)
-        r2 = None
-        if self._two:
-            h = self._h2
-            r2 = self._hyp_update(h[0], h[1], h[2], h[3], h[4], -s1, lf, lam, dt)
-        elif r1 is not None and r1[13] and self._lreach > -self._reach_tol:
-            # fork: the primary reached the peak while L reached L_peak — it may have crossed.  The
-            # crossing hypothesis is the same update without the reflection, on the other side.
-            f, v = r1[0], r1[1]
-            rf = 2.0 * fpk - f
-            hi2 = self._ehi if s1 > 0 else fpk
-            lo2 = fpk if s1 > 0 else self._elo
-            if lo2 <= rf <= hi2:
-                cost = 2.0 * v * v / (self._q2 * self._tau_l)
-                r2 = (rf, -v, r1[2], r1[3], r1[4], r1[5] + cost) + r1[6:13] + (False,)
-                self._lo12 = 0.0
-                self._two = True
-                self._nh = 2
-                self._splits += 1
-        if r1 is None and r2 is None:
-            self._collapse()
-            return self._estimate(t, pf, self._F, lf, 0.0, 0.0, True, gap, nis_l)
-        if self._two:
-            if r2 is None:
-                lo12 = math.inf
-            elif r1 is None:
-                lo12 = -math.inf
-            else:
-                lo12 = self._lo12 + r1[5] - r2[5]
-            if lo12 < 0.0:  # the other hypothesis is now the more probable one: swap
-                r1, r2 = r2, r1
-                s1 = -s1
-                lo12 = -lo12
-                self._switches += 1
-            lm = self._log_max
-            self._lo12 = lo12 if lo12 < lm else lm
-            self._s1 = s1
-        else:
-            lo12 = math.inf
-        f, v, p00, p01, p11, _, fs, z, r, y, nis, d1, d2, _ = r1
-        self._F, self._v, self._p00, self._p01, self._p11 = f, v, p00, p01, p11
-        self._run = 0
-        self._nis_sum += nis
-        self._nis_n += 1
-        alpha = dt / self.config.nis_window_s if dt > 0.0 else 0.0
-        alpha = 1.0 if alpha > 1.0 else alpha
-        self._nis_recent += alpha * (nis - self._nis_recent)
-        out = 1.25 * self._band
-        if self._two:
-            # commit: the primary is clearly out of the band, and the evidence is decisive or the
-            # other hypothesis has left the band too (from then on L cannot tell them apart)
-            if r2 is None or (abs(f - fpk) > out and (lo12 > self._log_commit or abs(r2[0] - fpk) > out)):
-                self._collapse()
-            else:
-                self._h2 = [r2[0], r2[1], r2[2], r2[3], r2[4]]
-        if not self._two and abs(f - fpk) > out:
-            self._inband = False
-        if self._two:
-            pr = 1.0 / (1.0 + math.exp(-lo12)) if lo12 < 700.0 else 1.0
-            self._bp = pr if s1 > 0 else 1.0 - pr
-        else:
-            self._bp = 1.0 if s1 > 0 else 0.0
-        return self._estimate(t, pf, fs, lf, y, nis, nis > self._thr, gap, nis_l, z, r, lam,
-                              d1 + d2 * (f - fs))
-
     def _clip_state(self) -> None:
         """Project onto Ω_F: clip F, and drop a velocity that points out of Ω_F at the bound."""
         f = self._F
-        if f <= self._lo:
-            self._F = self._lo
+        if f <= self._slo:
+            self._F = self._slo
             if self._v < 0.0:
                 self._v = 0.0
-        elif f >= self._hi:
-            self._F = self._hi
+        elif f >= self._shi:
+            self._F = self._shi
             if self._v > 0.0:
                 self._v = 0.0
 

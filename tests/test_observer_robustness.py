@@ -254,27 +254,47 @@ def test_turnaround_below_the_peak_does_not_flip():
     assert np.all(out["hypotheses"] == 1)
 
 
-def test_two_hypothesis_mode_runs_and_reports_probabilities():
-    """The experimental two-hypothesis mode (off by default, see docs/observer.md): it forks at the peak,
-    reports the rising-side probability and keeps the turnaround 0.3 N below the peak on its branch."""
-    tr = turnaround_trace(-0.3, levels=(0.0, 0.6), noise_uh=0.01, seed=2)
-    cfg = ObserverConfig(two_hypotheses=True)
-    out = run_observer(demo_params(force_process_n_per_s2=0.3), tr.t_s, tr.inductance_uh, tr.pressure_mpa, cfg)
-    assert branch_flips(out["branch"], tr.force_n, tr.pressure_mpa) == 0
-    assert nrmse(out["force_n"], tr.force_n) <= 0.03
-    bp = out["branch_probability"]
-    assert np.all((bp >= 0) & (bp <= 1)) and np.all(np.isfinite(out["force_n"]))
-    fast = fig7_trace(rate_hz=RATE, levels_mpa=[0.3], noise_uh=0.005, seed=3)
-    obs = HybridObserver(demo_params(force_process_n_per_s2=0.3), cfg)
-    rows = [obs.step(a, b, c) for a, b, c in zip(fast.inductance_uh, fast.pressure_mpa, fast.t_s, strict=True)]
-    assert obs.stats.splits >= 1 and max(r.hypotheses for r in rows) == 2
-    assert min(r.confidence for r in rows if r.hypotheses == 2) < 1.0
+def test_passage_check_keeps_the_branch_after_a_crossing():
+    """The force crosses the peak by 0.3 N and comes back, at three pressures.  Without the passage check
+    (the paper's method alone) the estimate leaves the band on the wrong side on the way back and runs up the
+    falling side (NRMSE ≈ 31 %, measured); with it the mirror hypothesis is forked on leaving the band and the
+    one whose velocity history is plausible is kept."""
+    tr = turnaround_trace(0.3, noise_uh=0.01, spike_prob=0.01, seed=0)
+    pr = demo_params(force_process_n_per_s2=1.0)
+    off = run_observer(pr, tr.t_s, tr.inductance_uh, tr.pressure_mpa, ObserverConfig(passage_check=False))
+    assert np.all(off["hypotheses"] == 1)
+    obs = HybridObserver(pr)
+    rows = [obs.step(a, b, c) for a, b, c in zip(tr.inductance_uh, tr.pressure_mpa, tr.t_s, strict=True)]
+    f = np.array([r.force_n for r in rows])
+    assert nrmse(off["force_n"], tr.force_n) > 0.15
+    assert nrmse(f, tr.force_n) < 0.06
+    assert obs.stats.splits >= 3 and obs.stats.branch_switches >= 1
+    assert max(r.hypotheses for r in rows) == 2 and rows[-1].hypotheses == 1
+    assert np.all(np.isfinite(f))
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="issue 2 target not met yet: branch lost at 0.01 µH (docs/observer.md, Limits)")
-def test_target_fig7_at_0p01_uh_no_flips():
-    tr = fig7_trace(rate_hz=RATE, noise_uh=0.01, spike_prob=0.01, seed=0)
+def test_passage_check_cuts_the_error_on_fig7(fig7_noisy):
+    """Fig.-7 trace at 0.01 µH: the paper's method loses the branch for seconds after one passage (NRMSE
+    ≈ 7.6 %, measured); the passage check recovers it within its window (≈ 2.2 %)."""
+    tr = fig7_noisy
+    pr = demo_params(force_process_n_per_s2=1.0)
+    off = run_observer(pr, tr.t_s, tr.inductance_uh, tr.pressure_mpa, ObserverConfig(passage_check=False))
+    on = run_observer(pr, tr.t_s, tr.inductance_uh, tr.pressure_mpa)
+    assert nrmse(on["force_n"], tr.force_n) < 0.5 * nrmse(off["force_n"], tr.force_n)
+    assert nrmse(on["force_n"], tr.force_n) < 0.03
+
+
+@pytest.fixture(scope="module")
+def fig7_noisy():
+    return fig7_trace(rate_hz=RATE, noise_uh=0.01, spike_prob=0.01, seed=0)
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(strict=True, reason="issue 2 target not met yet: one passage still flips for < 1 s at 0.01 µH "
+                   "(NRMSE 2.2 %; docs/observer.md, Limits)")
+def test_target_fig7_at_0p01_uh_no_flips(fig7_noisy):
+    tr = fig7_noisy
     out = run_observer(demo_params(force_process_n_per_s2=1.0), tr.t_s, tr.inductance_uh, tr.pressure_mpa)
     assert branch_flips(out["branch"], tr.force_n, tr.pressure_mpa) == 0
     assert nrmse(out["force_n"], tr.force_n) <= 0.02

@@ -1,0 +1,167 @@
+"""Passage check: after the force estimate crosses the band around the peak of L(F), which side is it on?
+
+Near the peak of the L–F curve the inductance cannot tell the force apart (∂L/∂F → 0), and the two
+sides of the peak are mirror images: a force that *crossed* the peak and one that *turned round* in the
+band produce the same inductance afterwards.  The paper keeps the branch by the prediction (J_dyn,
+J_reg): the estimate leaves the band on whichever side the constant-velocity prior carried it to.  In
+the weakly informative band the EKF's velocity lags the truth, and it often leaves on the wrong side
+(measured: docs/observer.md).
+
+What this module adds, beyond the paper: when the estimate *leaves* the band, a second hypothesis is
+forked — the mirror state on the other side (the root of the low-passed L there, velocity and
+covariance mapped through the slope ratio ρ = L′(F)/L′(F_m) so that both predict the same dL/dt) —
+and both run, each restricted to its side, for ``passage_window_s``.  Both explain the inductance
+equally well by construction; what tells them apart is the motion each one needs, scored under the
+white-acceleration prior with the force's *typical* acceleration q_e (= ``passage_accel_fraction`` ×
+q, q being 3 × the RMS acceleration after calibration):
+
+* the kink: from the velocity v_in the estimate had when it entered the band to the velocity each
+  hypothesis has at the fork, over the time T_band spent in the band:
+  ½ (v_fork − v_in)² / (q_e² T_band + var v_in) — a crossing keeps its velocity, a turnaround must
+  reverse it;
+* the drift after the fork: ½ (v(t) − v_fork)² / (q_e² (t − t_fork)) — on the mirror side the slope
+  differs, so the mirror must speed up or slow down to follow the same L(t);
+* infeasibility: a hypothesis pinned at a bound of its side (Ω_F's end, or back at the peak) while the
+  other is not.
+
+The check ends when the window is over, when the primary comes back into the band, or when one
+hypothesis is pinned; the cheaper one is kept (it becomes the observer's state), the other dropped.
+During the window the reported estimate is the primary's unless the mirror's kink cost is lower by
+more than ln 20.  Cost: a copy of the observer per passage and two steps per sample during the window.
+
+Functions here operate on a :class:`actuator.observer.HybridObserver` (its private state); the observer
+calls them from ``step``.  Pure maths, no I/O.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+
+__all__ = ["reset_passage", "passage_watch", "passage_window"]
+
+#: during the window the mirror is reported once its cost is lower by more than this (nats)
+_REPORT_LOG = math.log(20.0)
+#: cost of a hypothesis pinned at a bound of its side while the other is free (nats: decisive)
+_PINNED_COST = 50.0
+#: shortest band dwell time used in the kink cost (s): a shorter dwell is a jump, not physics
+_MIN_DWELL_S = 0.05
+
+
+def reset_passage(obs) -> None:
+    """Passage-check state of a fresh observer."""
+    obs._pc_shadow = None
+    obs._pc_in = False
+    obs._pc_d = math.inf  # last distance |F − F_peak| (N)
+    obs._pc_vin = 0.0
+    obs._pc_pin = 0.0  # velocity variance at band entry
+    obs._pc_tin = 0.0
+    obs._pc_tfork = 0.0
+    obs._pc_k = 0.0  # kink cost of this hypothesis (nats)
+    obs._pc_v0 = 0.0  # its velocity at the fork
+    obs._splits = obs._switches = 0
+    obs._nh = 1
+
+
+def _band(obs) -> tuple[float, float]:
+    pf = obs._pf
+    if pf == pf and (abs(pf - obs._cp) > obs._p_tol or obs._cp != obs._cp):
+        obs._peak_at(pf)
+    return obs._fpk, obs._band
+
+
+def passage_watch(obs, est):
+    """After a normal step: detect band entry (remember the velocity) and exit (fork the mirror)."""
+    if est.rejected or est.gap or obs._fl is None:  # the band needs the filter's noise gain
+        obs._pc_in = False
+        obs._pc_d = math.inf
+        return est
+    fpk, w = _band(obs)
+    d = abs(obs._F - fpk)
+    last, obs._pc_d = obs._pc_d, d
+    if w <= 0.0:
+        obs._pc_in = False
+        return est
+    inside = d < w
+    if inside and not obs._pc_in:
+        obs._pc_vin = obs._v
+        obs._pc_pin = obs._p11
+        obs._pc_tin = est.t_s
+    elif obs._pc_in and not inside and last < w:  # left by moving, not by the band narrowing
+        _fork(obs, est.t_s, fpk)
+    obs._pc_in = inside
+    return est
+
+
+def _fork(obs, t: float, fpk: float) -> None:
+    from actuator.observer import _global_argmin, _ind3, _lams
+
+    lam = _lams(obs._p, obs._pf)
+    side = 1 if obs._F < fpk else -1  # the primary leaves on this side; the mirror takes the other
+    lo_b, hi_b = (fpk, obs._hi) if side == 1 else (obs._lo, fpk)
+    if not hi_b > lo_b:
+        return
+    fm, _, _ = _global_argmin(lo_b, hi_b, 2.0 * fpk - obs._F, obs._lhold, lam, obs.lambda_fit, 0.0, 0.0, 0.0,
+                              obs._h_max, obs._tol)
+    d1a = _ind3(obs._F, *lam)[1]
+    d1b = _ind3(fm, *lam)[1]
+    rho = d1a / d1b if abs(d1b) > 1e-12 else -1.0
+    rho = -5.0 if rho < -5.0 else (-0.2 if rho > -0.2 else rho)
+    # the copy shares the immutable parameters and configuration
+    b = copy.deepcopy(obs, {id(obs.params): obs.params, id(obs.config): obs.config})
+    b._pc_on = False
+    b._F, b._v = fm, rho * obs._v
+    r2 = rho * rho
+    b._p00, b._p01, b._p11 = r2 * obs._p00, r2 * obs._p01, r2 * obs._p11
+    b._slo, b._shi = lo_b, hi_b
+    obs._slo, obs._shi = (obs._lo, fpk) if side == 1 else (fpk, obs._hi)
+    dwell = t - obs._pc_tin
+    dwell = dwell if dwell > _MIN_DWELL_S else _MIN_DWELL_S
+    # the velocity change's prior variance over the dwell, plus the entry velocity's own uncertainty
+    den = 2.0 * (obs._pc_qe2 * dwell + obs._pc_pin)
+    obs._pc_k = (obs._v - obs._pc_vin) ** 2 / den
+    b._pc_k = (b._v - obs._pc_vin) ** 2 / den
+    obs._pc_v0, b._pc_v0 = obs._v, b._v
+    obs._pc_tfork = t
+    obs._pc_shadow = b
+    obs._splits += 1
+    obs._nh = b._nh = 2
+
+
+def _pinned(o) -> bool:
+    f = o._F
+    return f <= o._slo + 1e-9 or f >= o._shi - 1e-9
+
+
+def passage_window(obs, ea, eb):
+    """During a check: both hypotheses stepped (``ea`` primary, ``eb`` mirror); resolve when due."""
+    b = obs._pc_shadow
+    t = ea.t_s
+    fpk, w = _band(obs)
+    dt = t - obs._pc_tfork
+    qe2 = obs._pc_qe2
+    ca, cb = obs._pc_k, b._pc_k
+    if dt > 0.0:
+        ca += (obs._v - obs._pc_v0) ** 2 / (2.0 * qe2 * dt)
+        cb += (b._v - b._pc_v0) ** 2 / (2.0 * qe2 * dt)
+    pa, pb = _pinned(obs), _pinned(b)
+    back = abs(obs._F - fpk) < w
+    if not (dt >= obs.config.passage_window_s or back or pa or pb or ea.gap):
+        return eb if obs._pc_k - b._pc_k > _REPORT_LOG else ea
+    if pa and not pb:
+        ca += _PINNED_COST
+    if pb and not pa:
+        cb += _PINNED_COST
+    switch = cb < ca
+    if switch:
+        keep = {k: obs.__dict__[k] for k in ("_pc_on", "_splits", "_switches")}
+        obs.__dict__.update(b.__dict__)
+        obs.__dict__.update(keep)
+        obs._switches += 1
+    obs._pc_shadow = None
+    obs._slo, obs._shi = obs._lo, obs._hi
+    obs._nh = 1
+    obs._pc_in = abs(obs._F - fpk) < w
+    if obs._pc_in:
+        obs._pc_vin, obs._pc_tin = obs._v, t
+    return eb if switch else ea
