@@ -137,6 +137,19 @@ class SOSFilter:
             x = y
         return x
 
+    def step2(self, x: float) -> float:
+        """:meth:`step` unrolled for exactly two sections (a 3rd- or 4th-order filter): the same
+        arithmetic in the same order, ≈ 2× faster (the observer's hot path)."""
+        s0, s1 = self._sections
+        z, w = self._z
+        y = s0[0] * x + z[0]
+        z[0] = s0[1] * x - s0[3] * y + z[1]
+        z[1] = s0[2] * x - s0[4] * y
+        x = s1[0] * y + w[0]
+        w[0] = s1[1] * y - s1[3] * x + w[1]
+        w[1] = s1[2] * y - s1[4] * x
+        return x
+
     def filter(self, xs) -> np.ndarray:
         """Run :meth:`step` over an array (keeps the state)."""
         step = self.step

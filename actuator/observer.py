@@ -320,7 +320,8 @@ def _global_argmin(lo: float, hi: float, fhat: float, ell: float, lam: tuple[flo
     ind = _ind
     fc = lo if fhat < lo else (hi if fhat > hi else fhat)
     d = fc - fhat
-    r = ind(fc, l1, l2, l3, l4, l5) - ell
+    tri_c = _ind3(fc, l1, l2, l3, l4, l5)  # reused by the Newton polish when it starts at fc
+    r = tri_c[0] - ell
     gd = gam * d * d
     j0 = w1 * r * r + w2 * d * d + w3 * gd / (1.0 + gd)
     if w2 > 0.0:
@@ -333,7 +334,7 @@ def _global_argmin(lo: float, hi: float, fhat: float, ell: float, lam: tuple[flo
         a, b = lo, hi
     width = b - a
     if width <= tol:
-        return fc, j0, None
+        return fc, j0, tri_c
     if width <= h_max:
         # the whole trust interval is within one grid cell: no grid, Newton from the clipped prior
         best_j = j0
@@ -371,9 +372,9 @@ def _global_argmin(lo: float, hi: float, fhat: float, ell: float, lam: tuple[flo
                     x = xv
     # ---- safeguarded Newton on J' inside [xa, xb]
     best_x = xg
-    best_d = None
+    best_d = tri_c if xg == fc else None
     for _ in range(30):
-        lv, d1, d2 = _ind3(x, l1, l2, l3, l4, l5)
+        lv, d1, d2 = tri_c if x == fc else _ind3(x, l1, l2, l3, l4, l5)
         r = lv - ell
         d = x - fhat
         gd = gam * d * d
@@ -398,16 +399,7 @@ def _global_argmin(lo: float, hi: float, fhat: float, ell: float, lam: tuple[flo
         else:
             xn = 0.5 * (xa + xb)
         if abs(xn - x) < tol or xb - xa < tol:
-            if xn != x:
-                d = xn - fhat
-                r = ind(xn, l1, l2, l3, l4, l5) - ell
-                gd = gam * d * d
-                jn = w1 * r * r + w2 * d * d + w3 * gd / (1.0 + gd)
-                if jn < best_j:
-                    best_j = jn
-                    best_x = xn
-                    best_d = None
-            break
+            break  # converged: the next step is below tol (its L, L', L'' would differ by < tol·L')
         x = xn
     return best_x, best_j, best_d
 
@@ -472,6 +464,8 @@ class HybridObserver:
                         else span)
         self._sig_ref2 = (0.02 * span) ** 2
         self._pc_on = bool(cfg.passage_check)
+        self._psi = bool(cfg.pressure_step_inflation)
+        self._nis_w = cfg.nis_window_s
         self._band_k = cfg.passage_band_factor
         self._pc_qe2 = (cfg.passage_accel_fraction ** 2) * self._q2
         self._p_tol = (cfg.pressure_cache_mpa if cfg.pressure_cache_mpa is not None
@@ -505,6 +499,9 @@ class HybridObserver:
             return
         self._fl = SOSFilter(sos)
         self._fp = SOSFilter(sos) if cfg.filter_pressure else None
+        two = self._fl.n_sections == 2
+        self._fl_step = self._fl.step2 if two else self._fl.step
+        self._fp_step = None if self._fp is None else (self._fp.step2 if two else self._fp.step)
         self._tau = sos_dc_group_delay_s(sos, fs)
         self._set_noise_gain(sos)
         self._filters_started = False
@@ -548,6 +545,7 @@ class HybridObserver:
         self._last_dt = 0.0
         self._last_q = (0.0, 0.0, 0.0)
         self._slo, self._shi = self._lo, self._hi  # search bounds (one side during a passage check)
+        self._fpk, self._band = math.inf, 0.0  # peak cache (filled by _peak_at)
         reset_passage(self)
         self._cp = math.nan
         self._lam_p = math.nan
@@ -604,9 +602,8 @@ class HybridObserver:
                   r: float = 0.0, lam: tuple[float, ...] | None = None,
                   slope: float | None = None) -> Estimate:
         f = self._F
-        l1, l2, l3, l4, l5 = _lams(self._p, pres) if lam is None else lam
         if slope is None:
-            slope = _ind3(f, l1, l2, l3, l4, l5)[1]
+            slope = _ind3(f, *(_lams(self._p, pres) if lam is None else lam))[1]
         if abs(pres - self._cp) > self._p_tol or self._cp != self._cp:
             self._peak_at(pres)
         branch = 1 if f < self._fpk else -1
@@ -658,7 +655,9 @@ class HybridObserver:
             return passage_window(self, self._step1(inductance_uh, pressure_mpa, t_s),
                                   self._pc_shadow._step1(inductance_uh, pressure_mpa, t_s))
         est = self._step1(inductance_uh, pressure_mpa, t_s)
-        return passage_watch(self, est) if self._pc_on else est
+        if not self._pc_on or (not self._pc_in and abs(self._F - self._fpk) >= self._band):
+            return est  # fast path: outside the band and not in it before (_estimate refreshed the cache)
+        return passage_watch(self, est)
 
     def _step1(self, inductance_uh: float, pressure_mpa: float, t_s: float) -> Estimate:
         """Process one sample (raw inductance µH, pressure MPa, rig time s) → :class:`Estimate`.
@@ -710,7 +709,7 @@ class HybridObserver:
             p00 += 2.0 * dt * p01 + dt2 * p11 + q00
             p01 += dt * p11 + q01
             p11 += q11
-        if valid and self.config.pressure_step_inflation:
+        if valid and self._psi:
             # a pressure step moves the force by up to c·ΔP at once (isometric); the low-passed
             # inductance shows it only over the filter's settling time, so the prior variance is kept
             # at least at the step's variance while that decays over ~3 filter delays
@@ -762,8 +761,8 @@ class HybridObserver:
                 if fp is not None:
                     fp.reset(praw)
                 self._filters_started = True
-            lf = fl.step(lin)
-            pf = fp.step(praw) if fp is not None else praw
+            lf = self._fl_step(lin)
+            pf = self._fp_step(praw) if fp is not None else praw
         else:
             lf, pf = lin, praw
         self._lhold = lf
@@ -788,7 +787,7 @@ class HybridObserver:
         r, z, y, s, nis = self._pseudo(f, fs, lv - lf, d1, w2, p00)
         self._nis_sum += nis
         self._nis_n += 1
-        alpha = dt / self.config.nis_window_s if dt > 0.0 else 0.0
+        alpha = dt / self._nis_w if dt > 0.0 else 0.0
         alpha = 1.0 if alpha > 1.0 else alpha
         self._nis_recent += alpha * (nis - self._nis_recent)
         if nis > thr:
