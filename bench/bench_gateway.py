@@ -135,7 +135,7 @@ def main() -> int:
     ap.add_argument("--window", type=float, default=10.0)
     ap.add_argument("--gui-rate", type=float, default=25.0)
     ap.add_argument("--plot-rate", type=float, default=10.0)
-    ap.add_argument("--scene-rate", type=float, default=12.5)
+    ap.add_argument("--scene-rate", type=float, default=5.0)
     ap.add_argument("--width", type=int, default=960, help="browser viewport")
     ap.add_argument("--height", type=int, default=700)
     ap.add_argument("--hide-3d", action="store_true", help="hide the 3D canvas during the window (to "

@@ -24,8 +24,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="robot file: name, actuator ids and backbone length (for drawing)")
     p.add_argument("--rate", type=float, default=25.0, help="GUI update rate in Hz (default 25)")
     p.add_argument("--plot-rate", type=float, default=10.0, help="plot refresh rate in Hz (default 10)")
-    p.add_argument("--scene-rate", type=float, default=12.5, help="3D view refresh rate in Hz (default "
-                   "12.5; at most the GUI rate)")
+    p.add_argument("--scene-rate", type=float, default=5.0, help="3D view refresh rate in Hz (default "
+                   "5: a software-rendered WebGL frame costs ~0.1 s of the browser's main thread; at most "
+                   "the GUI rate)")
     p.add_argument("--history", type=float, default=10.0, help="plot window in seconds (default 10)")
     p.set_defaults(func=_handler)
 

@@ -28,7 +28,7 @@ class GatewayConfig:
     port: int = 8080
     rate_hz: float = 25.0  # GUI update loop (≥ 20 Hz): tables, status, 3D
     plot_hz: float = 10.0  # plot pushes (each sends the whole window of every chart)
-    scene_hz: float = 12.5  # 3D view updates (each makes the browser render a WebGL frame)
+    scene_hz: float = 5.0  # 3D view updates (each makes the browser render a WebGL frame)
     history_s: float = 10.0  # width of the live plots
     stale_s: float = 1.0  # a state older than this is shown as stale
     sender: str = "gateway"
