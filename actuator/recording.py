@@ -26,7 +26,6 @@ import csv
 import hashlib
 import math
 import os
-import re
 import time
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -64,7 +63,6 @@ STANDARD_COLUMNS = REQUIRED_COLUMNS + OPTIONAL_COLUMNS
 
 _MISSING = frozenset({"", "nan", "NaN", "NAN"})
 #: A non-finite cell of a %-formatted row (``%.10g`` writes nan, inf, -inf).
-_NONFINITE_RX = re.compile(r"(?<![^,])-?(?:nan|inf)(?=,|\n)")
 _SKIP_FIRST = frozenset(" \t#")
 
 
@@ -423,8 +421,8 @@ class RecordingWriter:
         except (TypeError, ValueError, OverflowError):
             self.append(row)
             return
-        if "n" in line:  # only 'nan', 'inf' and '-inf' contain an n: they become empty cells
-            line = _NONFINITE_RX.sub("", line)
+        if "n" in line:  # every cell is a number: only 'nan', 'inf', '-inf' contain an n -> empty cells
+            line = line.replace("nan", "").replace("-inf", "").replace("inf", "")
         if self._fh.closed:
             raise ValueError("RecordingWriter is closed")
         try:
