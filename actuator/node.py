@@ -41,6 +41,7 @@ from actuator.length import estimator_for
 from actuator.model import DynamicModel
 from actuator.observer import Estimate, HybridObserver
 from actuator.params import ActuatorParams
+from actuator.realtime import enter_realtime
 from actuator.recording import RecordingWriter
 from actuator.session import open_session
 from actuator.transport import Disconnected, RigClient, SerialTransport, Transport, TransportError
@@ -91,12 +92,19 @@ class NodeConfig:
     crosstalk_path: str | None = None
     crosstalk_max_age_s: float = 0.05
     crosstalk_hold_s: float = 0.5
+    #: SCHED_FIFO priority for the loop thread (actuator/realtime.py; 0 = normal scheduling).  Asked for
+    #: after the Zenoh session is open, so Zenoh's own threads stay normal (a command flood then cannot
+    #: starve the loop).  Falls back to nice −10, then to nothing, when not permitted.
+    realtime_priority: int = 0
 
     def __post_init__(self) -> None:
         wire.check_name("actuator id", self.act_id)
         wire.check_name("robot name", self.robot)
         if not self.port:
             raise PtcaError("--port is required (a serial device, or a path printed by 'ptca sim rig')")
+        if isinstance(self.realtime_priority, bool) or not isinstance(self.realtime_priority, int) or \
+                not 0 <= self.realtime_priority <= 99:
+            raise PtcaError(f"--realtime-priority {self.realtime_priority!r}: use an integer 0..99 (0 = off)")
         if self.publish_every < 1:
             raise PtcaError(f"--publish-every must be >= 1, got {self.publish_every}")
         if not (math.isfinite(self.pressure_limit_mpa) and 0 < self.pressure_limit_mpa <= 0.9):
@@ -195,6 +203,7 @@ class ActuatorNode:
 
     def __init__(self, config: NodeConfig, session: zenoh.Session, transport: Transport | None = None) -> None:
         self.cfg = config
+        self.scheduling = "SCHED_OTHER"  # what run() obtained (enter_realtime)
         self.session = session
         self.params = ActuatorParams.load(config.params_path) if config.params_path else None
         # The observer is built before the port is opened (run(): scipy.signal's import and the filter
@@ -449,7 +458,7 @@ class ActuatorNode:
         return {
             "id": self.cfg.act_id,
             "robot": self.cfg.robot,
-            "pid": os.getpid(),
+            "pid": os.getpid(), "scheduling": self.scheduling,
             "config": {k: v for k, v in asdict(self.cfg).items() if k != "controller"},
             "controller": None if self.controller is None else {
                 k: (v.value if hasattr(v, "value") else v) for k, v in asdict(self.controller.config).items()
@@ -768,6 +777,7 @@ class ActuatorNode:
             rate = float(self.cfg.sample_rate_hz or 500)
             self.observer = HybridObserver(self.params, initial_force_n=self.cfg.initial_force_n, sample_rate_hz=rate,
                                            length_estimator=estimator_for(self.params))
+        self.scheduling, restore_sched = enter_realtime(self.cfg.realtime_priority)
         next_try = 0.0
         last_disc_pub = 0.0
         sample_type = proto.Sample
@@ -812,6 +822,7 @@ class ActuatorNode:
                         self._poll_zenoh()
                 self._poll_zenoh()
         finally:
+            restore_sched()
             self.shutdown()
         return 0
 

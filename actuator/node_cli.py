@@ -43,6 +43,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="a neighbour value older than this is lagging (its last value is still used)")
     p.add_argument("--crosstalk-hold", dest="crosstalk_hold_s", type=float, default=0.5, metavar="S",
                    help="a neighbour value older than this is dropped and CROSSTALK_STALE raised")
+    p.add_argument("--realtime-priority", type=int, default=0, metavar="N",
+                   help="run the loop thread at SCHED_FIFO priority N (1..99; needs root or CAP_SYS_NICE, "
+                        "else nice -10, else normal; 0 = normal scheduling, the default). Keeps the 20 Hz "
+                        "control loop on time when the machine is busy or flooded with commands")
     p.set_defaults(func=_run)
 
 
@@ -55,5 +59,6 @@ def _run(args: argparse.Namespace) -> int:
         pressure_limit_mpa=args.pressure_limit_mpa, command_timeout_s=args.command_timeout_s,
         safe_mode=args.safe_mode, control_rate_hz=args.control_rate_hz, sample_rate_hz=args.sample_rate_hz,
         initial_force_n=args.initial_force_n, crosstalk_path=args.crosstalk_path,
-        crosstalk_max_age_s=args.crosstalk_max_age_s, crosstalk_hold_s=args.crosstalk_hold_s)
+        crosstalk_max_age_s=args.crosstalk_max_age_s, crosstalk_hold_s=args.crosstalk_hold_s,
+        realtime_priority=args.realtime_priority)
     return main(cfg)

@@ -42,6 +42,10 @@ __all__ = ["Row", "Check", "SCENARIOS", "run_campaign", "render_table", "render_
 REPO = Path(__file__).resolve().parent.parent
 ROBOT_FILE = REPO / "examples" / "robots" / "tdcr3.toml"
 PARAMS = REPO / "examples" / "params"
+#: the actuators' loop threads run SCHED_FIFO (as `ptca up` runs them; falls back when not permitted)
+REALTIME_PRIORITY = 10
+#: a simulated rig stands in for a microcontroller of its own: its pacer thread runs above the actuators
+RIG_REALTIME_PRIORITY = 20
 IDS = ("a1", "a2", "a3")
 ROBOT = "flt"
 LIMIT_MPA = 0.65  # the actuators' --pressure-limit (the node's default)
@@ -221,7 +225,7 @@ class SimRig:
 
         if self.pacer is not None:
             self.pacer.stop()
-        self.pacer = Pacer([self.bench]).start()
+        self.pacer = Pacer([self.bench], realtime=RIG_REALTIME_PRIORITY).start()
 
     def plug(self) -> None:
         if self.pacer is not None:
@@ -595,7 +599,8 @@ class Stack:
         for a in IDS:
             argv = ptca_argv("actuator", "--port", str(self.rigs[a].link), "--id", a, "--robot", ROBOT,
                              "--zenoh-config", str(self.spoke), "--params", str(PARAMS / f"{a}.json"),
-                             "--command-timeout", "0", "--record", str(run / "rec" / f"{a}.csv"))
+                             "--command-timeout", "0", "--record", str(run / "rec" / f"{a}.csv"),
+                             "--realtime-priority", str(REALTIME_PRIORITY))
             self.sup.add(ChildSpec(f"actuator-{a}", tuple(argv), env=env))
         if coordinator:
             self.sup.add(ChildSpec("coordinator", tuple(ptca_argv(

@@ -45,6 +45,7 @@ from pathlib import Path
 
 from actuator import protocol as p
 from actuator.errors import PtcaError
+from actuator.realtime import enter_realtime
 from actuator.transport import PipeTransport
 from sim.fixtures import Stage
 from sim.plant import PlantGroup, Reading, RigConfig, RigPlant
@@ -559,44 +560,6 @@ def _timer_slack(ns: int) -> bool:
         return ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_TIMERSLACK, ns, 0, 0, 0) == 0
     except (OSError, AttributeError):
         return False
-
-
-def enter_realtime(priority: int) -> tuple[str, Callable[[], None]]:
-    """Ask for SCHED_FIFO ``priority`` for the calling thread, else nice −10, else nothing.
-
-    Returns (what was obtained, a function restoring the thread's previous scheduling).  Never raises:
-    without CAP_SYS_NICE (or RLIMIT_RTPRIO / RLIMIT_NICE) the thread simply keeps SCHED_OTHER.
-    """
-    if priority <= 0 or not hasattr(os, "sched_setscheduler"):
-        return "SCHED_OTHER", lambda: None
-    try:
-        old_policy, old_param = os.sched_getscheduler(0), os.sched_getparam(0)
-        prio = min(int(priority), os.sched_get_priority_max(os.SCHED_FIFO))
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
-
-        def restore_fifo() -> None:
-            try:
-                os.sched_setscheduler(0, old_policy, old_param)
-            except OSError:
-                pass
-
-        return f"SCHED_FIFO {prio}", restore_fifo
-    except (OSError, AttributeError):
-        pass
-    tid = threading.get_native_id()  # setpriority on a tid changes that thread only (Linux)
-    try:
-        old_nice = os.getpriority(os.PRIO_PROCESS, tid)
-        os.setpriority(os.PRIO_PROCESS, tid, max(-20, old_nice - 10))
-
-        def restore_nice() -> None:
-            try:
-                os.setpriority(os.PRIO_PROCESS, tid, old_nice)
-            except OSError:
-                pass
-
-        return f"nice {os.getpriority(os.PRIO_PROCESS, tid)}", restore_nice
-    except (OSError, AttributeError):
-        return "SCHED_OTHER (real-time priority not permitted)", lambda: None
 
 
 _DEMOTE_AFTER = 200  # consecutive missed deadlines before a real-time pacer gives its priority back

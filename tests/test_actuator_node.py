@@ -218,3 +218,30 @@ def test_command_timeout_goes_safe(tmp_path):
         act.stop()
         rig.stop()
         session.close()
+
+
+def test_realtime_priority_is_validated_and_reported_scheduling_is_real():
+    """``--realtime-priority`` takes 0..99; what the loop obtained is what the kernel reports."""
+    import os
+
+    import pytest as _pytest
+
+    from actuator.errors import PtcaError
+    from actuator.node import NodeConfig
+    from actuator.realtime import enter_realtime
+
+    for bad in (-1, 100, 1.5, True):
+        with _pytest.raises(PtcaError, match="realtime-priority"):
+            NodeConfig(act_id="a1", port="/dev/null", realtime_priority=bad)
+    assert NodeConfig(act_id="a1", port="/dev/null", realtime_priority=10).realtime_priority == 10
+    assert enter_realtime(0)[0] == "SCHED_OTHER"
+    before = os.sched_getscheduler(0)
+    got, restore = enter_realtime(10)
+    try:
+        if got.startswith("SCHED_FIFO"):
+            assert os.sched_getscheduler(0) == os.SCHED_FIFO
+        else:  # not permitted here: fell back without raising, and said so
+            assert got.startswith(("nice", "SCHED_OTHER"))
+    finally:
+        restore()
+    assert os.sched_getscheduler(0) == before
