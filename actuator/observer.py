@@ -52,7 +52,8 @@ Method (see docs/observer.md for the derivations)
   rising (low-force) side of the peak, [F_min, F_peak(P)] — the zero-force state in which the paper's
   protocols start.  After that the prediction keeps the branch.
 * **Length.**  ``length_mm`` = x0 + (F − c·P)/k (the dynamic model), or ``length_estimator.update(F, P)``
-  if one is given (the seam for actuator.hysteresis.HysteresisLengthEstimator).
+  if one is given (the seam for actuator.length.PILengthEstimator; the live process passes
+  actuator.length.estimator_for(params)).
 
 The per-sample path is plain Python floats and :mod:`math` (numpy scalars cost ~1 µs per operation).
 """
@@ -259,7 +260,7 @@ class ObserverStats:
 
 
 class LengthEstimator(Protocol):
-    """The seam for a hysteresis-aware length estimator (actuator.hysteresis, later)."""
+    """The seam for a hysteresis-aware length estimator (actuator.length.PILengthEstimator)."""
 
     def update(self, force_n: float, pressure_mpa: float) -> float: ...
 
