@@ -146,7 +146,7 @@ class VirtualRig:
         rate = min(int(round(self.cfg.sample_rate_hz)), _MAX_RATE)
         self._decim = max(1, int(round(self.plant.cfg.sample_rate_hz / rate)))
         self._since_sample = self._decim - 1  # first step after boot emits a sample
-        self._last_rx_t = self.plant.t_s
+        self._last_rx_t = self._t_emitted = self.plant.t_s
         self._next_hb_t = self.plant.t_s + 1.0
         self.plant.vent()
 
@@ -304,7 +304,9 @@ class VirtualRig:
                 self._send(p.Error(code=p.ErrorCode.UNKNOWN_TYPE, ref_type=int(f.TYPE), ref_seq=f.seq))
                 return
             self.rx_ok += 1
-            self._last_rx_t = self.plant.t_s
+            # rig time of the last frames written, not of a step the pacer has already computed ahead
+            # (the watchdog counts from what the host could have seen: ≤ 250 ms + one frame)
+            self._last_rx_t = self._t_emitted
             if isinstance(f, p.Hello):
                 self._hello(f)
             elif isinstance(f, p.SetPressure):
@@ -388,6 +390,7 @@ class VirtualRig:
         for cb in self.on_reading:
             cb(r)
         t = r.t_s
+        self._t_emitted = t
         if self.host_seen and not self.watchdog_tripped and \
                 t - self._last_rx_t > p.WATCHDOG_MS * 1e-3 * self.watchdog_scale:
             self.plant.vent()

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import threading
+import time
 
 import pytest
 
@@ -37,6 +38,11 @@ def test_pull_mode_handshake_batches_and_no_reader_thread(pulled):
         batch = client.recv_batch(1.0)
         assert batch, "nothing within 1 s"
         got += batch
+    # the ACK may come before the next SAMPLE: read on (bounded) until one arrives after it
+    deadline = time.monotonic() + 2.0
+    while not any(isinstance(f, p.Sample) for f in got[[i for i, f in enumerate(got) if isinstance(f, p.Ack)][-1]:]):
+        assert time.monotonic() < deadline, "no SAMPLE within 2 s of the ACK"
+        got += client.recv_batch(1.0)
     samples = [f for f in got if isinstance(f, p.Sample)]
     assert samples and all(s.status & p.SampleStatus.HOST_SEEN for s in samples[-1:])
     assert tr.stats.decoder.frames_lost == 0
