@@ -50,6 +50,9 @@ class UpConfig:
     seed: int = 0
     crosstalk: float = 0.0
     restart: bool = True
+    #: SCHED_FIFO priority of every actuator's loop thread; the simulated robot's pacer gets +10 (it stands
+    #: in for the rigs' own microcontrollers).  0 = normal scheduling.  Not permitted → nice, then normal.
+    realtime_priority: int = 10
 
 
 def _free_port() -> int:
@@ -116,7 +119,8 @@ def up(cfg: UpConfig, *, stop_event: threading.Event | None = None, echo=None) -
             if line.strip().endswith("ready"):
                 sim_ready.set()
 
-        sim_argv = [*ptca, "sim-robot", str(cfg.robot_file), *zarg, "--speed", str(cfg.speed), "--seed", str(cfg.seed)]
+        sim_argv = [*ptca, "sim-robot", str(cfg.robot_file), *zarg, "--speed", str(cfg.speed), "--seed", str(cfg.seed),
+                    "--realtime-priority", str(cfg.realtime_priority + 10 if cfg.realtime_priority else 0)]
         if cfg.crosstalk:
             sim_argv += ["--crosstalk", str(cfg.crosstalk)]
         # A restarted plant gets new pseudo-terminals; the actuators would keep the old paths, so the
@@ -129,7 +133,8 @@ def up(cfg: UpConfig, *, stop_event: threading.Event | None = None, echo=None) -
 
     for a in desc.actuators:
         argv = [*ptca, "actuator", "--port", ports[a.id], "--id", a.id, "--robot", desc.name, *zarg,
-                "--record", str(run_dir / "recordings" / f"{a.id}.csv")]
+                "--record", str(run_dir / "recordings" / f"{a.id}.csv"),
+                "--realtime-priority", str(cfg.realtime_priority)]
         if a.params_path is not None:
             argv += ["--params", str(a.params_path)]
         sup.add(ChildSpec(f"actuator-{a.id}", tuple(argv), restart=cfg.restart))
@@ -176,6 +181,9 @@ def _add_common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0, help="simulated rigs: noise seed (default 0)")
     p.add_argument("--crosstalk", type=float, default=0.0, metavar="M",
                    help="simulated rigs: inductance crosstalk between neighbours (default 0)")
+    p.add_argument("--realtime-priority", type=int, default=10, metavar="N",
+                   help="SCHED_FIFO priority of the actuators' control loops (simulated rigs: N+10); needs root "
+                        "or CAP_SYS_NICE, else nice -10, else normal scheduling; 0 = off (default 10)")
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -204,6 +212,8 @@ def _config(args: argparse.Namespace, robot_file: Path) -> UpConfig:
         raise PtcaError(f"--port must be in 1..65535, got {args.port}")
     if args.duration is not None and not args.duration > 0:
         raise PtcaError("--duration must be > 0")
+    if not 0 <= args.realtime_priority <= 89:
+        raise PtcaError(f"--realtime-priority must be in 0..89 (the rigs get N+10), got {args.realtime_priority}")
     if args.zenoh_config is not None and not Path(args.zenoh_config).is_file():
         raise PtcaError(f"{args.zenoh_config}: Zenoh config file not found")
     stamp = time.strftime("%Y%m%d-%H%M%S")
@@ -211,7 +221,8 @@ def _config(args: argparse.Namespace, robot_file: Path) -> UpConfig:
     return UpConfig(robot_file=robot_file.resolve(), run_dir=run_dir.resolve(),
                     zenoh_config=Path(args.zenoh_config).resolve() if args.zenoh_config else None,
                     gateway_host=args.host, gateway_port=args.port, duration_s=args.duration,
-                    gateway=not args.no_gateway, speed=args.speed, seed=args.seed, crosstalk=args.crosstalk)
+                    gateway=not args.no_gateway, speed=args.speed, seed=args.seed, crosstalk=args.crosstalk,
+                    realtime_priority=args.realtime_priority)
 
 
 def _run(cfg: UpConfig) -> int:

@@ -29,6 +29,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     sp.add_argument("--truth-dir", metavar="DIR", default=None,
                     help="write DIR/ID.csv per rig (every step) and DIR/robot.csv (every plant update)")
     sp.add_argument("--no-publish", action="store_true", help="no Zenoh session: do not publish the true shape")
+    sp.add_argument("--realtime-priority", type=int, default=0, metavar="N",
+                    help="run the pacer thread at SCHED_FIFO priority N (1..99; falls back to nice, then normal "
+                         "scheduling when not permitted; 0 = normal, the default)")
     sp.add_argument("--stats", action="store_true", help="print pacing and statics timing on stderr at exit")
     sp.add_argument("--sample-rate-hz", type=float, default=500.0,
                     help="rig physics and SAMPLE rate (default 500)")
@@ -67,6 +70,8 @@ def main_robot(args: argparse.Namespace) -> int:
         raise PtcaError("--duration must be > 0")
     if not 0 < args.publish_rate_hz <= 1000:
         raise PtcaError("--publish-rate-hz must be in (0, 1000]")
+    if not 0 <= args.realtime_priority <= 99:
+        raise PtcaError(f"--realtime-priority must be in 0..99, got {args.realtime_priority}")
     desc, x0 = load_sim_robot(args.robot)
     if args.x0_mm is not None:
         x0 = args.x0_mm
@@ -100,7 +105,7 @@ def main_robot(args: argparse.Namespace) -> int:
                                           name="ptca-sim-robot-truth", daemon=True)
             pub_thread.start()
         print("ready", flush=True)
-        pacer = Pacer([plant], args.speed)
+        pacer = Pacer([plant], args.speed, realtime=args.realtime_priority)
 
         def on_signal(signum, frame):
             pacer._stop.set()
