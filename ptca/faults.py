@@ -109,7 +109,7 @@ def free_port() -> int:
 
 def ptca_argv(*args: str) -> list[str]:
     exe = Path(sys.executable).with_name("ptca")
-    return [str(exe), *args] if exe.exists() else [sys.executable, "-m", "ptca", *args]
+    return [str(exe), *args] if exe.exists() else [sys.executable, "-P", "-m", "ptca", *args]
 
 
 def child_env() -> dict[str, str]:

@@ -89,7 +89,9 @@ def up(cfg: UpConfig, *, stop_event: threading.Event | None = None, echo=None) -
             raise PtcaError(f"{cfg.robot_file}: actuator {a.id}: parameter file {a.params_path} not found")
     run_dir = cfg.run_dir
     (run_dir / "recordings").mkdir(parents=True, exist_ok=True)
-    ptca = [sys.executable, "-m", "ptca"]
+    # -P: the working directory is not put on sys.path, so a sim.py or robot/ where the user stands cannot
+    # shadow ptca's packages in the children
+    ptca = [sys.executable, "-P", "-m", "ptca"]
     sup = Supervisor(run_dir / "logs", echo=echo)
     stop_event = stop_event or threading.Event()
 

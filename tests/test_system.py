@@ -38,7 +38,11 @@ TOLERANCE_M = 0.008
 @pytest.fixture
 def system(tmp_path):
     run = tmp_path / "run"
-    proc = ptca("up", str(ROBOT_FILE), "--no-gateway", "--run-dir", str(run))
+    # Started from a directory holding modules named like ptca's packages: the children must not import
+    # them (they run with python -P, so the working directory is not on their sys.path).
+    for name in ("sim", "robot", "gateway", "actuator"):
+        (tmp_path / f"{name}.py").write_text("raise RuntimeError('decoy module in the working directory imported')\n")
+    proc = ptca("up", str(ROBOT_FILE.resolve()), "--no-gateway", "--run-dir", str(run), cwd=str(tmp_path))
     try:
         proc.wait_line(r"press Ctrl-C", 120)
         session = zenoh.open(load_config(run / "zenoh-peer.json5"))

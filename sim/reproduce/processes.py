@@ -107,7 +107,7 @@ class _Proc:
 
 
 def _ptca(*args: str) -> list[str]:
-    return [sys.executable, "-m", "ptca", *args]
+    return [sys.executable, "-P", "-m", "ptca", *args]  # -P: the cwd cannot shadow ptca's packages
 
 
 def _free_port() -> int:
