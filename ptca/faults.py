@@ -37,6 +37,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from actuator.child import Child
+
 __all__ = ["Row", "Check", "SCENARIOS", "run_campaign", "render_table", "render_doc"]
 
 REPO = Path(__file__).resolve().parent.parent
@@ -116,49 +118,17 @@ def child_env() -> dict[str, str]:
     return dict(os.environ, PYTHONUNBUFFERED="1", OPENBLAS_NUM_THREADS="1")
 
 
-class Proc:
-    """A child process whose output lines are kept by a thread."""
+class Proc(Child):
+    """A ``ptca`` child of the harness (repository as working directory, output appended to ``log``)."""
 
     def __init__(self, argv: list[str], log: Path | None = None) -> None:
-        self.argv = argv
-        self.p = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                  env=child_env(), cwd=str(REPO), start_new_session=True)
-        self.lines: list[str] = []
-        self.log = log
-        self._eof = threading.Event()  # the pump has read everything the child wrote
-        threading.Thread(target=self._pump, daemon=True).start()
-
-    def _pump(self) -> None:
-        fh = open(self.log, "a") if self.log else None
-        for raw in iter(self.p.stdout.readline, b""):
-            line = raw.decode(errors="replace").rstrip("\n")
-            self.lines.append(line)
-            if fh:
-                fh.write(line + "\n")
-                fh.flush()
-        if fh:
-            fh.close()
-        self._eof.set()
+        super().__init__(argv, env=child_env(), cwd=str(REPO), log=log)
 
     def wait_line(self, text: str, timeout: float) -> None:
+        """Until some line (consumed or not) contains ``text``; RuntimeError if the child ends first."""
         poll(lambda: any(text in ln for ln in self.lines) or self._eof.is_set(), timeout, what=text)
         if not any(text in ln for ln in self.lines):  # exited: its output has been read to the end
             raise RuntimeError(f"{self.argv[:3]} exited ({self.p.poll()}) before {text!r}: {self.lines[-5:]}")
-
-    def signal(self, sig: int) -> None:
-        try:
-            os.killpg(self.p.pid, sig)
-        except ProcessLookupError:
-            pass
-
-    def stop(self, timeout: float = 10.0) -> None:
-        if self.p.poll() is None:
-            self.signal(signal.SIGTERM)
-            try:
-                self.p.wait(timeout)
-            except subprocess.TimeoutExpired:
-                self.signal(signal.SIGKILL)
-                self.p.wait(5)
 
 
 def poll(pred: Callable[[], Any], timeout: float, period: float = 0.002, what: str = "condition") -> Any:

@@ -10,13 +10,14 @@ order of start (so actuators vent their valves before their rigs go away), then 
 from __future__ import annotations
 
 import os
-import signal
 import subprocess
 import threading
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+
+from actuator.child import stop_group
 
 __all__ = ["ChildSpec", "Child", "Supervisor"]
 
@@ -154,16 +155,5 @@ class Supervisor:
         for name in reversed(list(names or self.order)):
             child = self.children[name]
             if child.running:
-                try:
-                    os.killpg(child.proc.pid, signal.SIGTERM)
-                except ProcessLookupError:
-                    pass
-                try:
-                    child.proc.wait(self.stop_timeout_s)
-                except subprocess.TimeoutExpired:
-                    try:
-                        os.killpg(child.proc.pid, signal.SIGKILL)
-                    except ProcessLookupError:
-                        pass
-                    child.proc.wait(5)
+                if stop_group(child.proc, self.stop_timeout_s):
                     self.echo(f"{name} did not stop within {self.stop_timeout_s:g} s: killed")

@@ -26,18 +26,16 @@ from __future__ import annotations
 import csv
 import math
 import os
-import queue
 import re
 import shutil
-import signal
-import subprocess
 import sys
 import tempfile
-import threading
 import time
 from pathlib import Path
 
 import numpy as np
+
+from actuator.child import Child, ChildExited
 
 __all__ = ["run_process_row", "run_process_rows", "replay", "DEFAULT_SPEED"]
 
@@ -49,61 +47,23 @@ IDS = {"Open-Loop": "ol", "Sensor FB": "sensor", "Self-Sensing": "self"}
 PUBLISH_EVERY = 5  # states are only used for scheduling here; the recording has every sample
 
 
-class _Proc:
-    """A child process (own session, so it can be signalled as a group) whose output lines are
-    collected by a thread."""
+class _Proc(Child):
+    """A ``ptca`` child of the process rows, its output written to ``log``."""
 
     def __init__(self, argv: list[str], log: Path) -> None:
-        self.argv = argv
-        self.log = log
-        env = dict(os.environ, PYTHONUNBUFFERED="1")
-        self.p = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                  env=env, start_new_session=True)
-        self.lines: list[str] = []
-        self._q: queue.Queue[str | None] = queue.Queue()
-        self._t = threading.Thread(target=self._pump, daemon=True)
-        self._t.start()
-
-    def _pump(self) -> None:
-        with open(self.log, "w") as fh:
-            for raw in iter(self.p.stdout.readline, b""):
-                line = raw.decode(errors="replace").rstrip("\n")
-                fh.write(line + "\n")
-                self.lines.append(line)
-                self._q.put(line)
-        self._q.put(None)
+        super().__init__(argv, env=dict(os.environ, PYTHONUNBUFFERED="1"), log=log, log_mode="w")
 
     def wait_line(self, pattern: str, timeout: float) -> re.Match:
-        rx = re.compile(pattern)
-        deadline = time.monotonic() + timeout
-        while (left := deadline - time.monotonic()) > 0:
-            try:
-                line = self._q.get(timeout=left)
-            except queue.Empty:
-                break
-            if line is None:
-                raise RuntimeError(f"{' '.join(self.argv[2:4])} exited ({self.p.wait()}) before printing "
-                                   f"{pattern!r}: {' | '.join(self.lines[-5:])}")
-            if m := rx.search(line):
-                return m
-        raise RuntimeError(f"{' '.join(self.argv[2:4])}: no line {pattern!r} within {timeout:g} s")
+        try:
+            return self.next_match(pattern, timeout)
+        except ChildExited:
+            raise RuntimeError(f"{' '.join(self.argv[2:4])} exited ({self.p.wait()}) before printing "
+                               f"{pattern!r}: {' | '.join(self.lines[-5:])}") from None
+        except TimeoutError:
+            raise RuntimeError(f"{' '.join(self.argv[2:4])}: no line {pattern!r} within {timeout:g} s") from None
 
     def stop(self, timeout: float = 15.0) -> int | None:
-        if self.p.poll() is None:
-            try:
-                os.killpg(self.p.pid, signal.SIGTERM)
-            except ProcessLookupError:
-                pass
-            try:
-                self.p.wait(timeout)
-            except subprocess.TimeoutExpired:
-                try:
-                    os.killpg(self.p.pid, signal.SIGKILL)
-                except ProcessLookupError:
-                    pass
-                self.p.wait(5)
-        self._t.join(5)
-        return self.p.returncode
+        return super().stop(timeout)
 
 
 def _ptca(*args: str) -> list[str]:
