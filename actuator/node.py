@@ -41,7 +41,7 @@ from actuator.length import estimator_for
 from actuator.model import DynamicModel
 from actuator.observer import Estimate, HybridObserver
 from actuator.params import ActuatorParams
-from actuator.realtime import enter_realtime
+from actuator.realtime import GcPauses, enter_realtime, freeze_heap
 from actuator.recording import RecordingWriter
 from actuator.session import open_session
 from actuator.transport import Disconnected, RigClient, SerialTransport, Transport, TransportError
@@ -204,6 +204,8 @@ class ActuatorNode:
     def __init__(self, config: NodeConfig, session: zenoh.Session, transport: Transport | None = None) -> None:
         self.cfg = config
         self.scheduling = "SCHED_OTHER"  # what run() obtained (enter_realtime)
+        self.gc_pauses: GcPauses | None = None  # the collector's pauses, from run() on
+        self.frozen_objects = 0
         self.session = session
         self.params = ActuatorParams.load(config.params_path) if config.params_path else None
         # The observer is built before the port is opened (run(): scipy.signal's import and the filter
@@ -214,7 +216,7 @@ class ActuatorNode:
         # No reader thread: the loop reads the port itself, every byte available at each wake-up (one
         # thread hand-off less per sample; the loop never blocks on anything but the port).
         self.transport = transport or SerialTransport(config.port, reader_thread=False)
-        self.rig = RigClient(self.transport, sample_rate_hz=config.sample_rate_hz)
+        self.rig = RigClient(self.transport, sample_rate_hz=config.sample_rate_hz, heartbeat_thread=False)
         self.dynamic = self.params.dynamic if self.params else DynamicModel()
         self.controller: Controller | None = None
         self.next_tick: float | None = None
@@ -229,6 +231,7 @@ class ActuatorNode:
         self.cmd_dropped = 0  # commands discarded unread in a flood (rate limit)
         self.max_pass_gap_s = 0.0  # longest time between two connected wake-ups (stalls, starvation)
         self.loop_stalls = 0  # wake-ups more than 50 ms after the previous one
+        self.worst_gap: dict[str, float] = {}  # the longest gap's breakdown (run())
         self.keys = wire.Keys(config.robot)
         self.stop_event = threading.Event()
         # control state
@@ -483,8 +486,10 @@ class ActuatorNode:
                 "max_tick_latency_ms": round(self.max_tick_latency_s * 1e3, 3),
                 "commands_dropped_by_rate_limit": self.cmd_dropped,
                 "max_loop_gap_ms": round(self.max_pass_gap_s * 1e3, 3), "loop_stalls_50ms": self.loop_stalls,
+                "worst_loop_gap": self.worst_gap,
                 "observer_rejected": self.observer.stats.rejected if self.observer else 0},
             "crosstalk": self.crosstalk.info() if self.crosstalk is not None else None,
+            "gc": None if self.gc_pauses is None else {**self.gc_pauses.info(), "frozen": self.frozen_objects},
         }
 
     # ------------------------------------------------------------------------------ rig side
@@ -778,10 +783,14 @@ class ActuatorNode:
             self.observer = HybridObserver(self.params, initial_force_n=self.cfg.initial_force_n, sample_rate_hz=rate,
                                            length_estimator=estimator_for(self.params))
         self.scheduling, restore_sched = enter_realtime(self.cfg.realtime_priority)
+        # Set-up is done: a full collection must not traverse the import graph mid-loop (34–110 ms).
+        self.frozen_objects = freeze_heap()
+        self.gc_pauses = GcPauses()
         next_try = 0.0
         last_disc_pub = 0.0
         sample_type = proto.Sample
         last_pass = 0.0  # the last wake-up with the port connected
+        last_cpu = 0.0
         try:
             while not self.stop_event.is_set():
                 if not self.connected:
@@ -799,6 +808,7 @@ class ActuatorNode:
                     self.stop_event.wait(0.02)
                     continue
                 # One wake-up per burst: every frame the port has (the loop's only blocking wait).
+                t_wait = time.monotonic()
                 try:
                     frames = self.rig.recv_batch(0.02, 256)
                 except (Disconnected, TransportError):
@@ -807,10 +817,20 @@ class ActuatorNode:
                 now = time.monotonic()  # wake-ups come at the sample rate: a long gap is a stall
                 if last_pass > 0:
                     gap = now - last_pass
-                    self.max_pass_gap_s = max(self.max_pass_gap_s, gap)
+                    if gap > self.max_pass_gap_s:
+                        # Where the worst gap went: the previous pass's work, or the wait for the
+                        # port (≤ 20 ms by its timeout unless the thread was not scheduled), and how
+                        # much CPU this thread had in the gap (little CPU + long = not scheduled).
+                        cpu = time.thread_time()
+                        self.worst_gap = {"gap_ms": round(gap * 1e3, 3),
+                                          "work_ms": round((t_wait - last_pass) * 1e3, 3),
+                                          "wait_ms": round((now - t_wait) * 1e3, 3),
+                                          "cpu_ms": round((cpu - last_cpu) * 1e3, 3), "frames": len(frames)}
+                        self.max_pass_gap_s = gap
                     if gap > 0.05:
                         self.loop_stalls += 1
                 last_pass = now
+                last_cpu = time.thread_time()
                 n = 0
                 for frame in frames:
                     if isinstance(frame, sample_type):
@@ -821,6 +841,9 @@ class ActuatorNode:
                     if n % 32 == 0:  # a backlog of rig frames must not hold commands back
                         self._poll_zenoh()
                 self._poll_zenoh()
+                # From this loop, not a thread: the rig's watchdog hears whether *this loop* lives
+                # (control ticks at 20 Hz already feed it; this covers a loop without ticks).
+                self.rig.heartbeat_if_due()
         finally:
             restore_sched()
             self.shutdown()
@@ -839,6 +862,8 @@ class ActuatorNode:
             pass
         self.connected = False
         self._close_recorder()
+        if self.gc_pauses is not None:
+            self.gc_pauses.close()
         if self.crosstalk is not None:
             self.crosstalk.close()
         for name in ("queryable", "sub_stop", "sub_cmd", "pub_raw", "pub_reply", "pub_state", "token"):

@@ -1,5 +1,11 @@
 """Real-time scheduling for the threads that keep time: a rig's pacer, an actuator's control loop.
 
+Also the garbage collector's share of a loop's stalls: a full (generation-2) collection traverses every
+container object of the process — ~70 000 after importing numpy, scipy and zenoh, 34 ms on this machine
+when its caches are warm, 60–110 ms under load — and every thread waits for it behind the GIL.  Loops
+call :func:`freeze_heap` once they are set up, so later full collections traverse only what the loop
+itself made since; :class:`GcPauses` measures what collections still cost (the node reports it).
+
 Linux only, best effort: SCHED_FIFO when the process may (root, CAP_SYS_NICE or RLIMIT_RTPRIO), else a
 lower nice value for the thread, else nothing.  A SCHED_FIFO thread preempts every normal thread the
 moment it becomes runnable, which is what a loop that sleeps until its next sample or deadline needs on
@@ -9,11 +15,57 @@ a busy machine; the kernel's real-time throttling (``/proc/sys/kernel/sched_rt_r
 
 from __future__ import annotations
 
+import gc
 import os
 import threading
+import time
 from collections.abc import Callable
 
-__all__ = ["enter_realtime"]
+__all__ = ["GcPauses", "enter_realtime", "freeze_heap"]
+
+
+def freeze_heap() -> int:
+    """Collect once, then move every object alive into the collector's permanent generation.
+
+    Call it when a long-running loop has finished its set-up (imports, models, sessions): frozen
+    objects are never traversed again, so a later full collection costs what the loop allocated
+    since, not the interpreter's whole import graph.  Returns the number of frozen objects.
+    """
+    gc.collect()
+    gc.freeze()
+    return gc.get_freeze_count()
+
+
+class GcPauses:
+    """Duration of the cyclic collector's pauses, per generation (``gc.callbacks``; ~1 µs each).
+
+    ``max_ms[g]`` is the longest pause of generation ``g`` so far, ``counts[g]`` how many ran.
+    """
+
+    def __init__(self) -> None:
+        self.counts = [0, 0, 0]
+        self.max_ms = [0.0, 0.0, 0.0]
+        self._t0 = 0.0
+        gc.callbacks.append(self._callback)
+
+    def _callback(self, phase: str, info: dict) -> None:
+        if phase == "start":
+            self._t0 = time.perf_counter()
+            return
+        g = info.get("generation", 2)
+        ms = (time.perf_counter() - self._t0) * 1e3
+        self.counts[g] += 1
+        if ms > self.max_ms[g]:
+            self.max_ms[g] = ms
+
+    def info(self) -> dict:
+        return {"collections": list(self.counts), "max_pause_ms": [round(m, 3) for m in self.max_ms]}
+
+    def close(self) -> None:
+        try:
+            gc.callbacks.remove(self._callback)
+        except ValueError:
+            pass
 
 
 def enter_realtime(priority: int) -> tuple[str, Callable[[], None]]:

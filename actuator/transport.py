@@ -385,10 +385,16 @@ class RigClient:
 
     ``recv`` passes frames through and keeps ``info`` current; it re-runs the hello (without
     blocking) when a SAMPLE says the rig lost the session (``HOST_SEEN`` clear after a reboot).
+
+    Heartbeats: by default a thread sends them.  A caller with a loop of its own passes
+    ``heartbeat_thread=False`` and calls :meth:`heartbeat_if_due` from it (the actuator node does):
+    then the rig's watchdog hears the *loop* — a hung loop goes silent and gets vented — and no
+    second Python thread competes for the GIL with a loop that runs at real-time priority (a
+    SCHED_OTHER thread preempted while holding the GIL stalls the real-time one behind it).
     """
 
     def __init__(self, transport: Transport, *, sample_rate_hz: int = 0, hello_timeout_s: float = 0.25,
-                 retries: int = 8, heartbeat_period_s: float = 0.1) -> None:
+                 retries: int = 8, heartbeat_period_s: float = 0.1, heartbeat_thread: bool = True) -> None:
         self.transport = transport
         self.sample_rate_hz = sample_rate_hz
         self.hello_timeout_s = hello_timeout_s
@@ -402,6 +408,7 @@ class RigClient:
         self._pending: collections.deque[p.Frame] = collections.deque()
         self._last_tx = 0.0
         self._last_hello = 0.0
+        self.heartbeat_thread = heartbeat_thread
         self._hb_stop = threading.Event()
         self._hb_thread: threading.Thread | None = None
 
@@ -497,7 +504,22 @@ class RigClient:
             self.transport.reset_seq()  # the rig's seq restarted: not a gap
         self.info = reply
 
+    def heartbeat_if_due(self) -> bool:
+        """Send a HEARTBEAT if nothing went to the rig for ``heartbeat_period_s``; True if one went.
+
+        Cheap enough for every pass of a 500 Hz loop (one clock read when nothing is due)."""
+        if time.monotonic() - self._last_tx < self.heartbeat_period_s or not self.transport.connected:
+            return False
+        try:
+            self.send(p.Heartbeat(host_time_ms=int(time.monotonic() * 1e3) & 0xFFFFFFFF))
+        except TransportError:
+            self.heartbeat_errors += 1
+            return False
+        return True
+
     def _start_heartbeat(self) -> None:
+        if not self.heartbeat_thread:
+            return
         if self._hb_thread is not None and self._hb_thread.is_alive():
             return
         self._hb_stop.clear()
@@ -512,11 +534,4 @@ class RigClient:
 
     def _heartbeat(self) -> None:
         while not self._hb_stop.wait(self.heartbeat_period_s / 2):
-            if time.monotonic() - self._last_tx < self.heartbeat_period_s:
-                continue  # other traffic already feeds the watchdog
-            if not self.transport.connected:
-                continue
-            try:
-                self.send(p.Heartbeat(host_time_ms=int(time.monotonic() * 1e3) & 0xFFFFFFFF))
-            except TransportError:
-                self.heartbeat_errors += 1
+            self.heartbeat_if_due()  # other traffic may already feed the watchdog

@@ -310,7 +310,15 @@ except OSError:
     except OSError:
         nice = "0 (not permitted)"
 rigs = {a: SimRig(a, run / f"{a}.tty", seed=i + 1) for i, a in enumerate(ids)}
-print(json.dumps({"ready": {a: str(r.link) for a, r in rigs.items()}, "nice": nice}), flush=True)
+# This thread shares the GIL with the rigs' SCHED_FIFO pacers: at normal priority, preempted while it
+# holds the GIL (a request, a reply), it would stall them behind it (priority inversion).  It blocks on
+# stdin otherwise, so real-time priority costs nothing.  Freezing the heap keeps full collections short.
+from actuator.realtime import enter_realtime, freeze_heap
+from ptca.faults import RIG_REALTIME_PRIORITY
+sched = enter_realtime(RIG_REALTIME_PRIORITY)[0]
+freeze_heap()
+print(json.dumps({"ready": {a: str(r.link) for a, r in rigs.items()}, "nice": f"{nice}, host thread {sched}"}),
+      flush=True)
 for line in sys.stdin:
     req = json.loads(line)
     op, rig = req["op"], rigs.get(req.get("id"))
@@ -1028,8 +1036,11 @@ def scenario_commands(st: Stack, row: Row, short: bool) -> None:
     line = next(ln for ln in flood.lines if ln.startswith("flooded"))
     sent, window = int(line.split()[1]), float(line.split()[2])
 
+    full = {}
+
     def settled(last=[None]):  # noqa: B006 — the node's command counters stop moving: backlog drained
-        c = w.info(act)["counters"]
+        full.update(w.info(act))
+        c = full["counters"]
         n = c["accepted_cmds"] + c["rejected_cmds"]
         done = last[0] == n
         last[0] = n
@@ -1067,8 +1078,13 @@ def scenario_commands(st: Stack, row: Row, short: bool) -> None:
     where = f"in their own process (nice {rig.host.nice})" if isinstance(rig, RemoteRig) else "in this process"
     pacer_late = (rig1.get("pacer_misses") or 0) - (rig0.get("pacer_misses") or 0)
     row.notes.append(f"the node's loop: {stalls} wake-ups > 50 ms apart during the flood (longest gap since start "
-                     f"{info1.get('max_loop_gap_ms')} ms); rig steps started > 1 period late during the flood: "
+                     f"{info1.get('max_loop_gap_ms')} ms: {info1.get('worst_loop_gap')}); "
+                     "rig steps started > 1 period late during the flood: "
                      f"{pacer_late}; the rigs ran {where}")
+    if full.get("gc"):
+        g = full["gc"]
+        row.notes.append(f"the node's garbage collector since start: {g['collections']} collections per generation, "
+                         f"longest pauses {g['max_pause_ms']} ms ({g['frozen']} objects frozen at start-up)")
 
     def restored():  # a command sent while still rate-limited gets no reply (one per 100 ms): resend
         seq = w.pressure(act, 0.3)

@@ -244,6 +244,28 @@ def test_pty_heartbeat_keeps_watchdog_fed_and_silence_trips_it(rig):
     client.close()
 
 
+def test_pty_loop_driven_heartbeat_feeds_watchdog_without_a_thread(rig):
+    """heartbeat_thread=False (the actuator node): no second Python thread; the caller's loop sends
+    heartbeats through heartbeat_if_due, and when that loop stops calling it the rig vents."""
+    fake, tr, _ = rig
+    client = RigClient(tr, heartbeat_period_s=0.1, heartbeat_thread=False)
+    client.connect()
+    assert client._hb_thread is None and "ptca-heartbeat" not in {t.name for t in threading.enumerate()}
+    client.set_pressure(0.4)
+    assert not client.heartbeat_if_due()  # a SET_PRESSURE just went: nothing due
+    sent = 0
+    t_end = time.monotonic() + 0.8  # > 3 watchdog periods with nothing but the loop's heartbeats
+    while time.monotonic() < t_end:
+        f = client.recv(0.02)
+        sent += client.heartbeat_if_due()
+        assert not (isinstance(f, p.Sample) and f.status & S.WATCHDOG_TRIPPED)
+    assert sent >= 5 and any(isinstance(f, p.Heartbeat) for f in fake.received)
+    s = wait_for(lambda: (f := client.recv(0.1)) and isinstance(f, p.Sample)  # the loop "hangs"
+                 and f.status & S.WATCHDOG_TRIPPED and f, what="watchdog trip")
+    assert s.pressure_setpoint_mpa == 0.0
+    client.close()
+
+
 def test_serial_open_missing_port_is_a_transport_error():
     with pytest.raises(TransportError, match="cannot open"):
         SerialTransport("/dev/does-not-exist-ptca").open()
