@@ -25,12 +25,11 @@ KNOWN = {
     "sigstop": "intermittent on the loaded 2-core machine: the node's feed of the rig watchdog shows gaps "
                "of up to ~200 ms before the SIGSTOP (vent 10-70 ms after it instead of 250 ms), and a "
                "coordinator re-command can race the check; owner: actuator/node.py (loop latency under load)",
-    "commands": "a 10⁵/s command flood on this 2-core VM: the rigs now run in a rig-host process of their own "
-                "(autogroup nice -15) and the node reads only 8 commands per pass once over the rate; the row "
-                "passes when the machine is quiet (load ≤ 4), but with the load of other test runs and the "
-                "hypervisor's steal time (up to 80 %) the node's loop itself wakes > 50 ms late (its "
-                "loop_stalls_50ms counter) and so do the rig host's steps: starvation of every process, not "
-                "work in the node. Owner: actuator/node.py (the Zenoh rx thread's share under a flood).",
+    "commands": "a 10⁵/s command flood on this 2-core VM (rigs in a rig-host process of their own, every "
+                "loop thread SCHED_FIFO, heartbeats from the node's loop): within bounds in 14/14 full and "
+                "~80 % of short runs (2026-12-13); the misses left are bursts where the rig host itself was "
+                "late (up to 60 frames written at once after ~120 ms) while a SCHED_FIFO 99 probe saw ≤ 30 ms "
+                "gaps — see the row's worst_loop_gap note. Owner: ptca/faults.py (rig host under a flood).",
 }
 
 
