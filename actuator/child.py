@@ -47,10 +47,11 @@ class Child:
     """``argv`` started in a session of its own; its output lines in ``lines`` (and ``log``, if given)."""
 
     def __init__(self, argv: list[str], *, env: dict[str, str] | None = None, cwd: str | None = None,
-                 log: Path | None = None, log_mode: str = "a") -> None:
+                 log: Path | None = None, log_mode: str = "a", stdin_pipe: bool = False) -> None:
         self.argv = argv
         self.log = log
-        self.p = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+        self.p = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                  stdin=subprocess.PIPE if stdin_pipe else subprocess.DEVNULL,
                                   env=env, cwd=cwd, start_new_session=True)
         self.lines: list[str] = []
         self._q: queue.Queue[str | None] = queue.Queue()
@@ -92,6 +93,11 @@ class Child:
             if m := rx.search(line):
                 return m
         raise TimeoutError(f"no line matching {pattern!r} within {timeout_s:g} s")
+
+    def send_line(self, line: str) -> None:
+        """Write one line to the child's stdin (``stdin_pipe=True``)."""
+        self.p.stdin.write(line.encode() + b"\n")
+        self.p.stdin.flush()
 
     def signal(self, sig: int) -> None:
         try:

@@ -10,10 +10,12 @@
   (every sample recorded, every sample published) unless told otherwise.
 
 The rig runs in this process (sim.rig on a real pty, paced to wall time) so the write time of every
-frame is known; ``ptca actuator`` and the bare publisher are separate processes; this process only
-stamps arrivals in its Zenoh callbacks (decoding happens after the run).
+frame is known; ``ptca actuator``, the bare publisher and the subscriber are separate processes (the
+subscriber only stamps arrivals in its Zenoh callbacks; decoding happens after the run, here).  The node
+runs at ``--realtime-priority 10`` and the rig's pacer at 20, as ``ptca up`` runs them.
 
     .venv/bin/python bench/bench_actuator.py [--seconds 10] [--publish-every N] [--no-record]
+                                             [--realtime-priority N]
                                              [--profile]   # cProfile inside `ptca actuator`, top entries
 """
 
@@ -21,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import glob
+import json
 import os
 import pstats
 import sys
@@ -30,13 +33,11 @@ import time
 from pathlib import Path
 
 import numpy as np
-import zenoh
 
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from actuator import wire  # noqa: E402
-from actuator.session import load_config  # noqa: E402
 from sim.plant import RigConfig  # noqa: E402
 from sim.rig import Pacer, RigBench  # noqa: E402
 from tests.proc_util import Proc, ptca  # noqa: E402
@@ -60,6 +61,43 @@ BARE = textwrap.dedent("""
         if left > 0:
             ev.wait(left)  # pacing of the publisher (as the rig paces the node)
         pub.put(time.time_ns().to_bytes(8, "little") + pad)
+""")
+
+
+#: The subscriber: a process of its own (the hub of the Zenoh topology), so its callbacks never wait for
+#: the GIL behind the rig's pacer thread, which runs in the bench's process.  Callbacks only stamp and
+#: keep the payload; stdin lines drive it: "count" → "count N_NODE N_BARE T_NS HEX", "start" clears and
+#: records, "stop FILE" stops recording and writes every (t_ns, payload) as JSON, then "stopped".
+SUB = textwrap.dedent("""
+    import json, sys, time, zenoh
+    from actuator.session import load_config
+    s = zenoh.open(load_config(sys.argv[1]))
+    rx = {"node": [], "bare": []}
+    on = [True]
+    def cb(name):
+        lst = rx[name]
+        def f(sample):
+            if on[0]:
+                lst.append((time.time_ns(), sample.payload.to_bytes()))
+        return f
+    subs = [s.declare_subscriber(sys.argv[2], cb("node")), s.declare_subscriber("bench/bare", cb("bare"))]
+    print("ready", flush=True)
+    for line in sys.stdin:
+        cmd = line.split()
+        if cmd[0] == "count":
+            last = rx["node"][-1] if rx["node"] else (0, b"")
+            print("count", len(rx["node"]), len(rx["bare"]), last[0], last[1].hex() or "-", flush=True)
+        elif cmd[0] == "start":
+            rx["node"].clear(); rx["bare"].clear(); on[0] = True
+            print("started", flush=True)
+        elif cmd[0] == "stop":
+            on[0] = False
+            with open(cmd[1], "w") as fh:
+                json.dump({k: [(t, p.hex()) for t, p in v] for k, v in rx.items()}, fh)
+            print("stopped", flush=True)
+        elif cmd[0] == "quit":
+            break
+    s.close()
 """)
 
 
@@ -95,12 +133,14 @@ def main() -> None:
     ap.add_argument("--publish-every", type=int, default=1, help="the node's --publish-every (default 1)")
     ap.add_argument("--no-record", action="store_true", help="run the node without --record")
     ap.add_argument("--no-bare", action="store_true", help="skip the bare pair (node alone)")
+    ap.add_argument("--realtime-priority", type=int, default=10,
+                    help="the node's --realtime-priority, as `ptca up` runs it (default 10; the rig's pacer "
+                         "gets N+10, as `ptca up` gives the rigs; 0 = normal scheduling for both)")
     ap.add_argument("--profile", action="store_true",
                     help="cProfile inside the actuator process (PTCA_PROFILE) and print its top entries")
     args = ap.parse_args()
     tmp = Path(tempfile.mkdtemp(prefix="ptca-bench-act-"))
     hub, spokes = hub_and_spoke(tmp, 3)
-    session = zenoh.open(load_config(hub))
     bench = RigBench([RigConfig(id="a1", fixture="isometric", length_mm=140.0, seed=1, sample_rate_hz=500)])
     rig = bench.rig("a1")
     write_ns: dict[int, int] = {}
@@ -108,26 +148,19 @@ def main() -> None:
     # before the SAMPLE frame is encoded and written (so the figure slightly over-states the latency).
     rig.on_reading.append(lambda r: write_ns.__setitem__(rig.t_us, time.time_ns()))
     path = rig.open_pty()
-    pacer = Pacer([bench]).start()
+    pacer = Pacer([bench], realtime=args.realtime_priority + 10 if args.realtime_priority > 0 else 0).start()
 
-    # Callbacks only stamp and keep the payload (decoded after the run).
-    node_rx: list[tuple[int, bytes]] = []
-    bare_rx: list[tuple[int, bytes]] = []
-    recording = [True]
+    sub = Proc([sys.executable, "-c", SUB, str(hub), wire.Keys("bench").state("a1")], env={"PYTHONPATH": str(ROOT)},
+               stdin_pipe=True)
+    sub.wait_line("ready")
 
-    def on_node(s) -> None:
-        if recording[0]:
-            node_rx.append((time.time_ns(), s.payload.to_bytes()))
+    def ask(line: str, reply: str) -> str:
+        sub.send_line(line)
+        return sub.next_match(f"^{reply}", 30).string
 
-    def on_bare(s) -> None:
-        if recording[0]:
-            bare_rx.append((time.time_ns(), s.payload.to_bytes()))
-
-    sub = session.declare_subscriber(wire.Keys("bench").state("a1"), on_node)
-    bare_sub = session.declare_subscriber("bench/bare", on_bare)
     argv = ["actuator", "--port", path, "--id", "a1", "--params", str(ROOT / "examples/params/a1.json"),
             "--robot", "bench", "--zenoh-config", str(spokes[0]), "--command-timeout", "0",
-            "--publish-every", str(args.publish_every)]
+            "--publish-every", str(args.publish_every), "--realtime-priority", str(args.realtime_priority)]
     if not args.no_record:
         argv += ["--record", str(tmp / "a1.csv")]
     env = {"OPENBLAS_NUM_THREADS": "1"}
@@ -146,28 +179,30 @@ def main() -> None:
     # with the rig (its newest state less than 20 ms behind the rig's write), then measure.
     rate = 500 / args.publish_every
 
+    counts = [0, 0]
+
     def caught_up() -> bool:
-        if len(node_rx) < 2 * rate or (bare is not None and len(bare_rx) < 2 * rate):
+        _, n_node, n_bare, now, payload = ask("count", "count").split()
+        counts[:] = [int(n_node), int(n_bare)]
+        if counts[0] < 2 * rate or (bare is not None and counts[1] < 2 * rate):
             return False
-        now, payload = node_rx[-1]
-        w = write_ns.get(int(round(wire.decode(payload).t_rig_s * 1e6)) & 0xFFFFFFFF)
-        return w is not None and now - w < 20e6
+        w = write_ns.get(int(round(wire.decode(bytes.fromhex(payload)).t_rig_s * 1e6)) & 0xFFFFFFFF)
+        return w is not None and int(now) - w < 20e6
 
     deadline = time.monotonic() + 60
     while not caught_up():
         if time.monotonic() > deadline:
-            raise SystemExit(f"not caught up: node {len(node_rx)}, bare {len(bare_rx)} states\n" + act.output())
+            raise SystemExit(f"not caught up: node {counts[0]}, bare {counts[1]} states\n" + act.output())
         time.sleep(0.05)  # polling interval
     load0 = os.getloadavg()
-    node_rx.clear()
-    bare_rx.clear()
     write_ns.clear()
+    ask("start", "started")
     th0 = threads_cpu(act.p.pid)
     bare_cpu0 = cpu_s(bare.p.pid) if bare is not None else 0.0
     t_cpu0, t0 = cpu_s(act.p.pid), time.monotonic()
-    time.sleep(args.seconds)  # the measurement window (callbacks collect meanwhile)
-    recording[0] = False
+    time.sleep(args.seconds)  # the measurement window (the subscriber's callbacks collect meanwhile)
     elapsed = time.monotonic() - t0
+    ask(f"stop {tmp / 'rx.json'}", "stopped")
     cpu_used = cpu_s(act.p.pid) - t_cpu0
     bare_cpu = (cpu_s(bare.p.pid) - bare_cpu0) if bare is not None else float("nan")
     th1 = threads_cpu(act.p.pid)
@@ -176,11 +211,12 @@ def main() -> None:
     act.stop()
     if bare is not None:
         bare.stop()
-    sub.undeclare()
-    bare_sub.undeclare()
+    sub.stop()
     pacer.stop()
     rig.close()
-    session.close()
+    rx = json.loads((tmp / "rx.json").read_text())
+    node_rx = [(t, bytes.fromhex(h)) for t, h in rx["node"]]
+    bare_rx = [(t, bytes.fromhex(h)) for t, h in rx["bare"]]
 
     lat_total, lat_zenoh = [], []
     for now, payload in node_rx:

@@ -16,10 +16,11 @@ PTCA = str(Path(sys.executable).with_name("ptca"))
 class Proc(Child):
     """A child process whose output lines are collected by a thread (never blocks the test)."""
 
-    def __init__(self, argv: list[str], *, env: dict[str, str] | None = None, cwd: str | None = None) -> None:
+    def __init__(self, argv: list[str], *, env: dict[str, str] | None = None, cwd: str | None = None,
+                 stdin_pipe: bool = False) -> None:
         full_env = dict(os.environ, PYTHONUNBUFFERED="1")
         full_env.update(env or {})
-        super().__init__(argv, env=full_env, cwd=cwd)
+        super().__init__(argv, env=full_env, cwd=cwd, stdin_pipe=stdin_pipe)
 
     def wait_line(self, pattern: str, timeout: float = 20.0) -> re.Match:
         """The first not-yet-consumed line matching ``pattern`` (regex), or AssertionError at the deadline."""
