@@ -22,7 +22,9 @@ time from ``/proc/<pid>/stat`` at the start and the end of that window.  Then it
   the same value, which is not a miss), and ticks whose sample arrived late on the host: the host time
   between consecutive ticks (``t_host_ns``) more than 1.5 periods / speed;
 * state latency p50 / p99: inside the node (``t_pub_ns − t_host_ns``: sample read → published) and
-  over Zenoh (this process's receive time − ``t_pub_ns``), every state of every actuator;
+  over Zenoh (this process's receive time − ``t_pub_ns``), every state of every actuator; the
+  receive time is stamped in the subscriber's callback, whose Zenoh threads run SCHED_FIFO 5 (this
+  process is the instrument: at normal priority it measured its own starvation), decoding after;
 * shape rate (messages/s on ``ptca/<robot>/shape``) and state rate.
 
 Not a unit test: a speed target (docs/architecture.md, testing tiers).
@@ -142,6 +144,12 @@ def main() -> int:
     try:
         if not ready.wait(180):
             raise SystemExit("ptca up did not get ready within 180 s:\n" + "\n".join(lines[-20:]))
+        # The measuring session is an instrument: its Zenoh threads (created by open, inheriting this
+        # thread's policy) run SCHED_FIFO 5, below the actuators' loops, so a state's receive stamp is
+        # its arrival, not the time this process got a CPU on a saturated machine.
+        from actuator.realtime import enter_realtime
+
+        instrument_sched = enter_realtime(5)[0]
         session = zenoh.open(load_config(run / "zenoh-peer.json5"))
         status_sub = session.declare_subscriber(k.coordinator_status, zenoh.handlers.RingChannel(4))
         deadline = time.monotonic() + 120
@@ -171,7 +179,15 @@ def main() -> int:
         procs |= pids
         forces = [1.2 if i % 4 == 0 else 0.4 for i in range(len(ids))]
         target = RobotModel(desc).forward(forces).tip_position_m
-        states = session.declare_subscriber(k.state("*"), zenoh.handlers.FifoChannel(1 << 18))
+        # Callbacks only stamp and keep the payload (decoded after the window).
+        rx: list[tuple[int, str, bytes]] = []
+        rx_on = [True]
+
+        def on_state(sample) -> None:
+            if rx_on[0]:
+                rx.append((time.time_ns(), str(sample.key_expr), sample.payload.to_bytes()))
+
+        states = session.declare_subscriber(k.state("*"), on_state)
         shapes = session.declare_subscriber(k.shape, zenoh.handlers.FifoChannel(4096))
         pub = session.declare_publisher(k.target)
         pub.put(wire.encode(wire.TipTarget(*map(float, target), seq=1, sender="bench_system")))
@@ -182,23 +198,21 @@ def main() -> int:
         node_lat, zen_lat = [], []
         n_states = {a: 0 for a in ids}
         n_shapes = 0
+        rx.clear()
         while time.monotonic() - t0 < args.seconds:
-            got = False
-            while (s := states.try_recv()) is not None:
-                now = time.time_ns()
-                st = wire.decode(s.payload.to_bytes())
-                a = wire.Keys.actuator_id(str(s.key_expr))
-                n_states[a] = n_states.get(a, 0) + 1
-                if not st.health & wire.Health.RIG_DISCONNECTED:
-                    node_lat.append(st.t_pub_ns - st.t_host_ns)
-                    zen_lat.append(now - st.t_pub_ns)
-                got = True
             while shapes.try_recv() is not None:
                 n_shapes += 1
-                got = True
-            if not got:
-                time.sleep(0.002)
+            time.sleep(0.01)  # polling interval of the shape counter
         window = time.monotonic() - t0
+        rx_on[0] = False
+        states.undeclare()
+        for now, key, payload in rx:
+            st = wire.decode(payload)
+            a = wire.Keys.actuator_id(key)
+            n_states[a] = n_states.get(a, 0) + 1
+            if not st.health & wire.Health.RIG_DISCONNECTED:
+                node_lat.append(st.t_pub_ns - st.t_host_ns)
+                zen_lat.append(now - st.t_pub_ns)
         t1_ns = time.time_ns()
         cpu1 = {n: _cpu_s(p) for n, p in procs.items()}
         with open("/proc/loadavg") as fh:
@@ -277,7 +291,7 @@ def main() -> int:
           f"p99 {_pct(nl, 99):.3f}; Zenoh (publish → received here) p50 {_pct(zl, 50):.3f} p99 {_pct(zl, 99):.3f}; "
           f"end to end p50 {_pct(nl + zl, 50):.3f} p99 {_pct(nl + zl, 99):.3f}")
     rates = ", ".join(f"{a} {n_states[a] / window:.0f}" for a in ids)
-    print(f"states/s: {rates}; shape {n_shapes / window:.1f} /s")
+    print(f"states/s: {rates}; shape {n_shapes / window:.1f} /s; this instrument's Zenoh threads: {instrument_sched}")
     return 0 if rc == 0 else 1
 
 

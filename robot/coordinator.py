@@ -72,7 +72,10 @@ class CoordinatorConfig:
     consistency_threshold_mm: float = 3.0
     reach_tolerance_m: float = 0.002  # a target is reachable when the tip gets this close
     gravity: bool = True  # include the robot's weight (direction from the robot file) in the model
-    poll_period_s: float = 0.002  # longest sleep of the loop between channel polls
+    #: Longest sleep of the loop between channel polls.  10 ms is far below what anything here
+    #: needs (20 Hz shapes, 200 ms liveliness bound, 0.5 s staleness) and a fifth of the wake-ups of
+    #: 2 ms, each of which costs ~0.3 ms of CPU on a busy machine (cold caches).
+    poll_period_s: float = 0.01
     #: An alive actuator whose newest state is older than this (s) is treated as missing (a hung
     #: process keeps its liveliness token until Zenoh's lease, 10 s); 0 disables the rule.
     stale_after_s: float = 0.5
@@ -155,7 +158,7 @@ class Coordinator:
         self.latencies_ms: deque[float] = deque(maxlen=400)
         self.newest_state_ns = 0  # t_pub_ns of the newest state not yet in a shape
         self.newest_state_host_ns = 0
-        self.counters = {"states": 0, "bad_payloads": 0, "unknown_actuators": 0, "shapes": 0,
+        self.counters = {"states": 0, "bad_payloads": 0, "shapes": 0,
                          "solve_failures": 0, "commands": 0, "targets": 0}
         self._status_dirty = True
         self._last_status = 0.0
@@ -164,7 +167,10 @@ class Coordinator:
     # ------------------------------------------------------------------------------ zenoh side
     def _declare(self) -> None:
         s, k = self.session, self.keys
-        self.sub_state = s.declare_subscriber(k.state("*"), zenoh.handlers.RingChannel(256))
+        # Latest value wins: one ring of depth 1 per actuator of the robot file, so a pass decodes at
+        # most one state per actuator however fast they publish (8 × 500 Hz decoded one by one cost
+        # this process ~20 % of a core; the shape needs only the newest force of each).
+        self.sub_state = {a: s.declare_subscriber(k.state(a), zenoh.handlers.RingChannel(1)) for a in self.order}
         self.sub_reply = s.declare_subscriber(k.reply("*"), zenoh.handlers.RingChannel(256))
         self.sub_target = s.declare_subscriber(k.target, zenoh.handlers.FifoChannel(64))
         self.sub_stop = s.declare_subscriber(k.stop, zenoh.handlers.FifoChannel(64))
@@ -255,14 +261,11 @@ class Coordinator:
 
     def _poll_states(self) -> None:
         now = time.monotonic()
-        for _ in range(4096):
-            s = self.sub_state.try_recv()
+        for a, sub in self.sub_state.items():
+            s = sub.try_recv()
             if s is None:
-                break
-            act = self.acts.get(wire.Keys.actuator_id(str(s.key_expr)) or "")
-            if act is None:
-                self.counters["unknown_actuators"] += 1
                 continue
+            act = self.acts[a]
             try:
                 st = wire.decode(s.payload.to_bytes(), expect=wire.ActuatorState)
             except wire.WireError:
@@ -566,7 +569,13 @@ class Coordinator:
     def shutdown(self) -> None:
         """Undeclare everything (idempotent).  Actuators then time out into their safe mode."""
         self._pool.shutdown(wait=True, cancel_futures=True)
-        names = ["sub_state", "sub_reply", "sub_target", "sub_stop", "sub_alive", "pub_shape", "pub_status"]
+        for sub in (getattr(self, "sub_state", None) or {}).values():
+            try:
+                sub.undeclare()
+            except Exception:  # noqa: BLE001 — already closed with the session
+                pass
+        self.sub_state = {}
+        names = ["sub_reply", "sub_target", "sub_stop", "sub_alive", "pub_shape", "pub_status"]
         for name in names:
             obj = getattr(self, name, None)
             if obj is not None:

@@ -45,7 +45,7 @@ from pathlib import Path
 
 from actuator import protocol as p
 from actuator.errors import PtcaError
-from actuator.realtime import enter_realtime
+from actuator.realtime import enter_realtime, freeze_heap
 from actuator.transport import PipeTransport
 from sim.fixtures import Stage
 from sim.plant import PlantGroup, Reading, RigConfig, RigPlant
@@ -880,6 +880,7 @@ def main_rig(config: str, speed: float | None = None, duration_s: float | None =
     # The last 2 M rows (8 rigs at 500 Hz: ~8 minutes) — a long run must not grow without bound.
     trace: deque | None = deque(maxlen=2_000_000) if timing_log is not None else None
     pacer = Pacer(benches, speed, spin_s=spin_us * 1e-6, realtime=realtime_priority, trace=trace)
+    freeze_heap()  # set-up done: full collections must not traverse the import graph mid-run
     stop_sig = {"n": 0}
 
     def on_signal(signum, frame):

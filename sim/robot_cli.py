@@ -47,6 +47,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     sp.add_argument("--worker", choices=("process", "thread", "inline"), default="process",
                     help="where the robot statics run: a child process (default), a thread, or inline in "
                     "the pacer thread")
+    sp.add_argument("--late-statics", choices=("hold", "wait"), default="hold",
+                    help="a statics solve not done when its plant update comes: hold the lengths one more "
+                    "update and apply it at the next (default: the rigs keep real time, as real rigs do), or "
+                    "wait for it (the rigs stall meanwhile)")
     sp.set_defaults(func=_main)
 
 
@@ -61,6 +65,7 @@ def main_robot(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from actuator.errors import PtcaError
+    from actuator.realtime import freeze_heap
     from sim.rig import Pacer
     from sim.robot_plant import RobotPlant, load_sim_robot
 
@@ -84,7 +89,7 @@ def main_robot(args: argparse.Namespace) -> int:
         raise PtcaError(f"--robot-name: {exc}") from None
     plant = RobotPlant(desc, seed=args.seed, sample_rate_hz=args.sample_rate_hz,
                        plant_rate_hz=args.plant_rate_hz, crosstalk=args.crosstalk or None, x0_mm=x0,
-                       gravity=not args.no_gravity, worker=args.worker)
+                       gravity=not args.no_gravity, worker=args.worker, late_statics=args.late_statics)
     session = publisher = None
     closers = []
     stop = threading.Event()
@@ -101,11 +106,13 @@ def main_robot(args: argparse.Namespace) -> int:
         pub_thread = None
         if publisher is not None:
             pub_thread = threading.Thread(target=_publish_loop, args=(plant, publisher, stop,
-                                                                       1.0 / args.publish_rate_hz),
+                                                                       1.0 / args.publish_rate_hz,
+                                                                       args.realtime_priority),
                                           name="ptca-sim-robot-truth", daemon=True)
             pub_thread.start()
         print("ready", flush=True)
         pacer = Pacer([plant], args.speed, realtime=args.realtime_priority)
+        freeze_heap()  # set-up done: full collections must not traverse the import graph mid-run
 
         def on_signal(signum, frame):
             pacer._stop.set()
@@ -133,17 +140,22 @@ def main_robot(args: argparse.Namespace) -> int:
         print(f"sim-robot: {s['steps']} steps, {s['misses']} deadline misses, lateness p50 {s['p50_ms']:.3f} ms "
               f"p99 {s['p99_ms']:.3f} ms max {s['max_ms']:.3f} ms; {q['updates']} plant updates, statics "
               f"p50 {q['solve_p50_ms']:.3f} ms p99 {q['solve_p99_ms']:.3f} ms max {q['solve_max_ms']:.3f} ms, "
-              f"{q['late_updates']} late updates, {q['statics_failures']} statics failures",
+              f"{q['late_updates']} late updates ({q['held_updates']} held), {q['statics_failures']} statics failures",
               file=sys.stderr, flush=True)
     return 0
 
 
-def _publish_loop(plant, publisher, stop, period_s: float) -> None:
-    """Publish the newest ground truth as ``wire.RobotShape`` (points = the true backbone)."""
+def _publish_loop(plant, publisher, stop, period_s: float, realtime_priority: int = 0) -> None:
+    """Publish the newest ground truth as ``wire.RobotShape`` (points = the true backbone).
+
+    Runs at the pacer's real-time priority: it shares the GIL with the pacer, and at normal priority
+    a preemption while it holds the GIL would stall the pacer behind it (priority inversion)."""
     import time
 
     from actuator import wire
+    from actuator.realtime import enter_realtime
 
+    enter_realtime(realtime_priority)
     last = -1
     seq = 0
     while not stop.wait(period_s):

@@ -131,12 +131,19 @@ class RobotPlant:
                  plant_rate_hz: float = 50.0, crosstalk: float | Sequence[Sequence[float]] | None = None,
                  x0_mm: float | Mapping[str, float] | None = None, gravity: bool = True,
                  relaxation: float = 1.0, rig_options: Mapping[str, object] | None = None,
-                 worker: str = "inline") -> None:
+                 worker: str = "inline", late_statics: str = "wait") -> None:
         from robot.statics import RobotModel
 
         self.description = desc = description
         if worker not in ("inline", "thread", "process"):
             raise PtcaError(f"worker must be inline, thread or process, got {worker!r}")
+        if late_statics not in ("wait", "hold"):
+            raise PtcaError(f"late_statics must be wait or hold, got {late_statics!r}")
+        #: A worker's solve not done when its update comes: "wait" for it (bit-identical to inline:
+        #: tests, offline runs) or "hold" the lengths one more update and apply it at the next one
+        #: (paced real-time runs: a rig never waits for the robot's physics; counted in held_updates).
+        self.late_statics = late_statics
+        self.held_updates = 0
         if not 0.0 < relaxation <= 1.0:
             raise PtcaError(f"relaxation must be in (0, 1], got {relaxation}")
         if not 1.0 <= sample_rate_hz <= 5000.0:
@@ -261,6 +268,10 @@ class RobotPlant:
 
     def _update(self) -> None:
         self.updates += 1
+        if self.late_statics == "hold" and self._in_flight and not self._result_ready():
+            self.late_updates += 1
+            self.held_updates += 1
+            return  # lengths held; the solve in flight is applied at the next update
         tau_prev, shape, x_new = self._collect()
         self._apply(self.updates, tau_prev, shape, x_new)
         self._submit(self.tensions_n())
@@ -309,6 +320,14 @@ class RobotPlant:
         else:
             self._jobs.put(tau)
         self._in_flight = True
+
+    def _result_ready(self) -> bool:
+        if self._conn is not None:
+            try:
+                return self._conn.poll()
+            except (EOFError, OSError):
+                return True  # _collect raises the worker's death
+        return self._results is None or not self._results.empty()
 
     def _collect(self) -> tuple:
         if not self._threaded or not self._in_flight:
@@ -415,7 +434,8 @@ class RobotPlant:
         t = np.asarray(self.solve_times_s) if self.solve_times_s else np.zeros(1)
         return {"updates": self.updates, "solve_p50_ms": float(np.percentile(t, 50) * 1e3),
                 "solve_p99_ms": float(np.percentile(t, 99) * 1e3), "solve_max_ms": float(t.max() * 1e3),
-                "late_updates": self.late_updates, "statics_failures": self.statics_failures,
+                "late_updates": self.late_updates, "held_updates": self.held_updates,
+                "statics_failures": self.statics_failures,
                 "clamped": sum(f.clamped for f in self._fixtures)}
 
 

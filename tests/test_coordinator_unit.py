@@ -56,7 +56,7 @@ def _state(force: float, std: float = 0.05, length: float = 100.0) -> bytes:
 @pytest.fixture
 def coord() -> Coordinator:
     c = Coordinator(CoordinatorConfig(str(ROBOT_FILE), name="unit"), session=None)
-    c.sub_state, c.sub_alive = _Channel(), _Channel()
+    c.sub_state, c.sub_alive = {a: _Channel() for a in IDS}, _Channel()
     c.pub_shape, c.pub_status = _Pub(), _Pub()
     c.pub_cmd = {a: _Pub() for a in IDS}
     return c
@@ -65,7 +65,7 @@ def coord() -> Coordinator:
 def _feed(c: Coordinator, forces: dict[str, float], stds: dict[str, float] | None = None,
           lengths: dict[str, float] | None = None) -> None:
     for a, f in forces.items():
-        c.sub_state.items.append(_Sample(c.keys.state(a), _Payload(
+        c.sub_state[a].items.append(_Sample(c.keys.state(a), _Payload(
             _state(f, (stds or {}).get(a, 0.05), (lengths or {}).get(a, 100.0)))))
     c._poll_states()
 

@@ -4,12 +4,15 @@ and the real ``ptca sim-robot`` process (ptys + pyserial, ground truth on Zenoh)
 from __future__ import annotations
 
 import math
+import threading
+import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from actuator import protocol as p
+from actuator.errors import PtcaError
 from actuator.transport import RigClient
 from robot.description import load_robot
 from sim.robot_plant import RobotPlant, load_sim_robot
@@ -299,3 +302,33 @@ def test_sim_robot_bad_file_is_one_line_exit_2(tmp_path):
     proc._t.join(5)
     out = [line for line in proc.lines if line.strip()]
     assert len(out) == 1 and out[0].startswith("ptca sim-robot: error:") and "backbone" in out[0]
+
+
+def test_late_statics_hold_keeps_stepping_and_applies_the_solve_later(desc):
+    """late_statics="hold" (ptca sim-robot): a solve still running when its plant update comes holds the
+    lengths for that update instead of stalling the rigs, and is applied at a later update.  The slow
+    solve is injected (the worker thread's solve waits on an event) — a solver that is late on a
+    loaded machine cannot be produced on demand."""
+    plant = RobotPlant(desc, seed=1, worker="thread", late_statics="hold")
+    try:
+        gate = threading.Event()
+        solve = plant._solve
+
+        def slow(tau):
+            gate.wait(10)
+            return solve(tau)
+
+        plant._solve = slow
+        plant.rig("a1").plant.set_pressure(0.4)
+        plant.step(5 * plant.decimation)  # five updates with the solve blocked: none may wait for it
+        assert plant.held_updates >= 4 and plant.late_updates == plant.held_updates
+        assert plant.truth.update <= 1  # nothing new applied while the solve is blocked
+        gate.set()
+        deadline = time.monotonic() + 10
+        while plant.truth.update <= 1 and time.monotonic() < deadline:
+            plant.step(plant.decimation)
+        assert plant.truth.update > 1  # the solve in flight was applied once it finished
+    finally:
+        plant.close()
+    with pytest.raises(PtcaError, match="late_statics"):
+        RobotPlant(desc, late_statics="skip")
