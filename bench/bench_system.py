@@ -19,8 +19,9 @@ time from ``/proc/<pid>/stat`` at the start and the end of that window.  Then it
   recording as a change of ``command_MPa``.  Counted: within the window, in a controlling mode, the
   intervals between consecutive command changes longer than 1.5 control periods (75 ms of rig time)
   that do not start or end on a held value (0 MPa or the pressure limit: a saturated controller sends
-  the same value, which is not a miss), and ticks whose sample arrived late on the host: the host time
-  between consecutive ticks (``t_host_ns``) more than 1.5 periods / speed;
+  the same value, which is not a miss), and ticks late on the host: the host read time of the tick's
+  sample minus its rig time, relative to the least-delayed sample, more than one period (the tick's
+  implicit deadline); also printed: host-time gaps between consecutive ticks over 1.5 periods (jitter);
 * state latency p50 / p99: inside the node (``t_pub_ns − t_host_ns``: sample read → published) and
   over Zenoh (this process's receive time − ``t_pub_ns``), every state of every actuator; the
   receive time is stamped in the subscriber's callback, whose Zenoh threads run SCHED_FIFO 5 (this
@@ -205,18 +206,24 @@ def main() -> int:
             time.sleep(0.01)  # polling interval of the shape counter
         window = time.monotonic() - t0
         rx_on[0] = False
+        t1_ns = time.time_ns()
+        cpu1 = {n: _cpu_s(p) for n, p in procs.items()}
+        with open("/proc/loadavg") as fh:
+            loadavg = fh.read().split()[:3]
+        # Every node's own counters (also for actuators whose command never changed in the window).
+        node_counters = {}
+        for a in ids:
+            rep = [r.ok for r in session.get(k.info(a), timeout=5.0) if r.ok]
+            if rep:
+                node_counters[a] = json.loads(rep[0].payload.to_bytes())["counters"]
         states.undeclare()
-        for now, key, payload in rx:
+        for now, key, payload in rx:  # after the window: decoding is not part of what is measured
             st = wire.decode(payload)
             a = wire.Keys.actuator_id(key)
             n_states[a] = n_states.get(a, 0) + 1
             if not st.health & wire.Health.RIG_DISCONNECTED:
                 node_lat.append(st.t_pub_ns - st.t_host_ns)
                 zen_lat.append(now - st.t_pub_ns)
-        t1_ns = time.time_ns()
-        cpu1 = {n: _cpu_s(p) for n, p in procs.items()}
-        with open("/proc/loadavg") as fh:
-            loadavg = fh.read().split()[:3]
         session.close()
     finally:
         if up.poll() is None:
@@ -233,7 +240,8 @@ def main() -> int:
     period = 0.05
     for a in ids:
         files = sorted((run / "recordings").glob(f"{a}*.csv"))
-        lost = lost_before = seq_gaps = misses = host_misses = ticks = n = 0
+        lost = lost_before = seq_gaps = misses = host_misses = host_gaps = ticks = n = 0
+        worst = 0.0
         limit = 0.65
         for f in files:
             c = _read(f)
@@ -252,15 +260,26 @@ def main() -> int:
             ch = np.flatnonzero(np.diff(cmd) != 0) + 1  # rows where the command changed: a control tick
             ch = ch[np.isin(mode[ch], (1, 2, 3))] if ch.size else ch
             ticks += ch.size
+            # A tick's lateness on the host: the host read time of the sample that released it minus
+            # the sample's rig time, relative to the least-delayed sample of the window (the rig's
+            # clock and the host's differ by a constant; the sim rig keeps wall time × speed).  The
+            # tick is done right after that read (p99 < 2 ms, the node's t_pub − t_host), so a
+            # lateness over one control period is a missed deadline (implicit deadline = period).
+            hs = host[inwin] * 1e-9
+            delay = hs - tw / args.speed
+            delay -= delay.min()
+            if ch.size:
+                host_misses += int(np.sum(delay[ch] > period / args.speed))
+                worst = max(worst, float(delay[ch].max()))
             for i0, i1 in zip(ch[:-1], ch[1:], strict=True):
                 if tw[i1] - tw[i0] > 1.5 * period:
                     held = {cmd[i0], cmd[i1 - 1]}
                     if not any(v <= 1e-9 or v >= limit - 1e-9 for v in held):
                         misses += 1
-                if (host[inwin][i1] - host[inwin][i0]) * 1e-9 > 1.5 * period / args.speed and \
-                        tw[i1] - tw[i0] <= 1.5 * period:
-                    host_misses += 1
-        rows.append((a, n, lost, lost_before, seq_gaps, ticks, misses, host_misses, len(files)))
+                if (hs[i1] - hs[i0]) > 1.5 * period / args.speed and tw[i1] - tw[i0] <= 1.5 * period:
+                    host_gaps += 1  # jitter: consecutive ticks more than 1.5 periods apart on the host
+        rows.append((a, n, lost, lost_before, seq_gaps, ticks, misses, host_misses, host_gaps, worst * 1e3,
+                     len(files)))
 
     # ---------------------------------------------------------------- print
     print(f"\nbench_system: {args.robot} ({len(ids)} actuators), {window:.1f} s window, speed {args.speed:g}, "
@@ -280,12 +299,27 @@ def main() -> int:
     print(f"  {'total':<34s} {total:6.1f} %")
     print("\nper actuator (recordings, within the window):")
     print(f"  {'id':<4s} {'samples':>8s} {'lost':>5s} {'lost_before':>11s} {'seq gaps':>8s} {'ticks':>6s} "
-          f"{'missed (rig)':>12s} {'late (host)':>11s} files")
-    tot = np.zeros(7, int)
+          f"{'missed (rig)':>12s} {'late > T':>8s} {'gaps > 1.5T':>11s} {'worst late':>10s} files")
+    tot = np.zeros(8, int)
     for r in rows:
-        print(f"  {r[0]:<4s} {r[1]:8d} {r[2]:5d} {r[3]:11d} {r[4]:8d} {r[5]:6d} {r[6]:12d} {r[7]:11d} {r[8]}")
-        tot += np.array(r[1:8])
-    print(f"  {'all':<4s} {tot[0]:8d} {tot[1]:5d} {tot[2]:11d} {tot[3]:8d} {tot[4]:6d} {tot[5]:12d} {tot[6]:11d}")
+        print(f"  {r[0]:<4s} {r[1]:8d} {r[2]:5d} {r[3]:11d} {r[4]:8d} {r[5]:6d} {r[6]:12d} {r[7]:8d} {r[8]:11d} "
+              f"{r[9]:7.1f} ms {r[10]}")
+        tot += np.array(r[1:9])
+    print(f"  {'all':<4s} {tot[0]:8d} {tot[1]:5d} {tot[2]:11d} {tot[3]:8d} {tot[4]:6d} {tot[5]:12d} {tot[6]:8d} "
+          f"{tot[7]:11d} {max(r[9] for r in rows):7.1f} ms")
+    print("  (missed (rig): command unchanged > 1.5 T of rig time; late > T: the tick's sample reached the host "
+          "more than one control period T = 50 ms after the least-delayed sample — a missed deadline; "
+          "gaps > 1.5T: consecutive ticks > 75 ms apart on the host, jitter)")
+    print("\neach node's own counters since its start (info queryable): control ticks later than one period "
+          "after their sample was read / longest tick / loop wake-ups > 50 ms apart / longest loop gap")
+    for a in ids:
+        c = node_counters.get(a)
+        if c is None:
+            print(f"  {a:<4s} (no reply)")
+            continue
+        print(f"  {a:<4s} deadline misses {c.get('control_deadline_misses')}, longest tick "
+              f"{c.get('max_tick_latency_ms')} ms, loop stalls {c.get('loop_stalls_50ms')}, longest loop gap "
+              f"{c.get('max_loop_gap_ms')} ms")
     nl, zl = np.array(node_lat) * 1e-6, np.array(zen_lat) * 1e-6
     print(f"\nstate latency (ms), {len(nl)} states: in the node (read → publish) p50 {_pct(nl, 50):.3f} "
           f"p99 {_pct(nl, 99):.3f}; Zenoh (publish → received here) p50 {_pct(zl, 50):.3f} p99 {_pct(zl, 99):.3f}; "
