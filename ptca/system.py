@@ -139,6 +139,8 @@ def up(cfg: UpConfig, *, stop_event: threading.Event | None = None, echo=None) -
                 "--realtime-priority", str(cfg.realtime_priority)]
         if a.params_path is not None:
             argv += ["--params", str(a.params_path)]
+        if a.publish_every != 1:
+            argv += ["--publish-every", str(a.publish_every)]
         sup.add(ChildSpec(f"actuator-{a.id}", tuple(argv), restart=cfg.restart))
     sup.add(ChildSpec("coordinator", (*ptca, "coordinator", "--robot", str(cfg.robot_file), *zarg),
                       restart=cfg.restart))

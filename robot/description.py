@@ -102,6 +102,7 @@ class ActuatorSpec:
     sim: bool = False
     baud: int = 115200
     params_path: Path | None = None
+    publish_every: int = 1  # the node's --publish-every: one state per N samples (all are recorded)
 
 
 @dataclass(frozen=True)
@@ -286,6 +287,10 @@ def _parse_actuator(t: _Table, defaults: _Table | None, base_dir: Path | None) -
     if port is None and not sim:
         raise t.error("port", "missing: give port = \"/dev/tty...\" or sim = true")
     baud = t.integer("baud", 115200, minimum=1)
+    if t.has("publish_every") or defaults is None or not defaults.has("publish_every"):
+        publish_every = t.integer("publish_every", 1, minimum=1)
+    else:
+        publish_every = defaults.integer("publish_every", 1, minimum=1)
     params = t.string("params", required=False)
     params_path = None
     if params is not None:
@@ -294,7 +299,7 @@ def _parse_actuator(t: _Table, defaults: _Table | None, base_dir: Path | None) -
             params_path = base_dir / params_path
     t.finish()
     return ActuatorSpec(id=t.key.rsplit(".", 1)[-1], pretension_n=pretension, force_max_n=force_max,
-                        port=port, sim=sim, baud=baud, params_path=params_path)
+                        port=port, sim=sim, baud=baud, params_path=params_path, publish_every=publish_every)
 
 
 def _parse_tendon(t: _Table, n_segments: int, backbone: Backbone, index: int) -> Tendon:
@@ -345,6 +350,8 @@ def parse_robot(data: dict[str, Any], *, path: str = "<robot>", base_dir: Path |
         specs[act_id] = _parse_actuator(_Table(value, f"actuators.{act_id}", path), defaults, base_dir)
     if defaults is not None:
         defaults.boolean("sim", False)
+        if defaults.has("publish_every"):
+            defaults.integer("publish_every", 1, minimum=1)
         defaults.finish()
     if not specs:
         raise root.error("actuators", "no actuators defined")

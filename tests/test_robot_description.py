@@ -66,6 +66,8 @@ def _write(tmp_path: Path, text: str) -> Path:
          '[actuators.a1]\nport = "/dev/ttyACM0"\nsim = true', "actuators.a1.sim"),
         ("[actuators.a3]", "[actuators.a3]\nforce_max_n = 0.1", "actuators.a3.force_max_n"),
         ("torsion = true", "torsion = 1", "model.torsion"),
+        ("[actuators.a2]", "[actuators.a2]\npublish_every = 0", "actuators.a2.publish_every"),
+        ("[actuators.a2]", "[actuators.a2]\npublish_every = 2.5", "actuators.a2.publish_every"),
         ("gravity_m_s2 = [0.0, 0.0, -9.81]", "gravity_m_s2 = [0.0, -9.81]", "model.gravity_m_s2"),
     ],
 )
@@ -90,6 +92,17 @@ def test_rig_port_without_sim(tmp_path):
     d = load_robot(_write(tmp_path, text))
     assert d.actuator("a1").port == "/dev/ttyACM0" and not d.actuator("a1").sim
     assert d.actuator("a3").baud == 57600
+
+
+def test_publish_every_from_defaults_and_per_actuator(tmp_path):
+    text = TDCR3.read_text()
+    assert all(a.publish_every == 1 for a in load_robot(TDCR3).actuators)
+    text = text.replace("[actuator_defaults]\n", "[actuator_defaults]\npublish_every = 5\n", 1)
+    text = text.replace("[actuators.a3]\n", "[actuators.a3]\npublish_every = 2\n", 1)
+    d = load_robot(_write(tmp_path, text))
+    assert [d.actuator(a).publish_every for a in ("a1", "a2", "a3")] == [5, 5, 2]
+    with pytest.raises(InputError, match=r"actuator_defaults\.publish_every"):
+        load_robot(_write(tmp_path, text.replace("publish_every = 5", "publish_every = -1")))
 
 
 def test_segments_must_add_up(tmp_path):
