@@ -96,6 +96,12 @@ class NodeConfig:
     #: after the Zenoh session is open, so Zenoh's own threads stay normal (a command flood then cannot
     #: starve the loop).  Falls back to nice −10, then to nothing, when not permitted.
     realtime_priority: int = 0
+    #: 0: wake at every frame (lowest latency: the state is out ~0.1 ms after the sample is read).
+    #: > 0: wake at most once per this many seconds and handle every frame waiting (latency up to
+    #: this much more, control ticks still on their rig-time schedule): each wake-up of a sleeping
+    #: process costs far more CPU than the work of one more sample (caches gone cold), see
+    #: docs/actuator.md "CPU".
+    batch_s: float = 0.0
 
     def __post_init__(self) -> None:
         wire.check_name("actuator id", self.act_id)
@@ -105,6 +111,8 @@ class NodeConfig:
         if isinstance(self.realtime_priority, bool) or not isinstance(self.realtime_priority, int) or \
                 not 0 <= self.realtime_priority <= 99:
             raise PtcaError(f"--realtime-priority {self.realtime_priority!r}: use an integer 0..99 (0 = off)")
+        if not (math.isfinite(self.batch_s) and 0.0 <= self.batch_s <= 0.025):
+            raise PtcaError(f"--batch-ms must be in 0..25 ms (half a control period), got {self.batch_s * 1e3:g}")
         if self.publish_every < 1:
             raise PtcaError(f"--publish-every must be >= 1, got {self.publish_every}")
         if not (math.isfinite(self.pressure_limit_mpa) and 0 < self.pressure_limit_mpa <= 0.9):
@@ -232,6 +240,7 @@ class ActuatorNode:
         self.max_pass_gap_s = 0.0  # longest time between two connected wake-ups (stalls, starvation)
         self.loop_stalls = 0  # wake-ups more than 50 ms after the previous one
         self.worst_gap: dict[str, float] = {}  # the longest gap's breakdown (run())
+        self.loop_passes = 0  # connected wake-ups (one per frame burst; fewer with batch_s)
         self.keys = wire.Keys(config.robot)
         self.stop_event = threading.Event()
         # control state
@@ -486,7 +495,7 @@ class ActuatorNode:
                 "max_tick_latency_ms": round(self.max_tick_latency_s * 1e3, 3),
                 "commands_dropped_by_rate_limit": self.cmd_dropped,
                 "max_loop_gap_ms": round(self.max_pass_gap_s * 1e3, 3), "loop_stalls_50ms": self.loop_stalls,
-                "worst_loop_gap": self.worst_gap,
+                "worst_loop_gap": self.worst_gap, "loop_passes": self.loop_passes,
                 "observer_rejected": self.observer.stats.rejected if self.observer else 0},
             "crosstalk": self.crosstalk.info() if self.crosstalk is not None else None,
             "gc": None if self.gc_pauses is None else {**self.gc_pauses.info(), "frozen": self.frozen_objects},
@@ -790,6 +799,7 @@ class ActuatorNode:
         last_disc_pub = 0.0
         sample_type = proto.Sample
         last_pass = 0.0  # the last wake-up with the port connected
+        batch_s = self.cfg.batch_s
         last_cpu = 0.0
         try:
             while not self.stop_event.is_set():
@@ -809,12 +819,15 @@ class ActuatorNode:
                     continue
                 # One wake-up per burst: every frame the port has (the loop's only blocking wait).
                 t_wait = time.monotonic()
+                if batch_s > 0.0 and last_pass > 0.0 and (delay := last_pass + batch_s - t_wait) > 0.0:
+                    self.stop_event.wait(delay)  # batching: let frames gather (cfg.batch_s)
                 try:
                     frames = self.rig.recv_batch(0.02, 256)
                 except (Disconnected, TransportError):
                     self._lost_link()
                     continue
                 now = time.monotonic()  # wake-ups come at the sample rate: a long gap is a stall
+                self.loop_passes += 1
                 if last_pass > 0:
                     gap = now - last_pass
                     if gap > self.max_pass_gap_s:

@@ -47,6 +47,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="run the loop thread at SCHED_FIFO priority N (1..99; needs root or CAP_SYS_NICE, "
                         "else nice -10, else normal; 0 = normal scheduling, the default). Keeps the 20 Hz "
                         "control loop on time when the machine is busy or flooded with commands")
+    p.add_argument("--batch-ms", type=float, default=0.0, metavar="MS",
+                   help="wake at most once per MS milliseconds and handle every frame waiting (0..25; default 0 = "
+                        "wake at every frame, lowest latency). At 500 Hz, 10 ms halved the process's CPU on the test "
+                        "VM (18 -> 8 %% of a core, docs/actuator.md) for up to 10 ms more state latency; control "
+                        "stays at 20 Hz of rig time")
     p.set_defaults(func=_run)
 
 
@@ -60,5 +65,5 @@ def _run(args: argparse.Namespace) -> int:
         safe_mode=args.safe_mode, control_rate_hz=args.control_rate_hz, sample_rate_hz=args.sample_rate_hz,
         initial_force_n=args.initial_force_n, crosstalk_path=args.crosstalk_path,
         crosstalk_max_age_s=args.crosstalk_max_age_s, crosstalk_hold_s=args.crosstalk_hold_s,
-        realtime_priority=args.realtime_priority)
+        realtime_priority=args.realtime_priority, batch_s=args.batch_ms * 1e-3)
     return main(cfg)

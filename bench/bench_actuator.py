@@ -136,6 +136,7 @@ def main() -> None:
     ap.add_argument("--realtime-priority", type=int, default=10,
                     help="the node's --realtime-priority, as `ptca up` runs it (default 10; the rig's pacer "
                          "gets N+10, as `ptca up` gives the rigs; 0 = normal scheduling for both)")
+    ap.add_argument("--batch-ms", type=float, default=0.0, help="the node's --batch-ms (default 0: wake per frame)")
     ap.add_argument("--profile", action="store_true",
                     help="cProfile inside the actuator process (PTCA_PROFILE) and print its top entries")
     args = ap.parse_args()
@@ -160,7 +161,8 @@ def main() -> None:
 
     argv = ["actuator", "--port", path, "--id", "a1", "--params", str(ROOT / "examples/params/a1.json"),
             "--robot", "bench", "--zenoh-config", str(spokes[0]), "--command-timeout", "0",
-            "--publish-every", str(args.publish_every), "--realtime-priority", str(args.realtime_priority)]
+            "--publish-every", str(args.publish_every), "--realtime-priority", str(args.realtime_priority),
+            "--batch-ms", f"{args.batch_ms:g}"]
     if not args.no_record:
         argv += ["--record", str(tmp / "a1.csv")]
     env = {"OPENBLAS_NUM_THREADS": "1"}
@@ -228,7 +230,8 @@ def main() -> None:
     lat_bare = [(now - int.from_bytes(p[:8], "little")) / 1e3 for now, p in bare_rx]
     n_states = len(node_rx)
     cpu = cpu_used / elapsed * 100
-    config = (f"--publish-every {args.publish_every}, " + ("no recording" if args.no_record else "--record")
+    config = (f"--publish-every {args.publish_every}, --batch-ms {args.batch_ms:g}, "
+              + ("no recording" if args.no_record else "--record")
               + ", IDLE (20 Hz held-pressure ticks), observer on every sample")
     print(f"actuator process at 500 Hz sampling, {args.seconds:.0f} s; {config}")
     print(f"  load average {load0[0]:.2f} at start, {load1[0]:.2f} at end ({os.cpu_count()} CPUs)")

@@ -245,3 +245,38 @@ def test_realtime_priority_is_validated_and_reported_scheduling_is_real():
     finally:
         restore()
     assert os.sched_getscheduler(0) == before
+
+
+def test_batched_wakeups_keep_every_sample_and_state(tmp_path):
+    """--batch-ms 10: the loop wakes at most every 10 ms (~5 frames per pass at 500 Hz) and still
+    observes, records and publishes every sample."""
+    hub, spokes = hub_and_spoke(tmp_path, 2)
+    cfg = tmp_path / "rig.toml"
+    cfg.write_text('[[rig]]\nid = "a1"\nfixture = "isometric"\nlength_mm = 150.0\n'
+                   'sensors = ["ldc", "loadcell", "pressure"]\nseed = 3\nsample_rate_hz = 500\n')
+    rec = tmp_path / "a1.csv"
+    with zenoh.open(load_config(hub)) as session:
+        rig = ptca("sim", "rig", str(cfg))
+        port = rig.wait_line(r"^a1 (\S+)").group(1)
+        act = ptca("actuator", "--port", port, "--id", "a1", "--params", str(PARAMS), "--robot", ROBOT,
+                   "--zenoh-config", str(spokes[0]), "--record", str(rec), "--command-timeout", "0",
+                   "--batch-ms", "10")
+        try:
+            cmd = Commander(session)
+            first = cmd.state_where(lambda s: not s.health & Health.RIG_DISCONNECTED, 20, "a connected state")
+            cmd.state_where(lambda s: s.t_rig_s > first.t_rig_s + 2.0, 20, "2 s of rig time")
+            c = json.loads(next(iter(session.get(Keys(ROBOT).info("a1"), timeout=5.0))).ok.payload.to_bytes())
+            assert c["config"]["batch_s"] == pytest.approx(0.01)
+            n = c["counters"]
+            assert n["samples"] >= 1000 and n["lost_frames"] == 0
+            assert n["published"] >= n["samples"] - 5  # every sample published (the last few in flight)
+            assert n["loop_passes"] < 0.5 * n["samples"]  # batched: several frames per wake-up
+            got = [s for s in cmd.all_states if s.t_rig_s >= first.t_rig_s]
+            dts = [b.t_rig_s - a.t_rig_s for a, b in zip(got, got[1:], strict=False)]
+            assert max(dts) < 0.0021 and min(dts) > 0.0019  # consecutive samples, none skipped
+        finally:
+            act.stop()
+            rig.stop()
+    rows = list(csv.DictReader(open(rec)))
+    ts = [float(r["t_s"]) for r in rows]
+    assert len(rows) >= 1000 and max(b - a for a, b in zip(ts, ts[1:], strict=False)) < 0.0021
