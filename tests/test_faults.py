@@ -22,9 +22,6 @@ def rows(tmp_path_factory):
 #: Rows that fail their bound for a reason outside this harness, with the owner of the fix.  Not strict:
 #: they pass again once fixed (then remove the entry).
 KNOWN = {
-    "sigstop": "intermittent on the loaded 2-core machine: the node's feed of the rig watchdog shows gaps "
-               "of up to ~200 ms before the SIGSTOP (vent 10-70 ms after it instead of 250 ms), and a "
-               "coordinator re-command can race the check; owner: actuator/node.py (loop latency under load)",
     "commands": "a 10⁵/s command flood on this 2-core VM (rigs in a rig-host process of their own, every "
                 "loop thread SCHED_FIFO, heartbeats from the node's loop): within bounds in 14/14 full and "
                 "~80 % of short runs (2026-12-13); the misses left are bursts where the rig host itself was "
