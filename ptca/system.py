@@ -141,6 +141,8 @@ def up(cfg: UpConfig, *, stop_event: threading.Event | None = None, echo=None) -
             argv += ["--params", str(a.params_path)]
         if a.publish_every != 1:
             argv += ["--publish-every", str(a.publish_every)]
+        if a.batch_ms > 0:
+            argv += ["--batch-ms", f"{a.batch_ms:g}"]
         sup.add(ChildSpec(f"actuator-{a.id}", tuple(argv), restart=cfg.restart))
     sup.add(ChildSpec("coordinator", (*ptca, "coordinator", "--robot", str(cfg.robot_file), *zarg),
                       restart=cfg.restart))

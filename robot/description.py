@@ -103,6 +103,7 @@ class ActuatorSpec:
     baud: int = 115200
     params_path: Path | None = None
     publish_every: int = 1  # the node's --publish-every: one state per N samples (all are recorded)
+    batch_ms: float = 0.0  # the node's --batch-ms: wake at most once per this many ms (0 = per frame)
 
 
 @dataclass(frozen=True)
@@ -291,6 +292,12 @@ def _parse_actuator(t: _Table, defaults: _Table | None, base_dir: Path | None) -
         publish_every = t.integer("publish_every", 1, minimum=1)
     else:
         publish_every = defaults.integer("publish_every", 1, minimum=1)
+    if t.has("batch_ms") or defaults is None or not defaults.has("batch_ms"):
+        batch_ms = t.number("batch_ms", 0.0, minimum=0.0)
+    else:
+        batch_ms = defaults.number("batch_ms", 0.0, minimum=0.0)
+    if batch_ms > 25.0:
+        raise (t if t.has("batch_ms") else defaults).error("batch_ms", f"must be <= 25 ms, got {batch_ms!r}")
     params = t.string("params", required=False)
     params_path = None
     if params is not None:
@@ -299,7 +306,8 @@ def _parse_actuator(t: _Table, defaults: _Table | None, base_dir: Path | None) -
             params_path = base_dir / params_path
     t.finish()
     return ActuatorSpec(id=t.key.rsplit(".", 1)[-1], pretension_n=pretension, force_max_n=force_max,
-                        port=port, sim=sim, baud=baud, params_path=params_path, publish_every=publish_every)
+                        port=port, sim=sim, baud=baud, params_path=params_path, publish_every=publish_every,
+                        batch_ms=batch_ms)
 
 
 def _parse_tendon(t: _Table, n_segments: int, backbone: Backbone, index: int) -> Tendon:
@@ -352,6 +360,8 @@ def parse_robot(data: dict[str, Any], *, path: str = "<robot>", base_dir: Path |
         defaults.boolean("sim", False)
         if defaults.has("publish_every"):
             defaults.integer("publish_every", 1, minimum=1)
+        if defaults.has("batch_ms"):
+            defaults.number("batch_ms", 0.0, minimum=0.0)
         defaults.finish()
     if not specs:
         raise root.error("actuators", "no actuators defined")

@@ -103,6 +103,13 @@ def test_publish_every_from_defaults_and_per_actuator(tmp_path):
     assert [d.actuator(a).publish_every for a in ("a1", "a2", "a3")] == [5, 5, 2]
     with pytest.raises(InputError, match=r"actuator_defaults\.publish_every"):
         load_robot(_write(tmp_path, text.replace("publish_every = 5", "publish_every = -1")))
+    text = text.replace("[actuator_defaults]\n", "[actuator_defaults]\nbatch_ms = 10\n", 1)
+    d = load_robot(_write(tmp_path, text))
+    assert [d.actuator(a).batch_ms for a in ("a1", "a2", "a3")] == [10.0, 10.0, 10.0]
+    assert load_robot(TDCR3).actuator("a1").batch_ms == 0.0
+    for bad in ("batch_ms = 30", "batch_ms = -1", 'batch_ms = "10"'):
+        with pytest.raises(InputError, match=r"actuator_defaults\.batch_ms"):
+            load_robot(_write(tmp_path, text.replace("batch_ms = 10", bad)))
 
 
 def test_segments_must_add_up(tmp_path):
