@@ -426,6 +426,10 @@ class RigClient:
                 if isinstance(frame, p.HelloReply) and frame.nonce == self._nonce:
                     self._accept_reply(frame)
                     self._start_heartbeat()
+                    if self._pending:
+                        # Frames before it are still to be read: the reply stays in their stream, so a
+                        # reader that counts the rig's shared sequence sees no gap where it was.
+                        self._pending.append(frame)
                     return frame
                 self._pending.append(frame)
         bad = self.transport.stats.decoder.last_bad_version

@@ -268,6 +268,8 @@ def test_batched_wakeups_keep_every_sample_and_state(tmp_path):
             c = json.loads(next(iter(session.get(Keys(ROBOT).info("a1"), timeout=5.0))).ok.payload.to_bytes())
             assert c["config"]["batch_s"] == pytest.approx(0.01)
             n = c["counters"]
+            # lost_frames: gaps in the rig's frame sequence net of the non-sample frames read (the
+            # handshake's HELLO_REPLY included: RigClient keeps it in the stream when samples precede it)
             assert n["samples"] >= 1000 and n["lost_frames"] == 0
             assert n["published"] >= n["samples"] - 5  # every sample published (the last few in flight)
             assert n["loop_passes"] < 0.5 * n["samples"]  # batched: several frames per wake-up
