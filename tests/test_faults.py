@@ -22,11 +22,11 @@ def rows(tmp_path_factory):
 #: Rows that fail their bound for a reason outside this harness, with the owner of the fix.  Not strict:
 #: they pass again once fixed (then remove the entry).
 KNOWN = {
-    "commands": "a 10⁵/s command flood on this 2-core VM (rigs in a rig-host process of their own, every "
-                "loop thread SCHED_FIFO, heartbeats from the node's loop): within bounds in 14/14 full and "
-                "~80 % of short runs (2026-12-13); the misses left are bursts where the rig host itself was "
-                "late (up to 60 frames written at once after ~120 ms) while a SCHED_FIFO 99 probe saw ≤ 30 ms "
-                "gaps — see the row's worst_loop_gap note. Owner: ptca/faults.py (rig host under a flood).",
+    "commands": "a 10⁵/s command flood saturates both vCPUs of this VM, and its hypervisor then withholds "
+                "30-47 % of the CPU (the row prints /proc/stat's steal over the flood): with every loop "
+                "thread SCHED_FIFO and heartbeats from the node's loop, the row passed 14/14 full-form runs "
+                "at low steal, and 1 of 6 runs at 35-47 % steal (2026-12-13, worst gaps 90-110 ms while the "
+                "vCPUs were withheld). Owner: the machine (a host that gives the VM its two cores).",
 }
 
 
