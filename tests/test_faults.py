@@ -25,8 +25,9 @@ KNOWN = {
     "commands": "a 10⁵/s command flood saturates both vCPUs of this VM, and its hypervisor then withholds "
                 "30-47 % of the CPU (the row prints /proc/stat's steal over the flood): with every loop "
                 "thread SCHED_FIFO and heartbeats from the node's loop, the row passed 14/14 full-form runs "
-                "at low steal, and 1 of 6 runs at 35-47 % steal (2026-12-13, worst gaps 90-110 ms while the "
-                "vCPUs were withheld). Owner: the machine (a host that gives the VM its two cores).",
+                "earlier that evening (steal not yet recorded), and 1 of 6 runs at 30-47 % steal "
+                "(2026-12-13, worst gaps 90-110 ms while the vCPUs were withheld). "
+                "Owner: the machine (a host that gives the VM its two cores).",
 }
 
 
