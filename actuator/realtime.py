@@ -21,7 +21,28 @@ import threading
 import time
 from collections.abc import Callable
 
-__all__ = ["GcPauses", "enter_realtime", "freeze_heap"]
+__all__ = ["GcPauses", "cpu_times", "enter_realtime", "freeze_heap", "machine_share"]
+
+
+def cpu_times() -> list[int]:
+    """The machine's CPU time counters from /proc/stat (user nice system idle iowait irq softirq
+    steal, in clock ticks); zeros where there is no /proc/stat."""
+    try:
+        with open("/proc/stat") as fh:
+            return [int(v) for v in fh.readline().split()[1:9]]
+    except (OSError, ValueError):
+        return [0] * 8
+
+
+def machine_share(before: list[int], after: list[int]) -> dict[str, float]:
+    """Busy, idle and steal (time the hypervisor gave the vCPUs to someone else) between two
+    :func:`cpu_times` readings, as % of all CPU time of the machine."""
+    d = [b - a for a, b in zip(before, after, strict=True)]
+    total = sum(d)
+    if total <= 0:  # no tick between the readings (or no /proc/stat)
+        return {"busy_pct": 0.0, "idle_pct": 0.0, "steal_pct": 0.0}
+    return {"busy_pct": 100.0 * (total - d[3] - d[4] - d[7]) / total, "idle_pct": 100.0 * d[3] / total,
+            "steal_pct": 100.0 * d[7] / total}
 
 
 def freeze_heap() -> int:

@@ -39,6 +39,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from actuator import protocol as p  # noqa: E402
+from actuator.realtime import cpu_times, machine_share  # noqa: E402
 from sim.plant import RigConfig, RigPlant  # noqa: E402
 from sim.rig import VirtualRig, enter_realtime  # noqa: E402
 
@@ -171,22 +172,6 @@ with open(log, "w") as fh:
 """
 
 
-def _cpu_times() -> list[int]:
-    """The machine's CPU time counters (/proc/stat: user nice system idle iowait irq softirq steal)."""
-    try:
-        with open("/proc/stat") as fh:
-            return [int(v) for v in fh.readline().split()[1:9]]
-    except (OSError, ValueError):
-        return [0] * 8
-
-
-def _machine(before: list[int], after: list[int]) -> dict:
-    """Busy and steal (time the hypervisor gave the vCPUs to someone else) as % of all CPU time."""
-    d = [b - a for a, b in zip(before, after, strict=True)]
-    total = sum(d) or 1
-    return {"busy_pct": 100.0 * (total - d[3] - d[4] - d[7]) / total, "steal_pct": 100.0 * d[7] / total}
-
-
 def _pcts(a) -> tuple[float, float, float]:
     a = np.asarray(a, dtype=float)
     if a.size == 0:
@@ -196,7 +181,7 @@ def _pcts(a) -> tuple[float, float, float]:
 
 def run_rigs(n_rigs: int, seconds: float, spin_us: float | None = None, priority: int | None = None,
              floor: bool = False, host_priority: int = 0) -> dict:
-    load0, cpu0 = os.getloadavg()[0], _cpu_times()
+    load0, cpu0 = os.getloadavg()[0], cpu_times()
     with tempfile.TemporaryDirectory() as d:
         cfg = Path(d) / "rigs.json"
         log = Path(d) / "timing.csv"
@@ -230,7 +215,7 @@ def run_rigs(n_rigs: int, seconds: float, spin_us: float | None = None, priority
             for line in log.read_text().splitlines()[1:]:
                 rid, t_us, _, w = line.split(",")
                 written[(rid, int(t_us))] = float(w)
-    out: dict = {"load": max(load0, os.getloadavg()[0]), **_machine(cpu0, _cpu_times()), "host_sched": host.sched}
+    out: dict = {"load": max(load0, os.getloadavg()[0]), **machine_share(cpu0, cpu_times()), "host_sched": host.sched}
     m = _STATS.search(err)
     if m:
         out.update({k: (int(v) if k in ("rig_steps", "misses") else float(v))

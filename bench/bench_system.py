@@ -50,13 +50,9 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from actuator.realtime import cpu_times, enter_realtime, machine_share  # noqa: E402
+
 CLK_TCK = os.sysconf("SC_CLK_TCK")
-
-
-def _cpu_times() -> list[int]:
-    """The machine's CPU time counters (user nice system idle iowait irq softirq steal), in ticks."""
-    with open("/proc/stat") as fh:
-        return [int(v) for v in fh.readline().split()[1:9]]
 
 
 def _free_port() -> int:
@@ -154,8 +150,6 @@ def main() -> int:
         # The measuring session is an instrument: its Zenoh threads (created by open, inheriting this
         # thread's policy) run SCHED_FIFO 5, below the actuators' loops, so a state's receive stamp is
         # its arrival, not the time this process got a CPU on a saturated machine.
-        from actuator.realtime import enter_realtime
-
         instrument_sched = enter_realtime(5)[0]
         session = zenoh.open(load_config(run / "zenoh-peer.json5"))
         status_sub = session.declare_subscriber(k.coordinator_status, zenoh.handlers.RingChannel(4))
@@ -199,7 +193,7 @@ def main() -> int:
         pub = session.declare_publisher(k.target)
         pub.put(wire.encode(wire.TipTarget(*map(float, target), seq=1, sender="bench_system")))
         cpu0 = {n: _cpu_s(p) for n, p in procs.items()}
-        stat0 = _cpu_times()
+        stat0 = cpu_times()
         load0 = os.getloadavg()
         t0 = time.monotonic()
         t0_ns = time.time_ns()
@@ -215,7 +209,7 @@ def main() -> int:
         rx_on[0] = False
         t1_ns = time.time_ns()
         cpu1 = {n: _cpu_s(p) for n, p in procs.items()}
-        stat1 = _cpu_times()
+        stat1 = cpu_times()
         with open("/proc/loadavg") as fh:
             loadavg = fh.read().split()[:3]
         # Every node's own counters (also for actuators whose command never changed in the window).
@@ -292,11 +286,10 @@ def main() -> int:
     # ---------------------------------------------------------------- print
     print(f"\nbench_system: {args.robot} ({len(ids)} actuators), {window:.1f} s window, speed {args.speed:g}, "
           f"`ptca up` exit {rc}, run dir {run}")
-    d = [b - a for a, b in zip(stat0, stat1, strict=True)]
+    m = machine_share(stat0, stat1)
     print(f"load average at start {load0[0]:.2f} {load0[1]:.2f} {load0[2]:.2f}, at end "
           f"{' '.join(loadavg)}; {os.cpu_count()} CPUs; the machine over the window (/proc/stat): busy "
-          f"{100 * (sum(d) - d[3] - d[4] - d[7]) / max(sum(d), 1):.0f} %, idle {100 * d[3] / max(sum(d), 1):.0f} %, "
-          f"hypervisor steal {100 * d[7] / max(sum(d), 1):.0f} %")
+          f"{m['busy_pct']:.0f} %, idle {m['idle_pct']:.0f} %, hypervisor steal {m['steal_pct']:.0f} %")
     print("\nCPU over the window (% of one core):")
     total = 0.0
     for name in sorted(procs):

@@ -38,6 +38,7 @@ from pathlib import Path
 from typing import Any
 
 from actuator.child import Child
+from actuator.realtime import cpu_times, machine_share
 
 __all__ = ["Row", "Check", "SCENARIOS", "run_campaign", "render_table", "render_doc"]
 
@@ -944,15 +945,6 @@ def _deadline_misses(rig: SimRig | RemoteRig, t0: float, t1: float, period: floa
     return sum(1 for g in gaps if g > 1.5 * period), worst
 
 
-def _cpu_times() -> list[int]:
-    """The machine's CPU time counters (user nice system idle iowait irq softirq steal), in ticks."""
-    try:
-        with open("/proc/stat") as fh:
-            return [int(v) for v in fh.readline().split()[1:9]]
-    except (OSError, ValueError):
-        return [0] * 8
-
-
 FLOODER = """
 import sys, time, zenoh
 from actuator.session import load_config
@@ -1036,12 +1028,12 @@ def scenario_commands(st: Stack, row: Row, short: bool) -> None:
                   bad_big.hex(), near[0].hex(), near[1].hex()], log=st.run / "flooder.log")
     w.watch_commands(False)
     t_f = time.monotonic()
-    stat0 = _cpu_times()
+    stat0 = cpu_times()
     try:
         flood.wait_line("flooded", 30)
     finally:
         t_f1 = time.monotonic()
-        stat1 = _cpu_times()
+        stat1 = cpu_times()
         flood.stop()
         w.watch_commands(True)
     line = next(ln for ln in flood.lines if ln.startswith("flooded"))
@@ -1092,11 +1084,10 @@ def scenario_commands(st: Stack, row: Row, short: bool) -> None:
                      f"{info1.get('max_loop_gap_ms')} ms: {info1.get('worst_loop_gap')}); "
                      "rig steps started > 1 period late during the flood: "
                      f"{pacer_late}; the rigs ran {where}")
-    d = [b - a for a, b in zip(stat0, stat1, strict=True)]
-    if sum(d) > 0:
-        busy = 100 * (sum(d) - d[3] - d[4] - d[7]) / sum(d)
-        row.notes.append(f"the machine during the flood (/proc/stat): busy {busy:.0f} %, "
-                         f"hypervisor steal {100 * d[7] / sum(d):.0f} % (a vCPU withheld by the host stops every "
+    if stat1 != stat0:
+        m = machine_share(stat0, stat1)
+        row.notes.append(f"the machine during the flood (/proc/stat): busy {m['busy_pct']:.0f} %, "
+                         f"hypervisor steal {m['steal_pct']:.0f} % (a vCPU withheld by the host stops every "
                          "thread on it, SCHED_FIFO ones included)")
     if full.get("gc"):
         g = full["gc"]

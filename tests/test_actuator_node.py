@@ -282,3 +282,14 @@ def test_batched_wakeups_keep_every_sample_and_state(tmp_path):
     rows = list(csv.DictReader(open(rec)))
     ts = [float(r["t_s"]) for r in rows]
     assert len(rows) >= 1000 and max(b - a for a, b in zip(ts, ts[1:], strict=False)) < 0.0021
+
+
+def test_machine_share_from_cpu_time_counters():
+    from actuator.realtime import cpu_times, machine_share
+
+    # user nice system idle iowait irq softirq steal
+    m = machine_share([0] * 8, [30, 0, 10, 40, 0, 0, 0, 20])
+    assert m == pytest.approx({"busy_pct": 40.0, "idle_pct": 40.0, "steal_pct": 20.0})
+    assert machine_share([5] * 8, [5] * 8)["busy_pct"] == 0.0  # no time passed: no division by zero
+    now = cpu_times()
+    assert len(now) == 8 and all(v >= 0 for v in now)
