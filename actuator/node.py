@@ -827,6 +827,7 @@ class ActuatorNode:
                     self._lost_link()
                     continue
                 now = time.monotonic()  # wake-ups come at the sample rate: a long gap is a stall
+                cpu = time.thread_time()
                 self.loop_passes += 1
                 if last_pass > 0:
                     gap = now - last_pass
@@ -834,7 +835,6 @@ class ActuatorNode:
                         # Where the worst gap went: the previous pass's work, or the wait for the
                         # port (≤ 20 ms by its timeout unless the thread was not scheduled), and how
                         # much CPU this thread had in the gap (little CPU + long = not scheduled).
-                        cpu = time.thread_time()
                         self.worst_gap = {"gap_ms": round(gap * 1e3, 3),
                                           "work_ms": round((t_wait - last_pass) * 1e3, 3),
                                           "wait_ms": round((now - t_wait) * 1e3, 3),
@@ -842,8 +842,7 @@ class ActuatorNode:
                         self.max_pass_gap_s = gap
                     if gap > 0.05:
                         self.loop_stalls += 1
-                last_pass = now
-                last_cpu = time.thread_time()
+                last_pass, last_cpu = now, cpu
                 n = 0
                 for frame in frames:
                     if isinstance(frame, sample_type):
