@@ -271,10 +271,11 @@ def _parse_segments(root: _Table, backbone: Backbone) -> tuple[Segment, ...]:
 
 
 def _parse_actuator(t: _Table, defaults: _Table | None, base_dir: Path | None) -> ActuatorSpec:
+    def source(name: str) -> _Table:  # the actuator's own table, else [actuator_defaults] if it has the key
+        return t if t.has(name) or defaults is None or not defaults.has(name) else defaults
+
     def pick(name: str, fallback: float) -> float:
-        if t.has(name) or defaults is None or not defaults.has(name):
-            return t.number(name, fallback, minimum=0.0)
-        return defaults.number(name, fallback, minimum=0.0)
+        return source(name).number(name, fallback, minimum=0.0)
 
     pretension = pick("pretension_n", 0.2)
     force_max = pick("force_max_n", 4.6)
@@ -288,16 +289,10 @@ def _parse_actuator(t: _Table, defaults: _Table | None, base_dir: Path | None) -
     if port is None and not sim:
         raise t.error("port", "missing: give port = \"/dev/tty...\" or sim = true")
     baud = t.integer("baud", 115200, minimum=1)
-    if t.has("publish_every") or defaults is None or not defaults.has("publish_every"):
-        publish_every = t.integer("publish_every", 1, minimum=1)
-    else:
-        publish_every = defaults.integer("publish_every", 1, minimum=1)
-    if t.has("batch_ms") or defaults is None or not defaults.has("batch_ms"):
-        batch_ms = t.number("batch_ms", 0.0, minimum=0.0)
-    else:
-        batch_ms = defaults.number("batch_ms", 0.0, minimum=0.0)
+    publish_every = source("publish_every").integer("publish_every", 1, minimum=1)
+    batch_ms = pick("batch_ms", 0.0)
     if batch_ms > 25.0:
-        raise (t if t.has("batch_ms") else defaults).error("batch_ms", f"must be <= 25 ms, got {batch_ms!r}")
+        raise source("batch_ms").error("batch_ms", f"must be <= 25 ms, got {batch_ms!r}")
     params = t.string("params", required=False)
     params_path = None
     if params is not None:
