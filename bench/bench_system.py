@@ -108,6 +108,23 @@ def _pct(v, q):
     return float(np.percentile(v, q)) if len(v) else math.nan
 
 
+def _node_counters(session, keys, ids) -> dict[str, dict]:
+    """Each node's ``counters`` from its info queryable (missing when it did not answer in 5 s)."""
+    out = {}
+    for a in ids:
+        rep = [r.ok for r in session.get(keys.info(a), timeout=5.0) if r.ok]
+        if rep:
+            out[a] = json.loads(rep[0].payload.to_bytes())["counters"]
+    return out
+
+
+def _delta(c1: dict, c0: dict, name: str) -> str:
+    """``in-window / since-start`` of one counter ("?" when the start value is missing)."""
+    v1 = c1.get(name)
+    v0 = c0.get(name)
+    return f"{v1 - v0 if v0 is not None and v1 is not None else '?'} / {v1}"
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--robot", default=str(ROOT / "bench" / "robots" / "tdcr8.toml"))
@@ -192,6 +209,7 @@ def main() -> int:
         shapes = session.declare_subscriber(k.shape, zenoh.handlers.FifoChannel(4096))
         pub = session.declare_publisher(k.target)
         pub.put(wire.encode(wire.TipTarget(*map(float, target), seq=1, sender="bench_system")))
+        counters0 = _node_counters(session, k, ids)  # at the window's start: start-up is not in the window
         cpu0 = {n: _cpu_s(p) for n, p in procs.items()}
         stat0 = cpu_times()
         load0 = os.getloadavg()
@@ -213,11 +231,7 @@ def main() -> int:
         with open("/proc/loadavg") as fh:
             loadavg = fh.read().split()[:3]
         # Every node's own counters (also for actuators whose command never changed in the window).
-        node_counters = {}
-        for a in ids:
-            rep = [r.ok for r in session.get(k.info(a), timeout=5.0) if r.ok]
-            if rep:
-                node_counters[a] = json.loads(rep[0].payload.to_bytes())["counters"]
+        node_counters = _node_counters(session, k, ids)
         states.undeclare()
         for now, key, payload in rx:  # after the window: decoding is not part of what is measured
             st = wire.decode(payload)
@@ -314,16 +328,21 @@ def main() -> int:
     print("  (missed (rig): command unchanged > 1.5 T of rig time; late > T: the tick's sample reached the host "
           "more than one control period T = 50 ms after the least-delayed sample — a missed deadline; "
           "gaps > 1.5T: consecutive ticks > 75 ms apart on the host, jitter)")
-    print("\neach node's own counters since its start (info queryable): control ticks later than one period "
-          "after their sample was read / longest tick / loop wake-ups > 50 ms apart / longest loop gap")
+    print("\neach node's own counters (info queryable): control ticks later than one period after their sample "
+          "was read, and loop wake-ups > 50 ms apart — in the window / since the node started (start-up "
+          "included); longest tick and longest loop gap since the start")
     for a in ids:
         c = node_counters.get(a)
         if c is None:
             print(f"  {a:<4s} (no reply)")
             continue
-        print(f"  {a:<4s} deadline misses {c.get('control_deadline_misses')}, longest tick "
-              f"{c.get('max_tick_latency_ms')} ms, loop stalls {c.get('loop_stalls_50ms')}, longest loop gap "
+        c0 = counters0.get(a, {})
+        print(f"  {a:<4s} deadline misses {_delta(c, c0, 'control_deadline_misses')}, loop stalls "
+              f"{_delta(c, c0, 'loop_stalls_50ms')}; longest tick "
+              f"{c.get('max_tick_latency_ms')} ms, longest loop gap "
               f"{c.get('max_loop_gap_ms')} ms")
+        if c.get("worst_loop_gap"):  # where the longest gap went: work, wait (and CPU the loop had in it)
+            print(f"       longest gap: {c['worst_loop_gap']}")
     nl, zl = np.array(node_lat) * 1e-6, np.array(zen_lat) * 1e-6
     print(f"\nstate latency (ms), {len(nl)} states: in the node (read → publish) p50 {_pct(nl, 50):.3f} "
           f"p99 {_pct(nl, 99):.3f}; Zenoh (publish → received here) p50 {_pct(zl, 50):.3f} p99 {_pct(zl, 99):.3f}; "
