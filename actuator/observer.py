@@ -61,8 +61,8 @@ The per-sample path is plain Python floats and :mod:`math` (numpy scalars cost ~
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
-from typing import Protocol
+from dataclasses import dataclass
+from typing import NamedTuple, Protocol
 
 import numpy as np
 
@@ -177,9 +177,9 @@ class ObserverConfig:
 
 
 # ---------------------------------------------------------------------------------------- outputs
-@dataclass(frozen=True, slots=True)
-class Estimate:
-    """One sample's estimate and diagnostics.
+class Estimate(NamedTuple):
+    """One sample's estimate and diagnostics (immutable; a named tuple, because it is built once per
+    sample on the hot path: 0.3 µs against 2.3 µs for a slotted frozen dataclass).
 
     t_s: sample time (s).  force_n, dforce_n_per_s, force_std_n: EKF posterior (projected onto Ω_F).
     length_mm: length from the dynamic model (or the length estimator).  pseudo_force_n: F*_k.
@@ -215,21 +215,7 @@ class Estimate:
     hypotheses: int = 1
 
 
-def _fast_constructor(cls):
-    """A positional constructor for a frozen slotted dataclass that sets the slots through their member
-    descriptors (≈ 2× faster than the generated ``__init__``, which goes through ``object.__setattr__``
-    by name).  Only for trusted, already-typed values (the hot path)."""
-    names = [fl.name for fl in fields(cls)]
-    ns = {f"_s{i}": getattr(cls, n).__set__ for i, n in enumerate(names)}
-    ns["_new"] = object.__new__
-    ns["_cls"] = cls
-    args = ", ".join(f"a{i}" for i in range(len(names)))
-    body = "".join(f"    _s{i}(e, a{i})\n" for i in range(len(names)))
-    exec(f"def make({args}):\n    e = _new(_cls)\n{body}    return e\n", ns)  # noqa: S102 - fixed template
-    return ns["make"]
-
-
-_new_estimate = _fast_constructor(Estimate)
+_tuple_new = tuple.__new__
 
 
 @dataclass(frozen=True, slots=True)
@@ -616,8 +602,8 @@ class HybridObserver:
         if rn > 3.0:
             conf *= 3.0 / rn
         bp = 1.0 if branch == 1 else 0.0
-        return _new_estimate(t, f, self._v, math.sqrt(p00), length, pseudo, lfilt, innov, nis, slope, branch,
-                             conf, rejected, gap, nis_l, f if z is None else z, r, bp, self._nh)
+        return _tuple_new(Estimate, (t, f, self._v, math.sqrt(p00), length, pseudo, lfilt, innov, nis, slope,
+                                     branch, conf, rejected, gap, nis_l, f if z is None else z, r, bp, self._nh))
 
     def _start(self, lraw: float, praw: float, t: float, gap: bool) -> Estimate:
         """First valid sample: initialise the filters and the EKF state (start-up branch rule)."""
@@ -785,7 +771,20 @@ class HybridObserver:
         lv, d1, d2 = _ind3(fs, *lam) if tri is None else tri
         # de-biased pseudo-measurement: remove the prior's pull (J_dyn + J_reg) from F* so that the
         # EKF does not count the prior twice; fused with the prior it gives back F* (see docstring)
-        r, z, y, s, nis = self._pseudo(f, fs, lv - lf, d1, w2, p00)
+        # R (delta method), the de-biased pseudo-measurement z, innovation y, S and NIS — inline (the
+        # hot path; a method call and its tuple cost ~0.4 µs of the 15 µs budget)
+        e = lv - lf
+        d1s = d1 * d1
+        r = (self._sig2 + e * e) / (d1s if d1s > _SLOPE2_FLOOR else _SLOPE2_FLOOR)
+        if r > self._rmax:
+            r = self._rmax
+        d = fs - f
+        gam = self.gamma_per_n2
+        gd = 1.0 + gam * d * d
+        z = f + d * (1.0 + (w2 + self.lambda_reg * gam / (gd * gd)) * r)
+        y = z - f
+        s = p00 + r
+        nis = y * y / s
         self._nis_sum += nis
         self._nis_n += 1
         alpha = dt / self._nis_w if dt > 0.0 else 0.0
@@ -821,19 +820,6 @@ class HybridObserver:
         return self._estimate(t, pf, fs, lf, y, nis, False, gap, nis_l, z, r, lam,
                               d1 + d2 * (self._F - fs))
 
-    def _pseudo(self, f: float, fs: float, e: float, d1: float, w2: float, p00: float):
-        """R (delta method), the de-biased pseudo-measurement z, innovation y, S and NIS (see docstring)."""
-        r = (self._sig2 + e * e) / max(d1 * d1, _SLOPE2_FLOOR)
-        if r > self._rmax:
-            r = self._rmax
-        d = fs - f
-        gd = self.gamma_per_n2 * d * d
-        w = w2 + self.lambda_reg * self.gamma_per_n2 / ((1.0 + gd) * (1.0 + gd))
-        z = f + d * (1.0 + w * r)
-        y = z - f
-        s = p00 + r
-        return r, z, y, s, y * y / s
-
     def _clip_state(self) -> None:
         """Project onto Ω_F: clip F, and drop a velocity that points out of Ω_F at the bound."""
         f = self._F
@@ -856,7 +842,7 @@ class HybridObserver:
 
 
 # ------------------------------------------------------------------------------------------ batch
-_FIELDS = tuple(fl.name for fl in fields(Estimate))
+_FIELDS = Estimate._fields
 
 
 def _as_arrays(t_s, inductance_uh, pressure_mpa) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -200,7 +200,6 @@ def tracking_metrics(estimate, measured) -> dict[str, float] | None:
 
 def _cmd_estimate(args: argparse.Namespace) -> int:
     _single_threaded_blas()
-    from dataclasses import fields
 
     import numpy as np
 
@@ -226,7 +225,7 @@ def _cmd_estimate(args: argparse.Namespace) -> int:
         raise InputError(f"--cutoff: {exc}") from None
     bar = ProgressBar("estimate", enabled=_progress_enabled(args))
     t0 = time.perf_counter()
-    names = [f.name for f in fields(Estimate)]
+    names = list(Estimate._fields)
     if args.smooth:
         bar(0.0, "forward pass + RTS smoother")
         cols = smooth_rts(params, rec.t_s, rec.inductance_uh, rec.pressure_mpa, config,

@@ -328,6 +328,26 @@ def cobs_encode(data: bytes) -> bytes:
 
 def cobs_decode(data: bytes) -> bytes | None:
     """Inverse of :func:`cobs_encode`; ``None`` if ``data`` is not valid COBS."""
+    if 0 in data:  # one C-speed scan instead of one per block (a chunk split on 0x00 never has one)
+        return None
+    # Without 0xFF blocks the decoded bytes are ``data[1:]`` with every later code byte turned into
+    # the zero it stands for: walk the codes (a few per frame), then one copy (~3x the block loop).
+    buf = bytearray(data)
+    i, n = 0, len(data)
+    while i < n:
+        code = buf[i]
+        if code == 0xFF:
+            return _cobs_decode_blocks(data)
+        if i:
+            buf[i] = 0
+        i += code
+    if i != n:  # the last block runs past the end
+        return None
+    return bytes(buf[1:])
+
+
+def _cobs_decode_blocks(data: bytes) -> bytes | None:
+    """Block-by-block COBS decoding (the general case: 0xFF blocks carry no implied zero)."""
     out = bytearray()
     i, n = 0, len(data)
     while i < n:
@@ -394,16 +414,55 @@ class FrameEncoder:
         return data
 
 
+def _flag_cache(flag: type[IntFlag]) -> Callable[[int], IntFlag]:
+    """``flag(raw)`` memoised: constructing an IntFlag costs ~1.3 µs, a dict hit ~50 ns.  Bounded:
+    beyond 4096 distinct values (corrupt-but-CRC-valid streams) it just constructs."""
+    cache: dict[int, IntFlag] = {}
+    get = cache.get
+
+    def conv(raw: int) -> IntFlag:
+        v = get(raw)
+        if v is None:
+            v = flag(raw)
+            if len(cache) < 4096:
+                cache[raw] = v
+        return v
+
+    return conv
+
+
+def _maker(lay: Layout) -> Callable[[tuple], Frame]:
+    """A constructor of ``lay.cls`` from an unpacked (version, type, seq, *body) tuple that fills the
+    frozen dataclass's ``__dict__`` directly (the generated ``__init__`` sets each field through
+    ``object.__setattr__``: ~6 µs for a SAMPLE, this ~1 µs).  The values come from ``struct`` with
+    their wire types, and the frame classes validate nothing in ``__init__``, so the object is the
+    one ``cls(*body, seq=seq)`` builds (tests compare the two for every layout)."""
+    cls, names = lay.cls, ("seq", *lay.names)
+    new = object.__new__
+    convs = tuple((i + 1, _flag_cache(c) if isinstance(c, type) and issubclass(c, IntFlag) else c)
+                  for i, c in lay.converters)
+
+    def make(vals: tuple) -> Frame:
+        obj = new(cls)
+        if convs:
+            vals = list(vals[2:])
+            for i, conv in convs:
+                vals[i] = conv(vals[i])
+            obj.__dict__.update(zip(names, vals, strict=True))
+        else:
+            obj.__dict__.update(zip(names, vals[2:], strict=True))
+        return obj
+
+    return make
+
+
+_MAKERS: dict[int, Callable[[tuple], Frame]] = {t: _maker(lay) for t, lay in LAYOUTS.items()}
+
+
 def decode_payload(payload: bytes) -> Frame:
     """Decode an un-COBSed payload whose CRC has been checked.  Raises ``KeyError``/``struct.error``."""
-    lay = LAYOUTS[payload[1]]
-    vals = lay.struct.unpack(payload[:-2])
-    if not lay.converters:
-        return lay.cls(*vals[3:], seq=vals[2])
-    body = list(vals[3:])
-    for i, conv in lay.converters:
-        body[i] = conv(body[i])
-    return lay.cls(*body, seq=vals[2])
+    t = payload[1]
+    return _MAKERS[t](LAYOUTS[t].struct.unpack(payload[:-2]))
 
 
 @dataclass

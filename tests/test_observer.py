@@ -206,9 +206,8 @@ def test_api_shapes_and_stats():
     params = demo_params()
     tr = fig7_trace(rate_hz=500.0, cycle_s=4.0, levels_mpa=[0.0, 0.3], noise_uh=0.01, seed=1)
     out = run_observer(params, tr.t_s, tr.inductance_uh, tr.pressure_mpa)
-    from dataclasses import fields
 
-    assert set(out) == {f.name for f in fields(Estimate)}
+    assert set(out) == set(Estimate._fields)
     assert all(v.shape == tr.t_s.shape for v in out.values())
     assert out["rejected"].dtype == bool and out["branch"].dtype == np.int8
     assert set(np.unique(out["branch"])) <= {-1, 1}

@@ -70,6 +70,30 @@ def test_cobs_roundtrip(data):
     assert p.cobs_decode(enc) == data
 
 
+@settings(deadline=None)
+@given(st.one_of(st.binary(max_size=600), st.binary(max_size=600).map(p.cobs_encode)))
+def test_cobs_fast_path_equals_the_block_decoder(data):
+    # cobs_decode's code walk against the plain block-by-block decoder, on valid and invalid input
+    # (random bytes: codes running past the end, zeros inside, 0xFF blocks).
+    assert p.cobs_decode(data) == p._cobs_decode_blocks(data)
+
+
+@settings(deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(frame_strategy())
+def test_decoded_frame_is_the_dataclass_constructor_s(frame):
+    # decode_payload fills the frozen dataclass's __dict__ directly; the result must be the object
+    # the generated __init__ builds: equal (NaN fields compared as NaN), same repr, same field types.
+    payload = p.cobs_decode(p.encode(frame)[:-1])
+    out = p.decode_payload(payload)
+    lay = p.LAYOUTS[int(frame.TYPE)]
+    ref_vals = list(lay.struct.unpack(payload[:-2])[3:])
+    for i, conv in lay.converters:
+        ref_vals[i] = conv(ref_vals[i])
+    ref = lay.cls(*ref_vals, seq=frame.seq)
+    assert type(out) is type(ref) and _same(out, ref) and repr(out) == repr(ref)
+    assert [type(getattr(out, n)) for n in lay.names] == [type(getattr(ref, n)) for n in lay.names]
+
+
 @settings(deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(frame_strategy())
 def test_frame_roundtrip(frame):
