@@ -173,6 +173,8 @@ class Transport(ABC):
 
     def recv_batch(self, timeout_s: float = 0.0, max_frames: int = 1024) -> list[p.Frame]:
         """Every queued frame (up to ``max_frames``), waiting up to ``timeout_s`` for the first."""
+        if self._pulls and not self._queue.queue:
+            return self._pull_batch(timeout_s, max_frames)
         first = self.recv(timeout_s)
         if first is None:
             return []
@@ -195,8 +197,38 @@ class Transport(ABC):
     _pulls = False
 
     def _pull(self, timeout_s: float) -> None:
-        """Wait up to ``timeout_s`` for bytes and frame all that are available (pulling transports)."""
+        """Wait up to ``timeout_s`` for bytes and queue the frames of all that are available."""
+        data = self._read_available(timeout_s)
+        if data:
+            self._on_bytes(data)
+
+    def _read_available(self, timeout_s: float) -> bytes | None:
+        """Pulling transports: wait up to ``timeout_s`` for bytes, return all that are available
+        (None on timeout; a lost link is recorded by :meth:`_link_lost`)."""
         raise NotImplementedError
+
+    def _pull_batch(self, timeout_s: float, max_frames: int) -> list[p.Frame]:
+        """:meth:`recv_batch` of a pulling transport with nothing queued: read the link and return
+        its frames straight away (the actuator loop's path, once per wake-up: no queue, no locks
+        per frame — on this VM the queued path cost ~3x the CPU per sample)."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            self._raise_if_down()
+            left = deadline - time.monotonic()
+            data = self._read_available(min(left, 0.05) if left > 0.0 else 0.0)
+            if data:
+                frames = self._frames_of(data)
+                if frames:
+                    if len(frames) > max_frames:  # the rest waits in the queue, in order
+                        now = time.monotonic_ns()
+                        for frame in frames[max_frames:]:
+                            self._enqueue(now, frame)
+                        del frames[max_frames:]
+                    return frames
+            if left <= 0.0:
+                if self.disconnected.is_set():
+                    self._raise_if_down()
+                return []
 
     def _raise_if_down(self) -> None:
         if self.disconnected.is_set():
@@ -213,24 +245,31 @@ class Transport(ABC):
             raise Disconnected(f"{self}: {exc}") from None
         self.stats.bytes_tx += len(data)
 
-    def _on_bytes(self, data: bytes) -> None:
-        """Frame ``data`` and queue the frames (called by the reader / the peer)."""
-        now = time.monotonic_ns()
+    def _frames_of(self, data: bytes) -> list[p.Frame]:
+        """Frame ``data`` (counted in the stats)."""
         with self._rx_lock:
             self.stats.bytes_rx += len(data)
             frames = self._decoder.feed(data)
-        for frame in frames:
-            self.stats.frames_rx += 1
-            while True:
+        self.stats.frames_rx += len(frames)
+        return frames
+
+    def _on_bytes(self, data: bytes) -> None:
+        """Frame ``data`` and queue the frames (called by the reader / the peer)."""
+        now = time.monotonic_ns()
+        for frame in self._frames_of(data):
+            self._enqueue(now, frame)
+
+    def _enqueue(self, now: int, frame: p.Frame) -> None:
+        while True:
+            try:
+                self._queue.put_nowait((now, frame))
+                return
+            except queue.Full:  # never block the reader: the oldest frame is the least useful
                 try:
-                    self._queue.put_nowait((now, frame))
-                    break
-                except queue.Full:  # never block the reader: the oldest frame is the least useful
-                    try:
-                        self._queue.get_nowait()
-                        self.stats.queue_drops += 1
-                    except queue.Empty:
-                        pass
+                    self._queue.get_nowait()
+                    self.stats.queue_drops += 1
+                except queue.Empty:
+                    pass
 
     def _link_lost(self, exc: BaseException | str) -> None:
         if not self.disconnected.is_set():
@@ -295,25 +334,25 @@ class SerialTransport(Transport):
             raise serial.SerialException("port closed")
         ser.write(data)
 
-    def _pull(self, timeout_s: float) -> None:
+    def _read_available(self, timeout_s: float) -> bytes | None:
         ser = self._ser
         fd = None if ser is None else ser.fd
         if fd is None:
-            return
+            return None
         try:
             ready, _, _ = select.select((fd,), (), (), timeout_s)
             if not ready:
-                return
+                return None
             data = os.read(fd, 1 << 16)  # everything the line has (the fd is non-blocking)
         except (BlockingIOError, InterruptedError):
-            return
+            return None
         except (OSError, ValueError) as exc:  # EIO: the other end of a pty closed; unplugged device
             self._link_lost(exc)
-            return
+            return None
         if not data:
             self._link_lost("end of file on the serial port")
-            return
-        self._on_bytes(data)
+            return None
+        return data
 
     def _reader(self, ser: serial.Serial) -> None:
         """Only frames bytes: everything else happens in the consumer's thread."""

@@ -69,3 +69,32 @@ def test_pull_mode_detects_the_other_end_closing(pulled):
         for _ in range(10_000):
             client.recv_batch(0.5)
     assert tr.stats.disconnects == 1 and not tr.connected
+
+
+def test_pull_batch_returns_what_arrived_and_queues_beyond_max_frames_in_order():
+    # recv_batch of a pulling transport reads the port straight into the returned list; what is
+    # beyond max_frames waits in the queue and comes next, in order, none lost.
+    master, slave, name = make_pty()
+    tr = SerialTransport(name, reader_thread=False)
+    try:
+        tr.open()
+        enc = p.FrameEncoder()
+        os.write(master, b"".join(enc.encode(p.Sample(t_us=i)) for i in range(7)))
+        got: list[p.Frame] = []
+        deadline = time.monotonic() + 5.0
+        while len(got) < 7:
+            assert time.monotonic() < deadline, f"only {len(got)} of 7 frames within 5 s"
+            batch = tr.recv_batch(0.5, max_frames=3)
+            assert len(batch) <= 3
+            got += batch
+        assert [f.t_us for f in got] == list(range(7))
+        assert tr.stats.frames_rx == 7 and tr.stats.queue_drops == 0
+        assert tr.recv_batch(0.0) == []  # nothing more: an empty batch, not an error
+        os.close(master)  # the rig's end goes away: Disconnected once nothing is left
+        with pytest.raises(Disconnected):
+            deadline = time.monotonic() + 5.0
+            while time.monotonic() < deadline:
+                tr.recv_batch(0.1)
+    finally:
+        tr.close()
+        os.close(slave)
