@@ -1,6 +1,7 @@
 """The whole stack under load: 8 simulated actuators + coordinator + gateway (issue 7's target).
 
     python bench/bench_system.py [--robot bench/robots/tdcr8.toml] [--seconds 60] [--run-dir DIR]
+                                 [--sim-cpus LIST|none]
 
 Starts ``ptca up ROBOT --run-dir DIR`` (router, simulated robot at 500 Hz, one ``ptca actuator`` per
 actuator, coordinator, gateway on a free port), joins its Zenoh network with ``DIR/zenoh-peer.json5``,
@@ -131,6 +132,10 @@ def main() -> int:
     ap.add_argument("--seconds", type=float, default=60.0)
     ap.add_argument("--run-dir", default=None, help="default: a new directory under /tmp")
     ap.add_argument("--speed", type=float, default=1.0)
+    ncpu = len(os.sched_getaffinity(0))
+    ap.add_argument("--sim-cpus", default=str(max(os.sched_getaffinity(0))) if ncpu >= 2 else "none",
+                    help="passed to `ptca up --sim-cpus`: the simulated robot on these CPUs, the stack on the "
+                         "others ('none' = no pinning; default: the last CPU when there are two or more)")
     args = ap.parse_args()
 
     import zenoh
@@ -146,7 +151,8 @@ def main() -> int:
     run = Path(args.run_dir) if args.run_dir else Path(f"/tmp/bench-system-{os.getpid()}")
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     up = subprocess.Popen([sys.executable, "-m", "ptca", "up", args.robot, "--run-dir", str(run), "--port",
-                           str(_free_port()), "--speed", f"{args.speed:g}"], stdout=subprocess.PIPE,
+                           str(_free_port()), "--speed", f"{args.speed:g}",
+                           *(() if args.sim_cpus == "none" else ("--sim-cpus", args.sim_cpus))], stdout=subprocess.PIPE,
                           stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env, cwd=ROOT,
                           start_new_session=True)
     lines: list[str] = []
@@ -299,7 +305,7 @@ def main() -> int:
 
     # ---------------------------------------------------------------- print
     print(f"\nbench_system: {args.robot} ({len(ids)} actuators), {window:.1f} s window, speed {args.speed:g}, "
-          f"`ptca up` exit {rc}, run dir {run}")
+          f"`ptca up` exit {rc}, run dir {run}, simulated robot on CPUs {args.sim_cpus} (--sim-cpus)")
     m = machine_share(stat0, stat1)
     print(f"load average at start {load0[0]:.2f} {load0[1]:.2f} {load0[2]:.2f}, at end "
           f"{' '.join(loadavg)}; {os.cpu_count()} CPUs; the machine over the window (/proc/stat): busy "

@@ -19,7 +19,7 @@ from pathlib import Path
 
 from actuator.child import stop_group
 
-__all__ = ["ChildSpec", "Child", "Supervisor"]
+__all__ = ["ChildSpec", "Child", "Supervisor", "set_affinity"]
 
 
 @dataclass(frozen=True)
@@ -32,6 +32,8 @@ class ChildSpec:
     env: dict[str, str] = field(default_factory=dict)
     #: Called with each line the child prints (from the log tailer); e.g. to catch a device path.
     on_line: Callable[[str], None] | None = field(default=None, compare=False)
+    #: CPUs the child may run on (Linux CPU affinity; its threads and children inherit it); None = all.
+    cpus: frozenset[int] | None = None
 
 
 @dataclass
@@ -52,6 +54,21 @@ class Child:
     @property
     def running(self) -> bool:
         return self.proc is not None and self.proc.poll() is None
+
+
+def set_affinity(pid: int, cpus: frozenset[int]) -> None:
+    """Pin every thread ``pid`` has now to ``cpus``; threads and processes it starts later inherit it.
+    Popen returns once the child has exec'd, before the interpreter has started any thread, so in
+    practice this pins the main thread alone — the loop over tasks covers the rest regardless."""
+    try:
+        tids = [int(t) for t in os.listdir(f"/proc/{pid}/task")]
+    except OSError:
+        tids = [pid]
+    for tid in tids:
+        try:
+            os.sched_setaffinity(tid, cpus)
+        except (ProcessLookupError, FileNotFoundError):
+            pass  # the thread (or the child) has already ended
 
 
 class Supervisor:
@@ -90,6 +107,8 @@ class Supervisor:
         env.setdefault("PYTHONUNBUFFERED", "1")
         child.proc = subprocess.Popen(child.spec.argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                                       stdin=subprocess.DEVNULL, env=env, start_new_session=True)
+        if child.spec.cpus is not None:
+            set_affinity(child.proc.pid, child.spec.cpus)
         child.started_at = time.monotonic()
         threading.Thread(target=self._pump, args=(child, child.proc), daemon=True,
                          name=f"log-{child.spec.name}").start()

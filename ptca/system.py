@@ -53,6 +53,41 @@ class UpConfig:
     #: SCHED_FIFO priority of every actuator's loop thread; the simulated robot's pacer gets +10 (it stands
     #: in for the rigs' own microcontrollers).  0 = normal scheduling.  Not permitted → nice, then normal.
     realtime_priority: int = 10
+    #: CPUs for the simulated robot (``ptca sim-robot`` and its statics workers); every other process runs
+    #: on the remaining CPUs.  None = no pinning.  The simulated rigs stand in for microcontrollers of
+    #: their own: on a virtual machine whose hypervisor withholds CPU time whenever all its vCPUs are busy,
+    #: keeping them off the control stack's CPUs cuts the control loops' stalls (docs/deploy.md).
+    sim_cpus: frozenset[int] | None = None
+
+
+def parse_cpus(text: str) -> frozenset[int]:
+    """``"1"``, ``"0,2"``, ``"2-3"`` → a set of CPU numbers, each one this process may use; raises
+    :class:`PtcaError` naming the problem (bad syntax, a CPU not available, or none left for the rest)."""
+    cpus: set[int] = set()
+    for part in text.split(","):
+        part = part.strip()
+        try:
+            if "-" in part:
+                a, b = (int(x) for x in part.split("-", 1))
+                if a > b:
+                    raise ValueError
+                cpus.update(range(a, b + 1))
+            else:
+                cpus.add(int(part))
+        except ValueError:
+            raise PtcaError(f"--sim-cpus: {text!r} is not a CPU list (e.g. 1, 0,2 or 2-3)") from None
+    allowed = os.sched_getaffinity(0)
+    if not cpus <= allowed:
+        raise PtcaError(f"--sim-cpus: CPU {min(cpus - allowed)} is not available here "
+                        f"(available: {_cpu_list(allowed)})")
+    if not allowed - cpus:
+        raise PtcaError(f"--sim-cpus {text}: no CPU left for the rest of the stack (available: "
+                        f"{_cpu_list(allowed)})")
+    return frozenset(cpus)
+
+
+def _cpu_list(cpus) -> str:
+    return ",".join(str(c) for c in sorted(cpus))
 
 
 def _free_port() -> int:
@@ -77,6 +112,11 @@ def _write_zenoh_configs(run_dir: Path, port: int) -> tuple[Path, Path]:
     return rp, pp
 
 
+def sim_ids_of(desc) -> list[str]:
+    """Ids of the robot's simulated actuators (``sim = true``)."""
+    return [a.id for a in desc.actuators if a.sim]
+
+
 def up(cfg: UpConfig, *, stop_event: threading.Event | None = None, echo=None) -> int:
     """Start everything the robot file names and supervise it until stopped."""
     from ptca.supervisor import ChildSpec, Supervisor
@@ -94,12 +134,14 @@ def up(cfg: UpConfig, *, stop_event: threading.Event | None = None, echo=None) -
     ptca = [sys.executable, "-P", "-m", "ptca"]
     sup = Supervisor(run_dir / "logs", echo=echo)
     stop_event = stop_event or threading.Event()
+    sim_cpus = cfg.sim_cpus if sim_ids_of(desc) else None
+    rest = frozenset(os.sched_getaffinity(0) - sim_cpus) if sim_cpus else None
 
     if cfg.zenoh_config is None:
         port = cfg.zenoh_port or _free_port()
         router_cfg, zcfg = _write_zenoh_configs(run_dir, port)
         ready = threading.Event()
-        sup.add(ChildSpec("router", (*ptca, "router", "--zenoh-config", str(router_cfg)),
+        sup.add(ChildSpec("router", (*ptca, "router", "--zenoh-config", str(router_cfg)), cpus=rest,
                           on_line=lambda line: ready.set() if line.strip().endswith("ready") else None))
         if not ready.wait(30):
             sup.shutdown()
@@ -109,7 +151,7 @@ def up(cfg: UpConfig, *, stop_event: threading.Event | None = None, echo=None) -
     zarg = ("--zenoh-config", str(zcfg))
 
     ports: dict[str, str] = {a.id: a.port for a in desc.actuators if a.port}
-    sim_ids = [a.id for a in desc.actuators if a.sim]
+    sim_ids = sim_ids_of(desc)
     if sim_ids:
         seen: dict[str, str] = {}
         sim_ready = threading.Event()
@@ -127,7 +169,7 @@ def up(cfg: UpConfig, *, stop_event: threading.Event | None = None, echo=None) -
             sim_argv += ["--crosstalk", str(cfg.crosstalk)]
         # A restarted plant gets new pseudo-terminals; the actuators would keep the old paths, so the
         # plant is not restarted alone: if it dies, `ptca up` stops (the rigs are the ground truth).
-        sup.add(ChildSpec("sim-robot", tuple(sim_argv), restart=False, on_line=on_sim_line))
+        sup.add(ChildSpec("sim-robot", tuple(sim_argv), restart=False, on_line=on_sim_line, cpus=sim_cpus))
         if not sim_ready.wait(60) or set(seen) != set(sim_ids):
             sup.shutdown()
             raise PtcaError(f"the simulated robot did not start (log: {run_dir / 'logs' / 'sim-robot.log'})")
@@ -143,13 +185,13 @@ def up(cfg: UpConfig, *, stop_event: threading.Event | None = None, echo=None) -
             argv += ["--publish-every", str(a.publish_every)]
         if a.batch_ms > 0:
             argv += ["--batch-ms", f"{a.batch_ms:g}"]
-        sup.add(ChildSpec(f"actuator-{a.id}", tuple(argv), restart=cfg.restart))
+        sup.add(ChildSpec(f"actuator-{a.id}", tuple(argv), restart=cfg.restart, cpus=rest))
     sup.add(ChildSpec("coordinator", (*ptca, "coordinator", "--robot", str(cfg.robot_file), *zarg),
-                      restart=cfg.restart))
+                      restart=cfg.restart, cpus=rest))
     if cfg.gateway:
         gw = [*ptca, "gateway", "--robot", desc.name, *zarg, "--host", cfg.gateway_host,
               "--port", str(cfg.gateway_port), "--robot-file", str(cfg.robot_file)]
-        sup.add(ChildSpec("gateway", tuple(gw), restart=cfg.restart))
+        sup.add(ChildSpec("gateway", tuple(gw), restart=cfg.restart, cpus=rest))
         echo(f"dashboard: http://{cfg.gateway_host}:{cfg.gateway_port}")
     echo(f"robot {desc.name}: {len(desc.actuators)} actuators; logs and recordings in {run_dir}")
     echo("press Ctrl-C to stop (valves are vented)")
@@ -190,6 +232,10 @@ def _add_common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--realtime-priority", type=int, default=10, metavar="N",
                    help="SCHED_FIFO priority of the actuators' control loops (simulated rigs: N+10); needs root "
                         "or CAP_SYS_NICE, else nice -10, else normal scheduling; 0 = off (default 10)")
+    p.add_argument("--sim-cpus", metavar="LIST", default=None,
+                   help="run the simulated robot on these CPUs (e.g. 1, 0,2 or 2-3) and every other process on "
+                        "the remaining ones; the simulated rigs stand in for microcontrollers of their own "
+                        "(default: no pinning; docs/deploy.md)")
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -228,7 +274,8 @@ def _config(args: argparse.Namespace, robot_file: Path) -> UpConfig:
                     zenoh_config=Path(args.zenoh_config).resolve() if args.zenoh_config else None,
                     gateway_host=args.host, gateway_port=args.port, duration_s=args.duration,
                     gateway=not args.no_gateway, speed=args.speed, seed=args.seed, crosstalk=args.crosstalk,
-                    realtime_priority=args.realtime_priority)
+                    realtime_priority=args.realtime_priority,
+                    sim_cpus=None if args.sim_cpus is None else parse_cpus(args.sim_cpus))
 
 
 def _run(cfg: UpConfig) -> int:

@@ -54,3 +54,50 @@ def test_shutdown_terminates_in_reverse_order(tmp_path):
     sup.shutdown()
     assert out.read_text().split() == ["second", "first"]
     assert not any(c.running for c in sup.children.values())
+
+
+def test_child_cpu_affinity_holds_for_its_threads_and_its_children(tmp_path):
+    # ChildSpec.cpus pins the child; threads it starts and processes it spawns inherit the pinning
+    # (what `ptca up --sim-cpus` relies on for the simulated robot's statics workers).
+    import os
+
+    import pytest
+
+    allowed = sorted(os.sched_getaffinity(0))
+    if len(allowed) < 2:
+        pytest.skip("needs two CPUs to tell a pinned child from an unpinned one")
+    cpu = allowed[-1]
+    code = ("import os, subprocess, sys, threading\n"
+            "seen = []\n"
+            "t = threading.Thread(target=lambda: seen.append(sorted(os.sched_getaffinity(0)))); t.start(); t.join()\n"
+            "kid = subprocess.run([sys.executable, '-c', 'import os; print(sorted(os.sched_getaffinity(0)))'],"
+            " capture_output=True, text=True).stdout.strip()\n"
+            "print('main', sorted(os.sched_getaffinity(0)), 'thread', seen[0], 'child', kid, flush=True)\n")
+    lines = []
+    sup = Supervisor(tmp_path / "logs")
+    sup.add(ChildSpec("pinned", (sys.executable, "-c", code), restart=False, cpus=frozenset({cpu}),
+                      on_line=lines.append))
+    sup.add(ChildSpec("free", (sys.executable, "-c", code), restart=False, on_line=lines.append))
+    assert _wait(lambda: len([ln for ln in lines if ln.startswith("main")]) == 2, timeout=30)
+    sup.shutdown()
+    pinned = f"main [{cpu}] thread [{cpu}] child [{cpu}]"
+    assert any(ln.strip() == pinned for ln in lines), lines
+    assert any(ln.strip() == f"main {allowed} thread {allowed} child {allowed}" for ln in lines), lines
+
+
+def test_sim_cpus_lists_are_parsed_and_checked():
+    import os
+
+    import pytest
+
+    from actuator.errors import PtcaError
+    from ptca.system import parse_cpus
+
+    allowed = sorted(os.sched_getaffinity(0))
+    if len(allowed) >= 2:
+        assert parse_cpus(str(allowed[-1])) == {allowed[-1]}
+        assert parse_cpus(f"{allowed[0]}-{allowed[0]}") == {allowed[0]}
+    for bad, msg in [("x", "not a CPU list"), ("3-1", "not a CPU list"), ("", "not a CPU list"),
+                     ("4096", "not available"), (",".join(map(str, allowed)), "no CPU left")]:
+        with pytest.raises(PtcaError, match=msg):
+            parse_cpus(bad)
