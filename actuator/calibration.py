@@ -41,13 +41,15 @@ from scipy import optimize, signal
 
 from actuator.errors import InputError
 from actuator.length import LengthFit, identify_length_model
-from actuator.model import FORCE_FLOOR_N, N_PARAMS, DynamicModel, InductanceModel, inductance_uh
+from actuator.model import FORCE_FLOOR_N, N_PARAMS, DynamicModel, InductanceModel, SwingGain, inductance_uh, lambdas
 from actuator.params import ActuatorParams, NoiseLevels, Ranges
 from actuator.recording import FORCE_COL, Recording
 
 __all__ = [
     "CalibrationOptions",
     "LevelStats",
+    "SwingGainFit",
+    "fit_swing_gain",
     "InductanceFit",
     "DynamicFit",
     "CalibrationResult",
@@ -104,6 +106,8 @@ class CalibrationOptions:
     force_process_n_per_s2: float | None = None  #: None → from the force data (or the default)
     fit_length_model: bool = True  #: identify the PI length model where force and length are recorded
     length_operators: int = 8  #: play operators of the PI length model
+    #: fit a gain on the model's swing per calibrated pressure level (actuator.model.SwingGain)
+    fit_swing_gain: bool = True
 
     def __post_init__(self) -> None:
         if self.loss not in ("soft_l1", "huber", "cauchy", "linear", "arctan"):
@@ -165,6 +169,7 @@ class CalibrationResult:
     elapsed_s: float = 0.0
     noise_sources: dict[str, str] = field(default_factory=dict)
     length: LengthFit = LengthFit(None, "not attempted")  #: the hysteresis-aware length model
+    swing: SwingGainFit | None = None  #: the per-level swing gain (None: not attempted)
 
     def report(self) -> str:
         """A human-readable summary (the table ``ptca calibrate`` prints)."""
@@ -189,6 +194,7 @@ class CalibrationResult:
             + (f"  (fitted on {d.n} samples: RMSE {d.rmse_n:.4f} N, R^2 {d.r2:.4f})" if d.fitted
                else f"  (defaults kept: {d.note})"),
             _length_report_line(self.length),
+            *_swing_report_lines(self.swing),
             f"noise: inductance {p.noise.inductance_uh:.4g} uH, pressure {p.noise.pressure_mpa:.4g} MPa, "
             f"force process {p.noise.force_process_n_per_s2:.4g} N/s^2",
             f"ranges: force {p.ranges.force_n[0]:.4g}..{p.ranges.force_n[1]:.4g} N, pressure "
@@ -198,6 +204,18 @@ class CalibrationResult:
         ]
         lines += [f"warning: {w}" for w in self.warnings]
         return "\n".join(lines)
+
+
+def _swing_report_lines(fit: SwingGainFit | None) -> list[str]:
+    if fit is None:
+        return ["swing gain per pressure: disabled"]
+    if fit.gain is None:
+        return [f"swing gain per pressure: none ({fit.note})"]
+    g = fit.gain
+    return [f"swing gain per pressure (L = l5 + g(P)*swing): RMSE {fit.rmse_before_uh:.4f} -> "
+            f"{fit.rmse_after_uh:.4f} uH on {fit.n} samples; g = "
+            + ", ".join(f"{gi:.3f}@{pi:.3f}" for pi, gi in zip(g.pressure_mpa, g.gain, strict=True))
+            + " (gain@MPa)"]
 
 
 def _length_report_line(fit: LengthFit) -> str:
@@ -608,6 +626,87 @@ def _ptca_version() -> str:
         return "unknown"
 
 
+# ------------------------------------------------------------------------------------ swing gain
+#: a level takes part only with this many inlier samples ...
+SWING_MIN_SAMPLES = 200
+#: ... and a swing spanning at least this fraction of the widest level's (else its gain is noise)
+SWING_MIN_SPAN = 0.25
+#: the table is kept only if some level's gain departs from 1 by more than this and by more than
+#: 3 standard errors: a model the data does not need is not changed (the gains of data made with the
+#: paper's model itself are 1 ± 0.002, and even that much moves a passage near the peak)
+SWING_MIN_DEPARTURE = 0.01
+
+
+@dataclass(frozen=True)
+class SwingGainFit:
+    """Result of :func:`fit_swing_gain`: the gain table (None if not identifiable) and its effect."""
+
+    gain: SwingGain | None
+    note: str = ""
+    n: int = 0
+    rmse_before_uh: float = math.nan
+    rmse_after_uh: float = math.nan
+    #: 1.4826·MAD of every sample's residual about the gain-corrected model (the observer's noise level)
+    robust_std_after_uh: float = math.nan
+
+
+def fit_swing_gain(model: InductanceModel, force_n: np.ndarray, pressure_mpa: np.ndarray,
+                   inductance_uh_: np.ndarray, *, tolerance_mpa: float = 0.01,
+                   max_levels: int = 40) -> SwingGainFit:
+    """One gain per calibrated pressure level on the fitted model's swing (see
+    :class:`actuator.model.SwingGain`): g_k = Σ u·(L − λ5) / Σ u² over the level's inliers, with
+    u = L_model − λ5 at the measured force.  Levels with fewer than :data:`SWING_MIN_SAMPLES` inliers or
+    a swing narrower than :data:`SWING_MIN_SPAN` of the widest are left out; fewer than two usable
+    levels → no table (one level's gain is what the global fit already found)."""
+    p = model.array
+    f = np.maximum(np.asarray(force_n, dtype=float), 0.0)
+    pres = np.asarray(pressure_mpa, dtype=float)
+    ind = np.asarray(inductance_uh_, dtype=float)
+    l5 = lambdas(p, pres)[4]
+    u = inductance_uh(p, f, pres) - l5
+    y = ind - l5
+    res = y - u
+    rstd = robust_std(res)
+    inl = np.abs(res - np.median(res)) <= 5.0 * max(rstd, 1e-12)
+    levels = pressure_levels(pres, tolerance_mpa=tolerance_mpa, max_levels=max_levels)
+    idx = assign_levels(pres, levels)
+    cand = []
+    for i, lv in enumerate(levels):
+        m = inl & (idx == i)
+        if m.sum() >= SWING_MIN_SAMPLES:
+            cand.append((float(lv), m, float(np.ptp(u[m]))))
+    if not cand:
+        return SwingGainFit(None, f"no pressure level with {SWING_MIN_SAMPLES} samples")
+    widest = max(c[2] for c in cand)
+    ps, gs, used = [], [], np.zeros(f.shape, bool)
+    lo, hi = SwingGain.GAIN_RANGE
+    departs = 0.0  # the largest |g − 1| that is significant
+    for lv, m, span in cand:
+        if span < SWING_MIN_SPAN * widest:
+            continue
+        uu = float(np.sum(u[m] ** 2))
+        g = float(np.sum(u[m] * y[m]) / uu)
+        if not lo <= g <= hi:
+            continue
+        se = robust_std(y[m] - g * u[m]) / math.sqrt(uu)
+        if abs(g - 1.0) > max(SWING_MIN_DEPARTURE, 3.0 * se):
+            departs = max(departs, abs(g - 1.0))
+        ps.append(lv)
+        gs.append(g)
+        used |= m
+    if len(ps) < 2:
+        return SwingGainFit(None, f"{len(ps)} usable pressure level(s); needs 2")
+    if departs == 0.0:
+        return SwingGainFit(None, f"every level's gain is within {100 * SWING_MIN_DEPARTURE:g} % (or 3 standard "
+                                  f"errors) of 1: the paper's model fits (largest |g - 1| "
+                                  f"{max(abs(g - 1.0) for g in gs):.4f})")
+    gain = SwingGain(tuple(ps), tuple(gs))
+    before = float(np.sqrt(np.mean(res[used] ** 2)))
+    res_g = y - gain.array(pres) * u
+    after = float(np.sqrt(np.mean(res_g[used] ** 2)))
+    return SwingGainFit(gain, "", int(used.sum()), before, after, robust_std(res_g))
+
+
 # ----------------------------------------------------------------------------------------- calibrate
 def calibrate(recordings: Sequence[Recording], options: CalibrationOptions | None = None, *,
               progress: Progress | None = None) -> CalibrationResult:
@@ -651,6 +750,8 @@ def calibrate(recordings: Sequence[Recording], options: CalibrationOptions | Non
         return lambda frac, msg: progress(lo + (hi - lo) * frac, msg)
 
     fit = fit_inductance_model(force, pres, ind, opt, progress=sub_progress(0.0, 0.9))
+    swing = (fit_swing_gain(fit.model, force, pres, ind, tolerance_mpa=opt.level_tolerance_mpa,
+                            max_levels=opt.max_levels) if opt.fit_swing_gain else None)
 
     # Dynamic model.
     default_dyn = DynamicModel()
@@ -687,8 +788,13 @@ def calibrate(recordings: Sequence[Recording], options: CalibrationOptions | Non
 
     # Noise levels.
     d = NoiseLevels()
-    n_ind = max(fit.robust_std_uh, INDUCTANCE_NOISE_FLOOR_UH)
-    noise_sources["inductance_uh"] = "1.4826*MAD of the fit residuals"
+    if swing is not None and swing.gain is not None:
+        # the observer inverts the gain-corrected model: its noise is the residual about that model
+        n_ind = max(swing.robust_std_after_uh, INDUCTANCE_NOISE_FLOOR_UH)
+        noise_sources["inductance_uh"] = "1.4826*MAD of the residuals about the model with the swing gain"
+    else:
+        n_ind = max(fit.robust_std_uh, INDUCTANCE_NOISE_FLOOR_UH)
+        noise_sources["inductance_uh"] = "1.4826*MAD of the fit residuals"
     n_p = _pressure_noise(recs)
     if not math.isfinite(n_p) or n_p < PRESSURE_NOISE_FLOOR_MPA:
         noise_sources["pressure_mpa"] = f"floor {PRESSURE_NOISE_FLOOR_MPA} MPa (measured {n_p:.3g})"
@@ -746,6 +852,10 @@ def calibrate(recordings: Sequence[Recording], options: CalibrationOptions | Non
         "length_model": ({"fitted": True, "kind": "pi-length", "n": length.model.n, "rmse_mm": length.model.rmse_mm,
                           "eq1_rmse_mm": length.model.eq1_rmse_mm, "note": ""} if length.fitted
                          else {"fitted": False, "note": length.note}),
+        "swing_gain": (None if swing is None else
+                       {"fitted": swing.gain is not None, "n": swing.n, "rmse_before_uh": swing.rmse_before_uh,
+                        "rmse_after_uh": swing.rmse_after_uh, "robust_std_after_uh": swing.robust_std_after_uh,
+                        "note": swing.note}),
         "noise_sources": noise_sources,
         "warnings": warnings,
         "elapsed_s": elapsed,
@@ -760,11 +870,12 @@ def calibrate(recordings: Sequence[Recording], options: CalibrationOptions | Non
         "versions": {"numpy": np.__version__, "scipy": _scipy_version()},
     }
     params = ActuatorParams(inductance=fit.model, dynamic=dyn.model, noise=noise, ranges=ranges,
-                            hysteresis=length.model, fit=_json_safe(fit_doc), provenance=_json_safe(provenance))
+                            hysteresis=length.model, swing_gain=None if swing is None else swing.gain,
+                            fit=_json_safe(fit_doc), provenance=_json_safe(provenance))
     if progress:
         progress(1.0, "done")
     return CalibrationResult(params=params, inductance=fit, dynamic=dyn, warnings=tuple(warnings),
-                             elapsed_s=elapsed, noise_sources=noise_sources, length=length)
+                             elapsed_s=elapsed, noise_sources=noise_sources, length=length, swing=swing)
 
 
 def _scipy_version() -> str:

@@ -21,6 +21,7 @@ gives NaN or inf unless the input itself is NaN.
 
 from __future__ import annotations
 
+import bisect
 import math
 from dataclasses import dataclass
 
@@ -31,6 +32,7 @@ __all__ = [
     "N_PARAMS",
     "InductanceModel",
     "DynamicModel",
+    "SwingGain",
     "lambdas",
     "inductance_uh",
     "dinductance_dforce",
@@ -139,3 +141,54 @@ class DynamicModel:
         return (np.asarray(force_n) - self.k_n_per_m * (np.asarray(length_mm) - self.x0_mm) * 1e-3) / (
             self.c_n_per_mpa
         )
+
+
+@dataclass(frozen=True)
+class SwingGain:
+    """A per-pressure gain g(P) on the model's swing (beyond the paper, optional):
+
+        L(F, P) = λ5(P) + g(P)·λ1(P)·F^λ2(P)·exp(λ3(P)·F^λ4(P))
+
+    g is piecewise linear through ``(pressure_mpa[i], gain[i])`` and constant beyond the first and
+    last points.  Why: the paper's λi are linear in P, so a swing whose amplitude depends on P in any
+    other way leaves a residual of one sign per pressure level (``ptca calibrate``'s per-level mean
+    residual), and near the peak of L(F) such an offset moves the estimate by ~1 N or hides the peak
+    from the observer.  ``ptca calibrate`` fits one gain per calibrated pressure level (least squares of
+    the measured L − λ5 on the model's swing at the measured force).
+    """
+
+    pressure_mpa: tuple[float, ...]
+    gain: tuple[float, ...]
+
+    #: gains outside this range are refused: they would mean the model does not describe the level
+    GAIN_RANGE = (0.5, 2.0)
+
+    def __post_init__(self) -> None:
+        ps = tuple(float(v) for v in self.pressure_mpa)
+        gs = tuple(float(v) for v in self.gain)
+        if not ps or len(ps) != len(gs):
+            raise ValueError("swing gain needs as many gains as pressures (at least one)")
+        if not all(math.isfinite(v) for v in ps + gs):
+            raise ValueError("swing gain pressures and gains must be finite")
+        if any(b <= a for a, b in zip(ps, ps[1:], strict=False)):
+            raise ValueError("swing gain pressures must be strictly increasing")
+        lo, hi = self.GAIN_RANGE
+        if not all(lo <= g <= hi for g in gs):
+            raise ValueError(f"swing gains must be in [{lo}, {hi}], got {[round(g, 4) for g in gs]}")
+        object.__setattr__(self, "pressure_mpa", ps)
+        object.__setattr__(self, "gain", gs)
+
+    def at(self, pressure_mpa: float) -> float:
+        """g(P) (dimensionless), plain floats (the observer calls it once per new pressure value)."""
+        ps, gs = self.pressure_mpa, self.gain
+        if not pressure_mpa > ps[0]:  # also NaN → the first gain
+            return gs[0]
+        if pressure_mpa >= ps[-1]:
+            return gs[-1]
+        i = bisect.bisect_right(ps, pressure_mpa)
+        w = (pressure_mpa - ps[i - 1]) / (ps[i] - ps[i - 1])
+        return gs[i - 1] + w * (gs[i] - gs[i - 1])
+
+    def array(self, pressure_mpa) -> np.ndarray:
+        """g(P) for an array of pressures (np.interp: the same piecewise-linear rule)."""
+        return np.interp(np.asarray(pressure_mpa, dtype=float), self.pressure_mpa, self.gain)

@@ -61,7 +61,9 @@ The per-sample path is plain Python floats and :mod:`math` (numpy scalars cost ~
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
+from functools import partial
 from typing import NamedTuple, Protocol
 
 import numpy as np
@@ -257,6 +259,22 @@ def _lams(p: tuple[float, ...], pres: float) -> tuple[float, float, float, float
             p[8] * pres + p[9])
 
 
+def lams_function(params: ActuatorParams) -> Callable[[float], tuple[float, float, float, float, float]]:
+    """P (MPa) → (λ1, …, λ5) of ``params``: the paper's linear-in-P λi, with λ1 scaled by the swing gain
+    g(P) when the parameter file has one (:class:`actuator.model.SwingGain`)."""
+    p = tuple(float(v) for v in params.inductance.p)
+    gain = params.swing_gain
+    if gain is None:
+        return partial(_lams, p)
+    at = gain.at
+
+    def lams(pres: float) -> tuple[float, float, float, float, float]:
+        l1, l2, l3, l4, l5 = _lams(p, pres)
+        return (l1 * at(pres), l2, l3, l4, l5)
+
+    return lams
+
+
 def peak_force_n(l2: float, l3: float, l4: float) -> float:
     """Force of the stationary point of F^λ2·exp(λ3 F^λ4) (the peak of L(F)); inf if there is none."""
     if l4 == 0.0 or l3 == 0.0:
@@ -401,9 +419,8 @@ def derived_weights(params: ActuatorParams, config: ObserverConfig | None = None
     if cfg.gamma_per_n2 is not None:
         gam = cfg.gamma_per_n2
     else:
-        p = tuple(params.inductance.p)
         pmid = 0.5 * (params.ranges.pressure_mpa[0] + params.ranges.pressure_mpa[1])
-        lam = _lams(p, pmid)
+        lam = lams_function(params)(pmid)
         fpk = peak_force_n(lam[1], lam[2], lam[3])
         width = 0.25 * (hi - lo)
         if lo < fpk < hi:
@@ -428,6 +445,7 @@ class HybridObserver:
         lo, hi = params.ranges.force_n
         self._initial_force = None
         self._p = tuple(float(v) for v in params.inductance.p)
+        self._lams_of = lams_function(params)  # P → (λ1..λ5), with the swing gain g(P) when calibrated
         self._lo, self._hi = float(lo), float(hi)
         span = self._hi - self._lo
         w = derived_weights(params, cfg)
@@ -536,7 +554,7 @@ class HybridObserver:
         reset_passage(self)
         self._cp = math.nan
         self._lam_p = math.nan
-        self._lam = _lams(self._p, 0.0)
+        self._lam = self._lams_of(0.0)
         if self.length_estimator is not None and hasattr(self.length_estimator, "reset"):
             self.length_estimator.reset()
 
@@ -571,7 +589,7 @@ class HybridObserver:
     def _peak_at(self, pres: float) -> None:
         """Cache F_peak(P) and the passage band half-width at pressure ``pres``."""
         self._cp = pres
-        lam = _lams(self._p, pres)
+        lam = self._lams_of(pres)
         fpk = peak_force_n(lam[1], lam[2], lam[3])
         band = 0.0
         if self._lo < fpk < self._hi:
@@ -590,7 +608,7 @@ class HybridObserver:
                   slope: float | None = None) -> Estimate:
         f = self._F
         if slope is None:
-            slope = _ind3(f, *(_lams(self._p, pres) if lam is None else lam))[1]
+            slope = _ind3(f, *(self._lams_of(pres) if lam is None else lam))[1]
         if abs(pres - self._cp) > self._p_tol or self._cp != self._cp:
             self._peak_at(pres)
         branch = 1 if f < self._fpk else -1
@@ -616,7 +634,7 @@ class HybridObserver:
             self._filters_started = True
         self._lhold = lraw
         self._pf = praw
-        lam = _lams(self._p, praw)
+        lam = self._lams_of(praw)
         if self._initial_force is not None:
             f0 = float(self._initial_force)
             p00 = self._f0_std ** 2
@@ -731,7 +749,7 @@ class HybridObserver:
         fr = lo if fr < lo else (hi if fr > hi else fr)
         if praw != self._lam_p:  # λ(P) cached per exact pressure value (readings are quantised)
             self._lam_p = praw
-            self._lam = _lams(self._p, praw)
+            self._lam = self._lams_of(praw)
         lr, sr, _ = _ind3(fr, *self._lam)
         el = lraw - lr
         var_f = p00 + 2.0 * tau * p01 + tau * tau * p11
@@ -764,7 +782,7 @@ class HybridObserver:
         # ---- pseudo-measurement: global argmin of J over Ω_F
         if reacquire:
             p00 = max(p00, (0.25 * (hi - lo)) ** 2) if nis_l > thr else p00
-        lam = self._lam if pf == praw else _lams(self._p, pf)
+        lam = self._lam if pf == praw else self._lams_of(pf)
         w2 = self.lambda_dyn if self.lambda_dyn is not None else 1.0 / p00
         fs, _, tri = _global_argmin(lo, hi, f, lf, lam, self.lambda_fit, w2, self.lambda_reg,
                                     self.gamma_per_n2, self._h_max, self._tol)
@@ -923,6 +941,8 @@ def smooth_rts(params: ActuatorParams, t_s, inductance_uh, pressure_mpa, config:
     out["length_mm"] = np.asarray(params.dynamic.length_mm(f, pcost), dtype=float)
     p = params.inductance.array
     out["slope_uh_per_n"] = np.asarray(params.inductance.dinductance_dforce(f, pcost), dtype=float)
+    if params.swing_gain is not None:  # g(P) scales the swing and its slope, not the peak's force
+        out["slope_uh_per_n"] *= params.swing_gain.array(pcost)
     lam = np.stack([p[2 * i] * pcost + p[2 * i + 1] for i in range(5)])
     fpk = np.array([peak_force_n(a, b, c) for a, b, c in zip(lam[1], lam[2], lam[3], strict=True)])
     out["branch"] = np.where(f < fpk, 1, -1).astype(np.int8)

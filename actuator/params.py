@@ -10,6 +10,7 @@ A versioned JSON document (``"format": "ptca-params"``, ``"version": 1``)::
       "noise": {"inductance_uh": .., "pressure_mpa": .., "force_process_n_per_s2": ..},
       "ranges": {"force_n": [lo, hi], "pressure_mpa": [lo, hi], "length_mm": [lo, hi]},
       "hysteresis": null | {"kind": "pi-length", ...},  # optional length model, see actuator.length
+      "swing_gain": null | {"pressure_mpa": [..], "gain": [..]},  # optional g(P), actuator.model.SwingGain
       "fit": {...},                                     # statistics of the fit (R², RMSE, per level)
       "provenance": {...}                               # source files, dates, tool version
     }
@@ -20,7 +21,9 @@ key; a file of another format version is refused with a clear message.
 ``hysteresis`` (the hysteresis-aware length model, :class:`actuator.length.PILengthModel`) is
 optional and has been part of version 1 from the start (``null`` until ``ptca calibrate`` learnt to
 identify it; earlier readers pass it through unread), so files with and without it are both
-version 1.  When present it is validated like every other section.
+version 1.  When present it is validated like every other section.  ``swing_gain`` (the per-pressure
+gain on the model's swing, :class:`actuator.model.SwingGain`) is optional in the same way: a reader
+that predates it uses the plain model.
 """
 
 from __future__ import annotations
@@ -33,7 +36,7 @@ from typing import Any
 
 from actuator.errors import InputError
 from actuator.length import LengthModelError, PILengthModel
-from actuator.model import N_PARAMS, DynamicModel, InductanceModel
+from actuator.model import N_PARAMS, DynamicModel, InductanceModel, SwingGain
 
 __all__ = ["PARAMS_FORMAT", "PARAMS_VERSION", "NoiseLevels", "Ranges", "ActuatorParams"]
 
@@ -97,6 +100,7 @@ class ActuatorParams:
     noise: NoiseLevels = NoiseLevels()
     ranges: Ranges = Ranges()
     hysteresis: PILengthModel | None = None  #: optional hysteresis-aware length model (actuator.length)
+    swing_gain: SwingGain | None = None  #: optional per-pressure gain on the swing (actuator.model)
     fit: dict[str, Any] = field(default_factory=dict)
     provenance: dict[str, Any] = field(default_factory=dict)
 
@@ -120,6 +124,9 @@ class ActuatorParams:
             "noise": asdict(self.noise),
             "ranges": {k: list(v) for k, v in asdict(self.ranges).items()},
             "hysteresis": None if self.hysteresis is None else self.hysteresis.to_json_dict(),
+            "swing_gain": None if self.swing_gain is None else {
+                "form": "L = l5 + g(P)*l1*F^l2*exp(l3*F^l4), g piecewise linear in P, constant beyond the ends",
+                "pressure_mpa": list(self.swing_gain.pressure_mpa), "gain": list(self.swing_gain.gain)},
             "fit": self.fit,
             "provenance": self.provenance,
         }
@@ -185,8 +192,23 @@ class ActuatorParams:
                     hyst = PILengthModel.from_json_dict(hyst)
                 except LengthModelError as exc:
                     raise bad(exc.reason, "hysteresis" + (f".{exc.key}" if exc.key else "")) from None
+            sg = doc.get("swing_gain")
+            if sg is not None:
+                if not isinstance(sg, dict):
+                    raise bad("must be null or an object", "swing_gain")
+                lists = {}
+                for k in ("pressure_mpa", "gain"):
+                    v = sg.get(k)
+                    if not isinstance(v, list) or not v:
+                        raise bad("must be a non-empty list of numbers", f"swing_gain.{k}")
+                    lists[k] = tuple(num({"v": x}, "v", f"swing_gain.{k}[{i}]") for i, x in enumerate(v))
+                try:
+                    sg = SwingGain(lists["pressure_mpa"], lists["gain"])
+                except ValueError as exc:
+                    raise bad(str(exc), "swing_gain") from None
             return cls(
                 inductance=InductanceModel(tuple(pvals)),
+                swing_gain=sg,
                 dynamic=dynamic,
                 noise=noise,
                 ranges=ranges,

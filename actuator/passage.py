@@ -94,9 +94,9 @@ def passage_watch(obs, est):
 
 
 def _fork(obs, t: float, fpk: float) -> None:
-    from actuator.observer import _global_argmin, _ind3, _lams
+    from actuator.observer import _global_argmin, _ind3
 
-    lam = _lams(obs._p, obs._pf)
+    lam = obs._lams_of(obs._pf)
     side = 1 if obs._F < fpk else -1  # the primary leaves on this side; the mirror takes the other
     lo_b, hi_b = (fpk, obs._hi) if side == 1 else (obs._lo, fpk)
     if not hi_b > lo_b:

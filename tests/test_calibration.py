@@ -235,3 +235,67 @@ def test_force_process_noise_follows_the_motion_not_the_load_cell():
     q = _force_process_noise([rec])
     rms_true = amp * w**2 / np.sqrt(2)
     assert q == pytest.approx(FORCE_PROCESS_FACTOR * rms_true, rel=0.25)
+
+
+# ---------------------------------------------------------------- the per-pressure swing gain
+def _with_swing_gain(tr, gain_of_p, noise_uh, seed=7):
+    """The trace's inductance remade as λ5 + g(P)·swing (+ noise): a swing amplitude no λ linear in P
+    can follow (what SwingGain is for)."""
+    from actuator.model import lambdas
+
+    rng = np.random.default_rng(seed)
+    l5 = lambdas(np.asarray(P_DEMO), tr.pressure_mpa)[4]
+    u = inductance_uh(P_DEMO, tr.force_n, tr.pressure_mpa) - l5
+    ind = l5 + gain_of_p(tr.pressure_mpa) * u + rng.normal(0.0, noise_uh, tr.t_s.size)
+    return type(tr)(**{**tr.__dict__, "inductance_uh": ind})
+
+
+def test_swing_gain_recovers_a_pressure_dependent_swing_and_lowers_the_residual(tmp_path):
+    tr = fig7_trace(rate_hz=50.0, noise_uh=0.0, seed=3)
+    true_gain = lambda pr: 1.0 + 0.08 * np.sin(2 * np.pi * pr / 0.65)  # noqa: E731 - ±8 %, not linear in P
+    tr = _with_swing_gain(tr, true_gain, NOISE)
+    res = calibrate([to_csv(tmp_path, tr)])
+    sg = res.params.swing_gain
+    assert sg is not None and res.swing is not None and res.swing.gain == sg
+    assert len(sg.pressure_mpa) == 14  # every level of the Fig.-7 protocol
+    # the fitted λ absorb part of g(P), so compare what matters: the corrected surface against the
+    # true (noise-free) one over the calibrated workspace
+    from actuator.model import lambdas
+
+    pf = np.asarray(res.params.inductance.p)
+    l5 = lambdas(pf, tr.pressure_mpa)[4]
+    plain = inductance_uh(pf, tr.force_n, tr.pressure_mpa)
+    corrected = l5 + sg.array(tr.pressure_mpa) * (plain - l5)
+    clean = _with_swing_gain(tr, true_gain, 0.0).inductance_uh
+    err_plain = np.sqrt(np.mean((plain - clean) ** 2))
+    err_corr = np.sqrt(np.mean((corrected - clean) ** 2))
+    assert err_corr < 0.6 * err_plain, (err_plain, err_corr)  # measured 0.0063 against 0.0118 µH
+    assert res.swing.rmse_after_uh < res.swing.rmse_before_uh  # 0.0209 against 0.0230 µH (noise 0.02)
+    # the observer's inductance noise is the residual about the corrected model (≈ the true 0.02 µH)
+    assert res.params.noise.inductance_uh == pytest.approx(NOISE, rel=0.15)
+    assert "swing gain" in res.report()
+    # and it survives the parameter file
+    p = tmp_path / "p.json"
+    res.params.save(p)
+    assert ActuatorParams.load(p).swing_gain == sg
+
+
+def test_swing_gain_is_left_out_when_the_papers_model_fits(result):
+    # the module's trace is made with the paper's model itself: gains are 1 ± noise → no table
+    assert result.params.swing_gain is None
+    assert result.swing is not None and "within" in result.swing.note
+    assert CalibrationOptions(fit_swing_gain=False).fit_swing_gain is False
+
+
+def test_swing_gain_in_the_parameter_file_is_validated(tmp_path, result):
+    doc = result.params.to_json_dict()
+    for bad, key in [({"pressure_mpa": [0.1, 0.05], "gain": [1.0, 1.0]}, "strictly increasing"),
+                     ({"pressure_mpa": [0.1], "gain": [1.0, 1.1]}, "as many gains"),
+                     ({"pressure_mpa": [0.1, 0.2], "gain": [1.0, 3.0]}, "must be in"),
+                     ({"pressure_mpa": [], "gain": []}, "swing_gain.pressure_mpa"),
+                     ({"pressure_mpa": [0.1, "x"], "gain": [1.0, 1.0]}, "swing_gain.pressure_mpa[1]"),
+                     ([1, 2], "must be null or an object")]:
+        f = tmp_path / "bad.json"
+        f.write_text(json.dumps({**doc, "swing_gain": bad}))
+        with pytest.raises(InputError, match=key.replace("[", r"\[").replace("]", r"\]")):
+            ActuatorParams.load(f)

@@ -240,3 +240,25 @@ def test_config_validation():
         HybridObserver(demo_params(), sample_rate_hz=15.0)  # 10 Hz cutoff above Nyquist
     with pytest.raises(ValueError):
         HybridObserver(demo_params(), initial_force_n=99.0)
+
+
+def test_swing_gain_is_lambda1_scaled_by_g_of_p():
+    # λ1(P) = p1·P + p2, so a constant gain g must give the very same estimates as p1, p2 scaled by g;
+    # and a piecewise table must follow the trace's pressure (equal to the constant where it is flat).
+    from dataclasses import replace
+
+    from actuator.model import SwingGain
+
+    tr = fig7_trace(rate_hz=200.0, cycle_s=8.0, levels_mpa=[0.0, 0.3, 0.6], noise_uh=0.01, seed=4)
+    g = 1.07
+    base = demo_params()
+    scaled_p = (P_DEMO[0] * g, P_DEMO[1] * g, *P_DEMO[2:])
+    with_table = replace(base, swing_gain=SwingGain((0.0, 0.65), (g, g)))
+    with_p = replace(base, inductance=InductanceModel(tuple(scaled_p)))
+    a = run_observer(with_table, tr.t_s, tr.inductance_uh, tr.pressure_mpa)
+    b = run_observer(with_p, tr.t_s, tr.inductance_uh, tr.pressure_mpa)
+    for k in ("force_n", "length_mm", "slope_uh_per_n", "nis", "branch"):
+        np.testing.assert_allclose(a[k], b[k], rtol=0, atol=1e-9, err_msg=k)
+    sg = SwingGain((0.1, 0.5), (0.9, 1.1))
+    assert [sg.at(x) for x in (0.0, 0.1, 0.3, 0.5, 0.9, math.nan)] == pytest.approx([0.9, 0.9, 1.0, 1.1, 1.1, 0.9])
+    np.testing.assert_allclose(sg.array([0.0, 0.3, 0.9]), [0.9, 1.0, 1.1])
