@@ -191,11 +191,13 @@ def test_files_without_the_section_still_load(tmp_path):
     doc = json.loads(path.read_text())
     assert doc["hysteresis"] is None
     assert estimator_for(ActuatorParams.load(path)) is None
-    del doc["hysteresis"]  # a file written before the key existed at all
+    del doc["hysteresis"], doc["swing_gain"]  # a file written before the keys existed at all
     path.write_text(json.dumps(doc))
-    assert ActuatorParams.load(path).hysteresis is None
-    shipped = Path(__file__).resolve().parent.parent / "examples" / "params" / "a1.json"
-    assert ActuatorParams.load(shipped).hysteresis is None
+    loaded = ActuatorParams.load(path)
+    assert loaded.hysteresis is None and loaded.swing_gain is None
+    # the shipped demo files (examples/params/make.sh) have both sections
+    shipped = ActuatorParams.load(Path(__file__).resolve().parent.parent / "examples" / "params" / "a1.json")
+    assert shipped.hysteresis is not None and shipped.swing_gain is not None
 
 
 @pytest.mark.parametrize(("change", "fragment"), [
