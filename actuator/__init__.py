@@ -26,6 +26,7 @@ _EXPORTS: dict[str, str] = {
     "FORCE_FLOOR_N": "actuator.model",
     "InductanceModel": "actuator.model",
     "DynamicModel": "actuator.model",
+    "SwingGain": "actuator.model",
     "lambdas": "actuator.model",
     "inductance_uh": "actuator.model",
     "dinductance_dforce": "actuator.model",
@@ -52,6 +53,8 @@ _EXPORTS: dict[str, str] = {
     "calibrate": "actuator.calibration",
     "fit_inductance_model": "actuator.calibration",
     "fit_dynamic_model": "actuator.calibration",
+    "SwingGainFit": "actuator.calibration",
+    "fit_swing_gain": "actuator.calibration",
     # length (hysteresis-aware length estimator)
     "PILengthModel": "actuator.length",
     "PILengthEstimator": "actuator.length",
@@ -103,9 +106,11 @@ if TYPE_CHECKING:  # for type checkers and IDEs: the same names, eagerly
         DynamicFit,
         InductanceFit,
         LevelStats,
+        SwingGainFit,
         calibrate,
         fit_dynamic_model,
         fit_inductance_model,
+        fit_swing_gain,
     )
     from actuator.control import (  # noqa: F401
         AntiWindup,
@@ -134,6 +139,7 @@ if TYPE_CHECKING:  # for type checkers and IDEs: the same names, eagerly
         N_PARAMS,
         DynamicModel,
         InductanceModel,
+        SwingGain,
         dinductance_dforce,
         inductance_uh,
         lambdas,
