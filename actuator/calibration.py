@@ -106,8 +106,10 @@ class CalibrationOptions:
     force_process_n_per_s2: float | None = None  #: None → from the force data (or the default)
     fit_length_model: bool = True  #: identify the PI length model where force and length are recorded
     length_operators: int = 8  #: play operators of the PI length model
-    #: fit a gain on the model's swing per calibrated pressure level (actuator.model.SwingGain)
-    fit_swing_gain: bool = True
+    #: fit a gain on the model's swing per calibrated pressure level (actuator.model.SwingGain); off by
+    #: default: it helps estimation on the simulated Fig. 7 but not self-sensed length control
+    #: (docs/calibration.md, measured trade-off)
+    fit_swing_gain: bool = False
 
     def __post_init__(self) -> None:
         if self.loss not in ("soft_l1", "huber", "cauchy", "linear", "arctan"):

@@ -153,7 +153,7 @@ class SwingGain:
     last points.  Why: the paper's λi are linear in P, so a swing whose amplitude depends on P in any
     other way leaves a residual of one sign per pressure level (``ptca calibrate``'s per-level mean
     residual), and near the peak of L(F) such an offset moves the estimate by ~1 N or hides the peak
-    from the observer.  ``ptca calibrate`` fits one gain per calibrated pressure level (least squares of
+    from the observer.  ``ptca calibrate --swing-gain`` fits one gain per calibrated pressure level (least squares of
     the measured L − λ5 on the model's swing at the measured force).
     """
 

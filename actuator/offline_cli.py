@@ -148,7 +148,7 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
         subsample=args.subsample, level_tolerance_mpa=args.level_tolerance, range_margin=args.range_margin,
         fit_dynamic=not args.no_dynamic, force_process_n_per_s2=args.force_process_noise,
         fit_length_model=not args.no_length_model, length_operators=args.length_operators,
-        fit_swing_gain=not args.no_swing_gain,
+        fit_swing_gain=args.swing_gain,
     )
     result = calibrate(recs, opts, progress=lambda f, m: bar(0.1 + 0.9 * f, m))
     bar.done()
@@ -323,8 +323,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="observer force process noise (default: from the force data)")
     g.add_argument("--no-length-model", action="store_true",
                    help="do not identify the hysteresis-aware (Prandtl-Ishlinskii) length model")
-    g.add_argument("--no-swing-gain", action="store_true",
-                   help="do not fit the per-pressure gain on the model's swing (keep the paper's model only; "
+    g.add_argument("--swing-gain", action="store_true",
+                   help="also fit a gain on the model's swing per pressure level (beyond the paper; better "
+                        "force estimation on the simulated Fig. 7, worse self-sensed length control: "
                         "docs/calibration.md)")
     g.add_argument("--length-operators", type=_operators, default=8, metavar="N",
                    help="play operators of the PI length model (default: %(default)s, at most 64)")

@@ -254,7 +254,7 @@ def test_swing_gain_recovers_a_pressure_dependent_swing_and_lowers_the_residual(
     tr = fig7_trace(rate_hz=50.0, noise_uh=0.0, seed=3)
     true_gain = lambda pr: 1.0 + 0.08 * np.sin(2 * np.pi * pr / 0.65)  # noqa: E731 - ±8 %, not linear in P
     tr = _with_swing_gain(tr, true_gain, NOISE)
-    res = calibrate([to_csv(tmp_path, tr)])
+    res = calibrate([to_csv(tmp_path, tr)], CalibrationOptions(fit_swing_gain=True))
     sg = res.params.swing_gain
     assert sg is not None and res.swing is not None and res.swing.gain == sg
     assert len(sg.pressure_mpa) == 14  # every level of the Fig.-7 protocol
@@ -280,11 +280,13 @@ def test_swing_gain_recovers_a_pressure_dependent_swing_and_lowers_the_residual(
     assert ActuatorParams.load(p).swing_gain == sg
 
 
-def test_swing_gain_is_left_out_when_the_papers_model_fits(result):
+def test_swing_gain_is_off_by_default_and_left_out_when_the_papers_model_fits(result, trace, tmp_path):
+    assert result.params.swing_gain is None and result.swing is None  # default: the paper's model only
+    assert "swing gain per pressure: disabled" in result.report()
     # the module's trace is made with the paper's model itself: gains are 1 ± noise → no table
-    assert result.params.swing_gain is None
-    assert result.swing is not None and "within" in result.swing.note
-    assert CalibrationOptions(fit_swing_gain=False).fit_swing_gain is False
+    res = calibrate([to_csv(tmp_path, trace)], CalibrationOptions(fit_swing_gain=True))
+    assert res.params.swing_gain is None
+    assert res.swing is not None and "within" in res.swing.note
 
 
 def test_swing_gain_in_the_parameter_file_is_validated(tmp_path, result):

@@ -195,9 +195,9 @@ def test_files_without_the_section_still_load(tmp_path):
     path.write_text(json.dumps(doc))
     loaded = ActuatorParams.load(path)
     assert loaded.hysteresis is None and loaded.swing_gain is None
-    # the shipped demo files (examples/params/make.sh) have both sections
+    # the shipped demo files (examples/params/make.sh, default options) have the length model, no swing gain
     shipped = ActuatorParams.load(Path(__file__).resolve().parent.parent / "examples" / "params" / "a1.json")
-    assert shipped.hysteresis is not None and shipped.swing_gain is not None
+    assert shipped.hysteresis is not None and shipped.swing_gain is None
 
 
 @pytest.mark.parametrize(("change", "fragment"), [
