@@ -136,6 +136,10 @@ def up(cfg: UpConfig, *, stop_event: threading.Event | None = None, echo=None) -
     stop_event = stop_event or threading.Event()
     sim_cpus = cfg.sim_cpus if sim_ids_of(desc) else None
     rest = frozenset(os.sched_getaffinity(0) - sim_cpus) if sim_cpus else None
+    if cfg.sim_cpus and sim_cpus is None:
+        echo("--sim-cpus ignored: the robot file has no simulated actuators (sim = true)")
+    elif sim_cpus:
+        echo(f"simulated robot on CPU {_cpu_list(sim_cpus)}, every other process on CPU {_cpu_list(rest)}")
 
     if cfg.zenoh_config is None:
         port = cfg.zenoh_port or _free_port()

@@ -9,6 +9,8 @@ with the peer config `ptca up` writes into its run directory.  Checked:
   rigs of the demo robot have no load cell);
 * `kill -9` of one actuator process makes the coordinator hold the robot, and the supervisor restarts
   the process, after which the robot is no longer held;
+* with two CPUs or more it runs with `--sim-cpus` and every thread of the simulated robot, the actuators and
+  the coordinator has the CPU affinity that asks for;
 * SIGTERM stops everything with exit 0 and leaves complete recordings (the restarted process records
   into a new file; no file is overwritten).
 """
@@ -42,7 +44,9 @@ def system(tmp_path):
     # them (they run with python -P, so the working directory is not on their sys.path).
     for name in ("sim", "robot", "gateway", "actuator"):
         (tmp_path / f"{name}.py").write_text("raise RuntimeError('decoy module in the working directory imported')\n")
-    proc = ptca("up", str(ROBOT_FILE.resolve()), "--no-gateway", "--run-dir", str(run), cwd=str(tmp_path))
+    # With two CPUs or more the simulated robot is pinned (`--sim-cpus`, as bench_system runs it).
+    pin = ("--sim-cpus", str(max(os.sched_getaffinity(0)))) if len(os.sched_getaffinity(0)) >= 2 else ()
+    proc = ptca("up", str(ROBOT_FILE.resolve()), "--no-gateway", "--run-dir", str(run), *pin, cwd=str(tmp_path))
     try:
         proc.wait_line(r"press Ctrl-C", 120)
         session = zenoh.open(load_config(run / "zenoh-peer.json5"))
@@ -52,6 +56,31 @@ def system(tmp_path):
             session.close()
     finally:
         proc.stop(30)
+
+
+def _check_pinning(run: Path) -> None:
+    """`ptca up --sim-cpus N`: every thread of the simulated robot (and of its statics workers) may run
+    on CPU N only, every thread of the actuators and the coordinator on the other CPUs only."""
+    allowed = os.sched_getaffinity(0)
+    if len(allowed) < 2:
+        return
+    sim_cpu = {max(allowed)}
+    found = {"sim-robot": 0, "actuator": 0, "coordinator": 0}
+    for d in Path("/proc").iterdir():
+        try:
+            argv = (d / "cmdline").read_bytes().split(b"\0")
+            if not any(str(run).encode() in a for a in argv):
+                continue
+            role = next((r for r in found if r.encode() in argv), None)
+            if role is None:
+                continue
+            want = sim_cpu if role == "sim-robot" else allowed - sim_cpu
+            for task in (d / "task").iterdir():
+                assert os.sched_getaffinity(int(task.name)) == want, (role, d.name, task.name)
+            found[role] += 1
+        except (FileNotFoundError, ProcessLookupError, NotADirectoryError, PermissionError):
+            continue  # not a process, or it ended while being read
+    assert found == {"sim-robot": 1, "actuator": 3, "coordinator": 1}, found
 
 
 class Watch:
@@ -88,6 +117,7 @@ def test_target_reached_kill_restart_and_recordings(system):
     desc = load_robot(ROBOT_FILE)
     w = Watch(session, desc.name)
     w.until(lambda w: w.status and not w.status["held"] and len(w.status["alive"]) == 3, 60, "all alive")
+    _check_pinning(run)
     # A reachable target: the tip of the model under a known force set (a one-segment robot's tip
     # moves on a surface, so arbitrary 3-D points are not reachable).
     target = RobotModel(desc).forward([1.6, 0.4, 0.4]).tip_position_m
