@@ -239,6 +239,11 @@ def robust_std(x: np.ndarray) -> float:
     return float(MAD_TO_STD * np.median(np.abs(x - np.median(x))))
 
 
+def _inliers(res: np.ndarray, rstd: float) -> np.ndarray:
+    """Residuals within 5 robust std of their median (the fit's and the swing gain's outlier rule)."""
+    return np.abs(res - np.median(res)) <= 5.0 * max(rstd, 1e-12)
+
+
 def pressure_levels(pressure_mpa: np.ndarray, *, tolerance_mpa: float = 0.01,
                     max_levels: int = 40) -> np.ndarray:
     """The recording's pressure levels: clusters of pressures closer than ``tolerance_mpa``.
@@ -503,7 +508,7 @@ def fit_inductance_model(force_n, pressure_mpa, inductance, options: Calibration
     res = inductance_uh(p, force, pres) - ind
     ss_tot = float(np.sum((ind - ind.mean()) ** 2))
     rstd = robust_std(res)
-    inl = np.abs(res - np.median(res)) <= 5 * max(rstd, 1e-12)
+    inl = _inliers(res, rstd)
     ss_tot_in = float(np.sum((ind[inl] - ind[inl].mean()) ** 2)) if inl.sum() > 1 else math.nan
     lv_stats = []
     for i, lv in enumerate(levels):
@@ -668,8 +673,7 @@ def fit_swing_gain(model: InductanceModel, force_n: np.ndarray, pressure_mpa: np
     u = inductance_uh(p, f, pres) - l5
     y = ind - l5
     res = y - u
-    rstd = robust_std(res)
-    inl = np.abs(res - np.median(res)) <= 5.0 * max(rstd, 1e-12)
+    inl = _inliers(res, robust_std(res))
     levels = pressure_levels(pres, tolerance_mpa=tolerance_mpa, max_levels=max_levels)
     idx = assign_levels(pres, levels)
     cand = []

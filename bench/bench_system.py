@@ -137,6 +137,14 @@ def main() -> int:
                     help="passed to `ptca up --sim-cpus`: the simulated robot on these CPUs, the stack on the "
                          "others ('none' = no pinning; default: the last CPU when there are two or more)")
     args = ap.parse_args()
+    if args.sim_cpus != "none":
+        from actuator.errors import PtcaError
+        from ptca.system import parse_cpus
+
+        try:
+            parse_cpus(args.sim_cpus)  # the error `ptca up` would give, before starting it
+        except PtcaError as exc:
+            raise SystemExit(f"bench_system: {exc}") from None
 
     import zenoh
 

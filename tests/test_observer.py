@@ -262,3 +262,7 @@ def test_swing_gain_is_lambda1_scaled_by_g_of_p():
     sg = SwingGain((0.1, 0.5), (0.9, 1.1))
     assert [sg.at(x) for x in (0.0, 0.1, 0.3, 0.5, 0.9, math.nan)] == pytest.approx([0.9, 0.9, 1.0, 1.1, 1.1, 0.9])
     np.testing.assert_allclose(sg.array([0.0, 0.3, 0.9]), [0.9, 1.0, 1.1])
+    # the observer's plain-float at() and the array form (np.interp) are one rule
+    table = SwingGain((0.05, 0.15, 0.3, 0.45, 0.65), (1.07, 0.92, 0.95, 1.09, 0.89))
+    xs = np.random.default_rng(0).uniform(-0.1, 0.8, 500)
+    np.testing.assert_allclose([table.at(float(x)) for x in xs], table.array(xs), rtol=0, atol=1e-12)
