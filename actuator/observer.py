@@ -20,6 +20,12 @@ Method (see docs/observer.md for the derivations)
   filterpy's ``Q_discrete_white_noise``).  A pressure step larger than the pressure noise adds
   (c·ΔP)² to Q[0,0] (c = the dynamic model's pressure coefficient): isometrically a pressure step
   moves the force by c·ΔP at once, which the constant-velocity model cannot predict.
+* **Manoeuvre-adaptive q** (beyond the paper).  q is the force's *typical* acceleration; a linear
+  stage reverses within a sample, which that prior cannot follow — the estimate overshoots on the
+  shallow falling side and lags on the way back.  A running NIS over ``manoeuvre_window_s`` (0.1 s,
+  each NIS capped at the gate threshold) averages 1 for a consistent filter; above
+  ``manoeuvre_nis`` (2) the next prediction uses q² × (NIS/2)^``manoeuvre_power`` (3), so Q grows
+  only while the innovations are persistently too large.
 * **Pseudo-measurement.**  F*_k = argmin over Ω_F = ``ranges.force_n`` of, exactly as the paper writes,
   ``J = λ1 (L(F,P_k) − L_k)² + λ2 (F − F̂_{k|k−1})² + λ3 (1 − 1/(1 + γ (F − F̂_{k|k−1})²))``.
   The minimisation is **global**: since J_fit, J_reg ≥ 0, any F with J(F) ≤ J(F̂_c) (F̂_c = the prior
@@ -45,8 +51,12 @@ Method (see docs/observer.md for the derivations)
   σ_L² + (∂L/∂F)²·var(F̂ + τḞ) — a spike is replaced by the held filter output *before* it enters the
   IIR filter (where it would smear over ~50 ms); (2) the force innovation F* − F̂ with S = P00 + R.  A
   rejected sample gets no update (prediction only) and is counted.  After ``reacquire_after_s`` of
-  consecutive rejections the observer re-acquires: the next sample is accepted with the prior
-  variance inflated (and the filter restarted at the raw sample), so a genuine jump cannot lock it out.
+  consecutive rejections the observer re-acquires, so a genuine jump cannot lock it out: the
+  pseudo-measurement is recomputed with a weak prior (variance ≥ (|Ω_F|/4)²) and no J_reg — the
+  inductance-consistent force next to the prior, on the side the estimate was on — and accepted as
+  it is, with P00 ≥ its innovation² and the velocity variance reset to (|Ω_F|/4 per s)² (the
+  manoeuvre that lost track is unknown).  A raw-gate re-acquisition also restarts the filter at the
+  raw sample.
 * **Start-up branch (an assumption).**  The curve L(F) has a rising and a falling side; one sample
   cannot tell them apart.  Unless ``initial_force_n`` is given, the first sample is inverted on the
   rising (low-force) side of the peak, [F_min, F_peak(P)] — the zero-force state in which the paper's
@@ -122,6 +132,12 @@ class ObserverConfig:
     calibration sets q to 3 × the RMS force acceleration, so 1/3 is that RMS acceleration).
     pressure_cache_mpa: the peak and band are recomputed when the filtered pressure moved by more
     than this (MPa; None → 0.1 % of the calibrated pressure range: F_peak moves by < 1e-3 N).
+    manoeuvre_nis: manoeuvre-adaptive process noise: when the running NIS over ``manoeuvre_window_s``
+    exceeds this (a consistent filter averages 1), q² is multiplied by (NIS/this)^``manoeuvre_power``
+    for the next prediction, so that a turnaround the constant-velocity prior cannot follow is
+    followed (beyond the paper; ``math.inf`` switches it off).  manoeuvre_window_s: time constant of
+    that running NIS (s).  manoeuvre_power: exponent of the gain (≥ 1; steep, so it stays 1 in
+    steady tracking).
     """
 
     cutoff_hz: float = 10.0
@@ -147,6 +163,9 @@ class ObserverConfig:
     passage_window_s: float = 1.0
     passage_accel_fraction: float = 1.0 / 3.0
     pressure_cache_mpa: float | None = None
+    manoeuvre_nis: float = 2.0
+    manoeuvre_window_s: float = 0.1
+    manoeuvre_power: float = 3.0
 
     def __post_init__(self) -> None:
         def pos(name: str, allow_none: bool = False, allow_zero: bool = False) -> None:
@@ -162,6 +181,13 @@ class ObserverConfig:
                      "passage_band_factor", "passage_window_s", "passage_accel_fraction"):
             pos(name)
         pos("pressure_cache_mpa", allow_none=True, allow_zero=True)
+        pos("manoeuvre_window_s")
+        v = self.manoeuvre_nis
+        if isinstance(v, bool) or not isinstance(v, int | float) or not v > 0 or v != v:
+            raise ValueError(f"observer config manoeuvre_nis must be a number > 0 (inf: off), got {v!r}")
+        v = self.manoeuvre_power
+        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) or v < 1:
+            raise ValueError(f"observer config manoeuvre_power must be a finite number >= 1, got {v!r}")
         pos("lambda_fit", allow_none=True)
         for name in ("lambda_dyn", "lambda_reg", "gamma_per_n2"):
             pos(name, allow_none=True, allow_zero=True)
@@ -461,6 +487,12 @@ class HybridObserver:
         self._k_mm = params.dynamic.k_n_per_m * 1e-3
         rmax = cfg.max_pseudo_std_n if cfg.max_pseudo_std_n is not None else span
         self._rmax = rmax * rmax
+        # velocity variance after a re-acquisition: a quarter of Ω_F per second (the manoeuvre that
+        # lost track is unknown; the next samples re-learn it)
+        self._reacq_v2 = (0.25 * span) ** 2
+        self._man_rate = 1.0 / cfg.manoeuvre_window_s
+        self._man_inv = 1.0 / cfg.manoeuvre_nis
+        self._man_pow = float(cfg.manoeuvre_power)
         self._h_max = span / cfg.grid_cells
         self._tol = cfg.newton_tol_n
         self._thr = cfg.spike_nis_threshold
@@ -544,6 +576,8 @@ class HybridObserver:
         self._nis_sum = 0.0
         self._nis_n = 0
         self._nis_recent = 0.0
+        self._nis_fast = 0.0
+        self._qgain = 1.0
         if not hasattr(self, "_reacq_n"):
             self._reacq_n = 10
         # record of the last prediction (for smooth_rts): dt and Q
@@ -600,6 +634,7 @@ class HybridObserver:
                 band = self._band_k * 0.1 * (self._hi - self._lo)
         self._fpk = fpk
         self._band = band
+        self._lpk = _ind(fpk, *lam) if self._lo < fpk < self._hi else math.inf
 
     # ------------------------------------------------------------------ outputs
     def _estimate(self, t: float, pres: float, pseudo: float, lfilt: float, innov: float, nis: float,
@@ -705,7 +740,7 @@ class HybridObserver:
         q00 = q01 = q11 = 0.0
         dt2 = dt * dt
         if dt > 0.0:
-            q2 = self._q2
+            q2 = self._q2 * self._qgain
             dt2 = dt * dt
             q00 = 0.25 * q2 * dt2 * dt2
             q01 = 0.5 * q2 * dt2 * dt
@@ -808,6 +843,19 @@ class HybridObserver:
         alpha = dt / self._nis_w if dt > 0.0 else 0.0
         alpha = 1.0 if alpha > 1.0 else alpha
         self._nis_recent += alpha * (nis - self._nis_recent)
+        # manoeuvre-adaptive q (see ObserverConfig.manoeuvre_nis); one NIS is capped at the gate
+        # threshold so that a single outlier cannot inflate q
+        a2 = dt * self._man_rate  # dt >= 0 here (time going backwards is a gap)
+        if a2 > 1.0:
+            a2 = 1.0
+        nf = self._nis_fast
+        nf += a2 * ((nis if nis < thr else thr) - nf)
+        self._nis_fast = nf
+        g = nf * self._man_inv
+        if g > 1.0:
+            self._qgain = g ** self._man_pow
+        elif self._qgain != 1.0:
+            self._qgain = 1.0
         if nis > thr:
             if not reacquire:
                 self._outliers += 1
@@ -816,8 +864,25 @@ class HybridObserver:
                 self._p00 = p00
                 self._clip_state()
                 return self._estimate(t, pf, fs, lf, y, nis, True, gap, nis_l, z, r)
+            # Lost track (a manoeuvre the constant-velocity prior could not follow, e.g. the turnaround at
+            # the top of a stroke on the shallow falling side).  The de-biased z above extrapolates the
+            # prior's pull by (1 + wR), which is meaningless this far from the prior (measured: it threw
+            # the state from 4.6 N to the other side of the peak); re-acquire instead at the force that
+            # explains L with a weak prior and no branch barrier, i.e. the L-consistent root nearest the
+            # prior, and let the velocity re-learn.
             self._reacq += 1
+            pw = (0.25 * (hi - lo)) ** 2
+            pw = p00 if p00 > pw else pw
+            fs, _, tri = _global_argmin(lo, hi, f, lf, lam, self.lambda_fit, 1.0 / pw, 0.0, gam,
+                                        self._h_max, self._tol)
+            lv, d1, d2 = _ind3(fs, *lam) if tri is None else tri
+            r = min(self._rmax, (self._sig2 + (lv - lf) ** 2) / max(d1 * d1, _SLOPE2_FLOOR))  # as above
+            z = fs
+            y = z - f
             p00 = max(p00, y * y)
+            p01 = 0.0
+            vw = self._reacq_v2
+            p11 = p11 if p11 > vw else vw
             s = p00 + r
         elif reacquire:
             self._reacq += 1

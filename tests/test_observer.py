@@ -14,7 +14,7 @@ from scipy.signal import butter, group_delay, sosfilt, sosfilt_zi
 from actuator.model import InductanceModel, dinductance_dforce, inductance_uh
 from actuator.observer import Estimate, HybridObserver, ObserverConfig, ObserverStats, run_observer
 from actuator.params import ActuatorParams, NoiseLevels
-from tests.synthetic import DYN_DEMO, P_DEMO, fig7_trace
+from tests.synthetic import DYN_DEMO, P_DEMO, fig7_trace, stage_trace
 
 SIG_L = 0.01
 Q_PROC = 3.0
@@ -51,8 +51,10 @@ def _ref_argmin(cost, lo, hi, n=2000):
     return float(res.x) if cost(res.x) <= j[i] else float(grid[i])
 
 
-def reference_observer(params: ActuatorParams, t, ind, pres, rate_hz: float, thr: float = 25.0):
-    """Everything the observer does, written plainly: scipy sosfilt, dense-grid argmin, filterpy EKF."""
+def reference_observer(params: ActuatorParams, t, ind, pres, rate_hz: float, thr: float = 25.0,
+                       man_nis: float = 2.0, man_window_s: float = 0.1, man_power: float = 3.0):
+    """Everything the observer does, written plainly: scipy sosfilt, dense-grid argmin, filterpy EKF
+    (with the manoeuvre-adaptive q: q² × (NIS_ewma / man_nis)^man_power when that exceeds 1)."""
     p = params.inductance.array
     lo, hi = params.ranges.force_n
     span = hi - lo
@@ -89,13 +91,15 @@ def reference_observer(params: ActuatorParams, t, ind, pres, rate_hz: float, thr
     zp = sosfilt_zi(sos) * pres[0]
     lhold = ind[0]
     step_var = 0.0
+    nis_ewma = 0.0
     out["force_n"].append(f0)
     out["pseudo_force_n"].append(f0)
     out["rejected"].append(False)
     for k in range(1, len(t)):
         dt = t[k] - t[k - 1]
         kf.F = np.array([[1.0, dt], [0.0, 1.0]])
-        qm = Q_discrete_white_noise(dim=2, dt=dt, var=q2)
+        gain = max(1.0, (nis_ewma / man_nis) ** man_power)
+        qm = Q_discrete_white_noise(dim=2, dt=dt, var=q2 * gain)
         dp = abs(pres[k] - pres[k - 1]) - dead
         step_var *= math.exp(-dt / (3 * tau))
         if dp > 0:
@@ -130,7 +134,9 @@ def reference_observer(params: ActuatorParams, t, ind, pres, rate_hz: float, thr
             r = rvar(fs, lf, pf)
             d = fs - fh
             z = fh + d * (1 + (w2 + lam3 * gam / (1 + gam * d * d) ** 2) * r)
-            if (z - fh) ** 2 / (pp[0, 0] + r) > thr:
+            nis = (z - fh) ** 2 / (pp[0, 0] + r)
+            nis_ewma += min(1.0, dt / man_window_s) * (min(nis, thr) - nis_ewma)
+            if nis > thr:
                 rejected = True
             else:
                 kf.update(np.array([z]), R=r)
@@ -142,15 +148,21 @@ def reference_observer(params: ActuatorParams, t, ind, pres, rate_hz: float, thr
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("spike_prob", [0.0, 0.004])
-def test_observer_equals_plain_reference(spike_prob):
+@pytest.mark.parametrize(("motion", "spike_prob"), [("cosine", 0.0), ("cosine", 0.004), ("stage", 0.004)])
+def test_observer_equals_plain_reference(motion, spike_prob):
     params = demo_params()
     rate = 250.0
-    tr = fig7_trace(rate_hz=rate, cycle_s=8.0, levels_mpa=[0.0, 0.5], noise_uh=0.01, spike_prob=spike_prob,
-                    seed=7)
+    if motion == "cosine":
+        tr = fig7_trace(rate_hz=rate, cycle_s=8.0, levels_mpa=[0.0, 0.5], noise_uh=0.01, spike_prob=spike_prob,
+                        seed=7)
+    else:  # a linear stage's abrupt reversals: the manoeuvre-adaptive q acts
+        tr = stage_trace(rate_hz=rate, speed_mm_s=40.0, top_frac=1.8, levels_mpa=[0.0, 0.5], noise_uh=0.01,
+                         spike_prob=spike_prob, seed=7)
     obs = HybridObserver(params, sample_rate_hz=rate)
-    rows = [obs.step(a, b, c) for a, b, c in zip(tr.inductance_uh.tolist(), tr.pressure_mpa.tolist(),
-                                                 tr.t_s.tolist(), strict=True)]
+    rows, gains = [], []
+    for a, b, c in zip(tr.inductance_uh.tolist(), tr.pressure_mpa.tolist(), tr.t_s.tolist(), strict=True):
+        rows.append(obs.step(a, b, c))
+        gains.append(obs._qgain)
     assert obs.stats.reacquisitions == 0  # the reference does not implement re-acquisition
     ref = reference_observer(params, tr.t_s, tr.inductance_uh, tr.pressure_mpa, rate)
     got_f = np.array([r.force_n for r in rows])
@@ -164,6 +176,8 @@ def test_observer_equals_plain_reference(spike_prob):
     assert tr.force_n.max() > fpk.max() + 0.3
     if spike_prob:
         assert obs.stats.spikes > 0
+    if motion == "stage":
+        assert sum(g > 1.0 for g in gains) > 50  # the manoeuvre gain did act, so it is compared too
 
 
 def test_ekf_equals_filterpy_on_the_same_pseudo_measurements():
@@ -175,7 +189,10 @@ def test_ekf_equals_filterpy_on_the_same_pseudo_measurements():
     obs = HybridObserver(params, sample_rate_hz=500.0)
     kf = None
     n_upd = 0
+    gains = []
     for k in range(t.size):
+        gain = obs._qgain  # the manoeuvre gain the next prediction uses
+        gains.append(gain)
         est = obs.step(float(tr.inductance_uh[k]), float(tr.pressure_mpa[k]), float(t[k]))
         x, pm = obs.state
         if kf is None:
@@ -187,7 +204,7 @@ def test_ekf_equals_filterpy_on_the_same_pseudo_measurements():
         q00, q01, q11 = obs._last_q
         kf.F = np.array([[1.0, dt], [0.0, 1.0]])
         kf.Q = np.array([[q00, q01], [q01, q11]])
-        q_ref = Q_discrete_white_noise(2, dt, Q_PROC**2)
+        q_ref = Q_discrete_white_noise(2, dt, Q_PROC**2 * gain)  # q² × the manoeuvre gain of this step
         np.testing.assert_allclose([q01, q11], [q_ref[0, 1], q_ref[1, 1]], rtol=1e-12, atol=1e-30)
         assert q00 >= q_ref[0, 0] * (1 - 1e-12)  # + the pressure-step floor
         kf.predict()

@@ -10,7 +10,7 @@ import pytest
 import actuator.observer as obs_mod
 from actuator.model import inductance_uh
 from actuator.observer import HybridObserver, ObserverConfig, peak_force_n, run_observer, smooth_rts
-from tests.synthetic import DYN_DEMO, P_DEMO, fig7_trace
+from tests.synthetic import DYN_DEMO, P_DEMO, fig7_trace, stage_trace
 from tests.test_observer import demo_params
 
 RATE = 500.0
@@ -305,3 +305,52 @@ def test_target_turnaround_0p1_below_the_peak_no_flips():
     tr = turnaround_trace(-0.1, noise_uh=0.01, spike_prob=0.01, seed=0)
     out = run_observer(demo_params(force_process_n_per_s2=1.0), tr.t_s, tr.inductance_uh, tr.pressure_mpa)
     assert branch_flips(out["branch"], tr.force_n, tr.pressure_mpa) == 0
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_reacquisition_lands_on_the_side_it_lost_track_on(seed):
+    """A linear stage reverses at the top, 1.5 N past the peak, faster than a constant-velocity prior with a
+    small q can follow (and with the manoeuvre gain off, so that the observer does lose track): the
+    re-acquisition must land at the inductance-consistent force next to the prior, on the falling side.
+    Before the fix it fed the EKF the de-biased z, whose (1 + wR) extrapolation threw the state ≈ 4 N to
+    the rising side (error 4.1 N at the re-acquisition, NRMSE 36 %, measured)."""
+    tr = stage_trace(rate_hz=100.0, speed_mm_s=20.0, top_frac=1.9, levels_mpa=[0.6], noise_uh=0.01, seed=seed)
+    obs = HybridObserver(demo_params(force_process_n_per_s2=0.3), ObserverConfig(manoeuvre_nis=math.inf),
+                         initial_force_n=float(tr.force_n[0]))
+    rows, at = [], []
+    for a, b, c in zip(tr.inductance_uh.tolist(), tr.pressure_mpa.tolist(), tr.t_s.tolist(), strict=True):
+        n0 = obs.stats.reacquisitions
+        rows.append(obs.step(a, b, c))
+        if obs.stats.reacquisitions > n0:
+            at.append(len(rows) - 1)
+    f = np.array([r.force_n for r in rows])
+    assert at, "the trace must make the observer lose track (else it tests nothing)"
+    assert np.all(np.abs(f[at] - tr.force_n[at]) < 0.3)
+    assert all(rows[k].branch == -1 for k in at)  # still on the falling side, where the truth is
+    assert branch_flips(np.array([r.branch for r in rows]), tr.force_n, tr.pressure_mpa) == 0
+    assert nrmse(f, tr.force_n) < 0.03
+
+
+def test_manoeuvre_gain_follows_abrupt_reversals():
+    """The same stage at the demo q: without the manoeuvre gain the estimate lags every reversal (NRMSE
+    2.5–3.1 %, measured); with it q rises while the innovations are too large and the lag shrinks
+    (1.8–2.2 %)."""
+    pr = demo_params(force_process_n_per_s2=1.0)
+    for seed in (0, 1, 2):
+        tr = stage_trace(rate_hz=100.0, speed_mm_s=20.0, top_frac=1.8, levels_mpa=[0.3, 0.65], noise_uh=0.01,
+                         seed=seed)
+        off = run_observer(pr, tr.t_s, tr.inductance_uh, tr.pressure_mpa, ObserverConfig(manoeuvre_nis=math.inf))
+        on = run_observer(pr, tr.t_s, tr.inductance_uh, tr.pressure_mpa)
+        assert nrmse(on["force_n"], tr.force_n) < 0.8 * nrmse(off["force_n"], tr.force_n), seed
+        for out in (on, off):
+            assert branch_flips(out["branch"], tr.force_n, tr.pressure_mpa) == 0, seed
+
+
+def test_manoeuvre_config_is_validated():
+    with pytest.raises(ValueError, match="manoeuvre_nis"):
+        ObserverConfig(manoeuvre_nis=0.0)
+    with pytest.raises(ValueError, match="manoeuvre_power"):
+        ObserverConfig(manoeuvre_power=0.5)
+    with pytest.raises(ValueError, match="manoeuvre_window_s"):
+        ObserverConfig(manoeuvre_window_s=0.0)
+    ObserverConfig(manoeuvre_nis=math.inf)  # off
