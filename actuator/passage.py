@@ -26,8 +26,10 @@ q, q being 3 × the RMS acceleration after calibration):
 
 The check ends when the window is over, when the primary comes back into the band, or when one
 hypothesis is pinned; the cheaper one is kept (it becomes the observer's state), the other dropped.
-During the window the reported estimate is the primary's unless the mirror's kink cost is lower by
-more than ln 20.  Cost: a copy of the observer's state per passage and two steps per sample during the window.
+During the window the reported estimate is the hypothesis that is cheaper *so far* (kink + drift up to
+this sample), with a hysteresis of ``_REPORT_HYST`` nats against flicker — the running MAP choice; the
+decision at the end of the window is unchanged.  Cost: a copy of the observer's state per passage and
+two steps per sample during the window.
 
 Functions here operate on a :class:`actuator.observer.HybridObserver` (its private state); the observer
 calls them from ``step``.  Pure maths, no I/O.
@@ -40,8 +42,11 @@ import math
 
 __all__ = ["reset_passage", "passage_watch", "passage_window"]
 
-#: during the window the mirror is reported once its cost is lower by more than this (nats)
-_REPORT_LOG = math.log(20.0)
+#: during the window the reported hypothesis changes when the other one's running cost is lower by more
+#: than this (nats): a small hysteresis against flicker.  (Until 2026-12-14 the report followed the kink
+#: cost alone with a margin of ln 20, i.e. it ignored the evidence gathered during the window: measured
+#: 2.2 → 1.1 % on the synthetic Fig. 7 at 0.01 µH, 12.8 → 3.9 % on a linear-stage trace, docs/observer.md.)
+_REPORT_HYST = 0.25
 #: cost of a hypothesis pinned at a bound of its side while the other is free (nats: decisive)
 _PINNED_COST = 50.0
 #: shortest band dwell time used in the kink cost (s): a shorter dwell is a jump, not physics
@@ -59,6 +64,7 @@ def reset_passage(obs) -> None:
     obs._pc_tfork = 0.0
     obs._pc_k = 0.0  # kink cost of this hypothesis (nats)
     obs._pc_v0 = 0.0  # its velocity at the fork
+    obs._pc_rep = 0
     obs._splits = obs._switches = 0
     obs._nh = 1
 
@@ -122,6 +128,7 @@ def _fork(obs, t: float, fpk: float) -> None:
     b._pc_k = (b._v - obs._pc_vin) ** 2 / den
     obs._pc_v0, b._pc_v0 = obs._v, b._v
     obs._pc_tfork = t
+    obs._pc_rep = 0  # the hypothesis reported during the window: 0 primary, 1 mirror
     obs._pc_shadow = b
     obs._splits += 1
     obs._nh = b._nh = 2
@@ -168,7 +175,13 @@ def passage_window(obs, ea, eb):
     pa, pb = _pinned(obs), _pinned(b)
     back = abs(obs._F - fpk) < w
     if not (dt >= obs.config.passage_window_s or back or pa or pb or ea.gap):
-        return eb if obs._pc_k - b._pc_k > _REPORT_LOG else ea
+        rep = obs._pc_rep
+        if rep == 0 and ca - cb > _REPORT_HYST:
+            rep = 1
+        elif rep == 1 and cb - ca > _REPORT_HYST:
+            rep = 0
+        obs._pc_rep = rep
+        return eb if rep else ea
     if pa and not pb:
         ca += _PINNED_COST
     if pb and not pa:
