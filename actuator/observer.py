@@ -182,12 +182,11 @@ class ObserverConfig:
             pos(name)
         pos("pressure_cache_mpa", allow_none=True, allow_zero=True)
         pos("manoeuvre_window_s")
-        v = self.manoeuvre_nis
-        if isinstance(v, bool) or not isinstance(v, int | float) or not v > 0 or v != v:
-            raise ValueError(f"observer config manoeuvre_nis must be a number > 0 (inf: off), got {v!r}")
-        v = self.manoeuvre_power
-        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) or v < 1:
-            raise ValueError(f"observer config manoeuvre_power must be a finite number >= 1, got {v!r}")
+        if self.manoeuvre_nis != math.inf:  # inf switches the manoeuvre gain off
+            pos("manoeuvre_nis")
+        pos("manoeuvre_power")
+        if self.manoeuvre_power < 1:
+            raise ValueError(f"observer config manoeuvre_power must be >= 1, got {self.manoeuvre_power!r}")
         pos("lambda_fit", allow_none=True)
         for name in ("lambda_dyn", "lambda_reg", "gamma_per_n2"):
             pos(name, allow_none=True, allow_zero=True)
@@ -634,7 +633,6 @@ class HybridObserver:
                 band = self._band_k * 0.1 * (self._hi - self._lo)
         self._fpk = fpk
         self._band = band
-        self._lpk = _ind(fpk, *lam) if self._lo < fpk < self._hi else math.inf
 
     # ------------------------------------------------------------------ outputs
     def _estimate(self, t: float, pres: float, pseudo: float, lfilt: float, innov: float, nis: float,
@@ -871,8 +869,7 @@ class HybridObserver:
             # explains L with a weak prior and no branch barrier, i.e. the L-consistent root nearest the
             # prior, and let the velocity re-learn.
             self._reacq += 1
-            pw = (0.25 * (hi - lo)) ** 2
-            pw = p00 if p00 > pw else pw
+            pw = max(p00, (0.25 * (hi - lo)) ** 2)  # a weak prior (rare path: max() is fine)
             fs, _, tri = _global_argmin(lo, hi, f, lf, lam, self.lambda_fit, 1.0 / pw, 0.0, gam,
                                         self._h_max, self._tol)
             lv, d1, d2 = _ind3(fs, *lam) if tri is None else tri

@@ -189,10 +189,8 @@ def test_ekf_equals_filterpy_on_the_same_pseudo_measurements():
     obs = HybridObserver(params, sample_rate_hz=500.0)
     kf = None
     n_upd = 0
-    gains = []
     for k in range(t.size):
         gain = obs._qgain  # the manoeuvre gain the next prediction uses
-        gains.append(gain)
         est = obs.step(float(tr.inductance_uh[k]), float(tr.pressure_mpa[k]), float(t[k]))
         x, pm = obs.state
         if kf is None:
