@@ -47,8 +47,6 @@ __all__ = ["reset_passage", "passage_watch", "passage_window"]
 #: cost alone with a margin of ln 20, i.e. it ignored the evidence gathered during the window: measured
 #: 2.2 → 1.1 % on the synthetic Fig. 7 at 0.01 µH, 12.8 → 3.9 % on a linear-stage trace, docs/observer.md.)
 _REPORT_HYST = 0.25
-#: cost of a hypothesis pinned at a bound of its side while the other is free (nats: decisive)
-_PINNED_COST = 50.0
 #: shortest band dwell time used in the kink cost (s): a shorter dwell is a jump, not physics
 _MIN_DWELL_S = 0.05
 
@@ -182,11 +180,12 @@ def passage_window(obs, ea, eb):
             rep = 0
         obs._pc_rep = rep
         return eb if rep else ea
-    if pa and not pb:
-        ca += _PINNED_COST
-    if pb and not pa:
-        cb += _PINNED_COST
-    switch = cb < ca
+    # A hypothesis pinned at a bound of its side while the other is free cannot explain the inductance on
+    # its side: it loses whatever the velocity costs say.  (Until 2026-12-14 it was charged 50 nats, which
+    # velocities driven by a fast pressure transient outweighed: measured in the simulated Fig. 11, a
+    # mirror pinned at the top of Ω_F won at cost 387 against 208+ and held the estimate at 4.85 N for the
+    # remaining 95 s while the true force was 1 N.)
+    switch = pa if pa != pb else cb < ca
     if switch:
         keep = {k: obs.__dict__[k] for k in ("_pc_on", "_splits", "_switches")}
         obs.__dict__.update(b.__dict__)

@@ -1,0 +1,144 @@
+"""How the simulated Fig. 7 depends on the simulator's inductance error budget (model-form error and drift).
+
+The shipped simulator (``sim/data/actuator.json``, ``sensors.json``) gives the true L(F, P) a model-form error
+(``shape_cubic``: an S-shaped pressure dependence of the swing that no λi linear in P can follow) and the LDC
+a slow drift (``drift_sigma_uh``, Ornstein–Uhlenbeck, τ 60 s).  Both were *chosen* — the former tuned so that
+one actuator's calibration scores the paper's R² ≈ 0.96, which the paper reports for one model over 27
+actuators.  This benchmark scales both by a factor α (α = 1: as shipped, α = 0: neither; white noise, EMI
+spikes and the residual L–F hysteresis always stay) and prints, per α and seed:
+
+* the calibration's R² and RMSE (``ptca calibrate`` defaults on ``ptca sim dataset isobaric --rate-hz 50``);
+* ``peak err``: the largest error of the fitted model's peak height max_F L(F, P) against the simulator's
+  true one over 0–0.65 MPa (µH) — near the peak ∂L/∂F → 0, so this is what moves the estimate most;
+* force and length NRMSE (% of the true range; length from the calibrated PI model) of the observer with
+  its defaults on ``ptca sim dataset fig7 --seed S+10`` (100 Hz), with the paper's model and with
+  ``--swing-gain`` (``CalibrationOptions(fit_swing_gain=True)``);
+* Fig. 11 (``sim.reproduce.experiments.fig11`` with that calibration; trial (a), the length loop on the
+  laser): the self-sensed force's RMSE (N) under random weights, a run that stays below the peak of L(F)
+  where the inductance is informative — the paper measured 0.026 N on its rig.
+
+Takes ~6 min on 2 CPUs (``--jobs``).  Deterministic: the same arguments give the same figures.
+
+    .venv/bin/python bench/bench_observer_error_budget.py [--alphas 0,0.1,0.3,1] [--seeds 0,1,2] [--jobs 2]
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import sys
+import tempfile
+import warnings
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+
+def _nrmse(est, truth) -> float:
+    return float(100.0 * np.sqrt(np.mean((est - truth) ** 2)) / np.ptp(truth))
+
+
+def scaled_params(alpha: float):
+    """The shipped simulator parameters with the model-form error and the drift scaled by ``alpha``."""
+    from sim.physics import load_params
+
+    sp = load_params()
+    sensors = json.loads(json.dumps(sp.sensors))
+    sensors["ldc1614"]["drift_sigma_uh"] = alpha * float(sensors["ldc1614"].get("drift_sigma_uh", 0.0))
+    ind = dataclasses.replace(sp.inductance, shape_cubic=alpha * sp.inductance.shape_cubic)
+    return dataclasses.replace(sp, inductance=ind, sensors=sensors)
+
+
+def peak_error_uh(sim_inductance, fitted_p) -> float:
+    """max over P in 0–0.65 MPa of |max_F L_true(F, P) − max_F L_fit(F, P)| (µH), F on 0–6 N."""
+    from actuator.model import inductance_uh
+    from sim.physics import true_inductance_uh
+
+    fg = np.linspace(0.0, 6.0, 3001)
+    worst = 0.0
+    for p in np.linspace(0.0, 0.65, 66):
+        pg = np.full_like(fg, p)
+        d = float(true_inductance_uh(sim_inductance, fg, pg).max() - inductance_uh(np.asarray(fitted_p), fg, pg).max())
+        worst = max(worst, abs(d))
+    return worst
+
+
+def _job(alpha: float, seed: int) -> dict:
+    from actuator.calibration import CalibrationOptions, calibrate
+    from actuator.length import estimator_for
+    from actuator.observer import run_observer
+    from actuator.recording import read_recording
+    from sim import datasets, plant
+    from sim.reproduce import experiments as ex
+
+    warnings.simplefilter("ignore", RuntimeWarning)
+    sp = scaled_params(alpha)
+    plant.load_params = lambda d=None: sp  # this worker process only: the rig reads its physics here
+    out: dict = {"alpha": alpha, "seed": seed}
+    with tempfile.TemporaryDirectory() as d:
+        path = os.path.join(d, "iso.csv")
+        datasets.write_csv(datasets.isobaric(rate_hz=50.0, seed=seed), path)
+        rec = read_recording(path)
+        fits = {name: calibrate([rec], CalibrationOptions(fit_swing_gain=sw))
+                for name, sw in (("paper model", False), ("swing gain", True))}
+    f7 = datasets.fig7(seed=seed + 10).columns
+    base = fits["paper model"]
+    out["r2"], out["rmse_uh"] = base.inductance.r2, base.inductance.rmse_uh
+    out["peak_err_uh"] = peak_error_uh(sp.inductance, base.params.inductance.p)
+    for name, res in fits.items():
+        c = run_observer(res.params, f7["t_s"], f7["inductance_uH"], f7["pressure_MPa"],
+                         length_estimator=estimator_for(res.params))
+        out[name] = (_nrmse(c["force_n"], f7["true_force_N"]), _nrmse(c["length_mm"], f7["true_length_mm"]))
+    f11 = ex.fig11(ex.settings(quick=False, seed=seed), base.params)
+    out["fig11_rmse_n"] = f11["trials"][0]["force"]["rmse"]
+    return out
+
+
+def _floats(text: str, what: str, ap: argparse.ArgumentParser, cast=float) -> list:
+    try:
+        vals = [cast(s) for s in text.split(",") if s.strip()]
+    except ValueError:
+        ap.error(f"{what} must be comma-separated numbers, got {text!r}")
+    if not vals:
+        ap.error(f"{what}: give at least one value")
+    return vals
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--alphas", default="0,0.05,0.1,0.3,1",
+                    help="scales of the model-form error and drift (default 0,0.05,0.1,0.3,1; 1 = as shipped)")
+    ap.add_argument("--seeds", default="0,1,2", help="comma-separated seeds (default 0,1,2)")
+    ap.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
+    args = ap.parse_args(argv)
+    alphas = _floats(args.alphas, "--alphas", ap)
+    seeds = _floats(args.seeds, "--seeds", ap, int)
+    if args.jobs < 1:
+        ap.error("--jobs must be >= 1")
+    if any(not 0.0 <= a <= 1.0 for a in alphas):
+        ap.error("--alphas must lie in [0, 1] (the simulator enforces |shape_cubic| <= 0.2)")
+    jobs = [(a, s) for a in alphas for s in seeds]
+    with ProcessPoolExecutor(args.jobs) as ex:
+        rows = list(ex.map(_job, *zip(*jobs, strict=True)))
+    print("alpha seed     R2  RMSE uH  peak err uH   force / length NRMSE %          Fig.11 (a)")
+    print(f"{'':40}{'paper model':>14}{'swing gain':>16}   force RMSE N")
+    for a in alphas:
+        sel = [r for r in rows if r["alpha"] == a]
+        for r in sel:
+            pm, sg = r["paper model"], r["swing gain"]
+            print(f"{a:5.2f} {r['seed']:4d} {r['r2']:6.4f} {r['rmse_uh']:8.4f} {r['peak_err_uh']:12.4f}"
+                  f"   {pm[0]:6.2f} /{pm[1]:6.2f}  {sg[0]:6.2f} /{sg[1]:6.2f}   {r['fig11_rmse_n']:8.3f}")
+        m = {k: np.mean([r[k][0] for r in sel]) for k in ("paper model", "swing gain")}
+        print(f"{a:5.2f} mean {'':30}   {m['paper model']:6.2f}{'':9}{m['swing gain']:6.2f}"
+              f"{'':11}{np.mean([r['fig11_rmse_n'] for r in sel]):8.3f}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
