@@ -128,11 +128,22 @@ class CalibrationOptions:
 
 @dataclass(frozen=True)
 class LevelStats:
+    """Residuals (model − measured, µH) of one calibrated pressure level.
+
+    ``peak_residual_uh``: their mean over the level's samples at the top of the fitted L(F) (swing
+    ≥ :data:`PEAK_TOP_FRACTION` of its peak; spikes out by the level's robust spread), ``peak_n``
+    samples — NaN when the level's forces do not reach the peak.  Positive: the model's peak is
+    higher than the data's, so a crossing can read as a turnaround; near the peak the observer's
+    branch decisions need it within a few nH (docs/observer.md).
+    """
+
     pressure_mpa: float
     n: int
     rmse_uh: float
     mean_residual_uh: float
     robust_std_uh: float
+    peak_n: int = 0
+    peak_residual_uh: float = math.nan
 
 
 @dataclass(frozen=True)
@@ -183,11 +194,13 @@ class CalibrationResult:
             f"R^2 without outliers = {f.r2_inliers:.4f} ({100 * f.outlier_fraction:.2f}% outliers)",
             "  p = [" + ", ".join(f"{v:.6g}" for v in p.inductance.p) + "]",
             "",
-            "  P level (MPa)      n   RMSE (uH)   mean res (uH)   robust std (uH)",
+            "  P level (MPa)      n   RMSE (uH)   mean res (uH)   robust std (uH)   at the peak: n   mean res (uH)",
         ]
         for lv in f.levels:
+            pk = (f"{lv.peak_n:16d} {lv.peak_residual_uh:15.4f}" if math.isfinite(lv.peak_residual_uh)
+                  else f"{lv.peak_n if lv.peak_n else '-':>16} {'-':>15}")
             lines.append(f"  {lv.pressure_mpa:13.3f} {lv.n:6d} {lv.rmse_uh:11.4f} "
-                         f"{lv.mean_residual_uh:15.4f} {lv.robust_std_uh:17.4f}")
+                         f"{lv.mean_residual_uh:15.4f} {lv.robust_std_uh:17.4f} {pk}")
         dm = d.model
         lines += [
             "",
@@ -231,6 +244,39 @@ def _length_report_line(fit: LengthFit) -> str:
 
 
 # ------------------------------------------------------------------------------------------- helpers
+#: "the top of L(F)": samples whose fitted swing is at least this fraction of the swing's peak
+PEAK_TOP_FRACTION = 0.95
+#: fewest samples at the top of L(F) for a level's peak residual
+PEAK_MIN_SAMPLES = 20
+#: the calibration warns when a level's peak residual is larger than this (µH): docs/observer.md measured
+#: the simulated Fig. 7 going from 2 % to 2–11 % NRMSE between peak errors of 0.0005 and 0.003–0.004 µH
+PEAK_WARN_UH = 0.005
+
+
+def _peak_residual(p, level_mpa: float, force: np.ndarray, res: np.ndarray) -> tuple[int, float]:
+    """(samples, mean residual µH) at the top of the fitted L(F) at ``level_mpa`` (see :class:`LevelStats`);
+    (0, NaN) when the level's forces do not reach the peak."""
+    if force.size == 0 or not np.isfinite(force).any():
+        return 0, math.nan
+    f_hi = float(np.nanmax(force))
+    grid = np.linspace(0.0, max(f_hi, 1e-6), 2001)
+    pg = np.full_like(grid, level_mpa)
+    l5 = float(lambdas(np.asarray(p), level_mpa)[4])
+    swing = inductance_uh(p, grid, pg) - l5
+    k = int(np.argmax(np.abs(swing)))
+    if k >= grid.size - 1 or not swing[k]:
+        return 0, math.nan  # the peak is at or beyond the largest force of the level: not reached
+    u = inductance_uh(p, force, np.full_like(force, level_mpa)) - l5
+    r = res[u / swing[k] >= PEAK_TOP_FRACTION]
+    if r.size < PEAK_MIN_SAMPLES:
+        return int(r.size), math.nan
+    # spikes out by the level's own robust spread (the fit's global inlier rule would also drop a level
+    # whose whole swing the model misses — the very error this measures)
+    med = float(np.median(r))
+    r = r[np.abs(r - med) <= 5.0 * max(robust_std(r), 1e-9)]
+    return int(r.size), float(r.mean()) if r.size >= PEAK_MIN_SAMPLES else math.nan
+
+
 def robust_std(x: np.ndarray) -> float:
     """1.4826 · median absolute deviation (NaN for an empty array)."""
     x = np.asarray(x, dtype=float)
@@ -515,8 +561,9 @@ def fit_inductance_model(force_n, pressure_mpa, inductance, options: Calibration
         m = lev_idx == i
         if m.any():
             rr = res[m]
+            pk_n, pk_res = _peak_residual(p, float(lv), force[m], rr)
             lv_stats.append(LevelStats(float(lv), int(m.sum()), float(np.sqrt(np.mean(rr**2))),
-                                       float(rr.mean()), robust_std(rr)))
+                                       float(rr.mean()), robust_std(rr), pk_n, pk_res))
     return InductanceFit(
         model=InductanceModel(tuple(p)),
         r2=1.0 - float(np.sum(res**2)) / ss_tot if ss_tot > 0 else math.nan,
@@ -756,6 +803,14 @@ def calibrate(recordings: Sequence[Recording], options: CalibrationOptions | Non
         return lambda frac, msg: progress(lo + (hi - lo) * frac, msg)
 
     fit = fit_inductance_model(force, pres, ind, opt, progress=sub_progress(0.0, 0.9))
+    peak = [lv for lv in fit.levels if math.isfinite(lv.peak_residual_uh)]
+    worst = max(peak, key=lambda lv: abs(lv.peak_residual_uh), default=None)
+    if worst is not None and abs(worst.peak_residual_uh) > PEAK_WARN_UH:
+        side = "above" if worst.peak_residual_uh > 0 else "below"
+        warnings.append(f"at the peak of L(F) the model is {abs(worst.peak_residual_uh):.4f} uH {side} the data "
+                        f"at {worst.pressure_mpa:.3f} MPa (largest of {len(peak)} levels): estimates past the peak "
+                        f"are unreliable at that level (docs/observer.md, 'How exact the model's peak must be'); "
+                        "--swing-gain may help")
     swing = (fit_swing_gain(fit.model, force, pres, ind, tolerance_mpa=opt.level_tolerance_mpa,
                             max_levels=opt.max_levels) if opt.fit_swing_gain else None)
 
@@ -850,7 +905,8 @@ def calibrate(recordings: Sequence[Recording], options: CalibrationOptions | Non
         "n_samples": fit.n,
         "loss": fit.loss,
         "f_scale_uh": fit.f_scale_uh,
-        "per_level": [asdict(lv) for lv in fit.levels],
+        "per_level": [{k: (None if isinstance(v, float) and not math.isfinite(v) else v)
+                       for k, v in asdict(lv).items()} for lv in fit.levels],  # JSON has no NaN
         "starts": list(fit.starts),
         "best_start": fit.best_start,
         "nfev_polish": fit.nfev_polish,

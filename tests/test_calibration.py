@@ -301,3 +301,34 @@ def test_swing_gain_in_the_parameter_file_is_validated(tmp_path, result):
         f.write_text(json.dumps({**doc, "swing_gain": bad}))
         with pytest.raises(InputError, match=key.replace("[", r"\[").replace("]", r"\]")):
             ActuatorParams.load(f)
+
+
+def test_peak_residual_per_level_is_small_when_the_model_is_exact(result):
+    """At the top of L(F) the residual of an exact model is noise only (20 mN noise, hundreds of samples)."""
+    peak = [lv for lv in result.inductance.levels if lv.peak_n]
+    assert len(peak) >= 10  # the Fig. 7 stroke reaches the peak at (nearly) every level
+    for lv in peak:
+        assert lv.peak_n >= 20 and abs(lv.peak_residual_uh) < 0.004, lv
+    assert not any("at the peak of L(F)" in w for w in result.warnings)
+
+
+def test_peak_residual_names_a_level_whose_swing_the_model_cannot_follow(tmp_path, trace):
+    """One level's swing 8 % larger than the model's: that level's residual at the top of L(F) is ≈ −8 % of
+    the swing's peak (model below the data), the calibration warns and names the level."""
+    tr = fig7_trace(rate_hz=50.0, noise_uh=0.005, seed=4)
+    lam = np.asarray(P_DEMO)
+    at = np.isclose(tr.pressure_mpa, 0.3)
+    l5 = lam[8] * tr.pressure_mpa + lam[9]
+    ind = np.where(at, l5 + 1.08 * (inductance_uh(P_DEMO, tr.force_n, tr.pressure_mpa) - l5), tr.inductance_uh)
+    tr.inductance_uh[:] = ind
+    res = calibrate([to_csv(tmp_path, tr)])
+    lv = next(lv for lv in res.inductance.levels if abs(lv.pressure_mpa - 0.3) < 1e-6)
+    assert lv.peak_residual_uh < -0.02
+    others = [abs(x.peak_residual_uh) for x in res.inductance.levels if x.peak_n and x is not lv]
+    assert abs(lv.peak_residual_uh) > 2 * max(others)
+    warn = [w for w in res.warnings if "at the peak of L(F)" in w]
+    assert len(warn) == 1 and "below the data at 0.300 MPa" in warn[0]
+    saved = tmp_path / "p.json"
+    res.params.save(saved)  # NaN-free JSON: levels that do not reach the peak are null
+    doc = json.loads(saved.read_text())
+    assert all("peak_residual_uh" in x for x in doc["fit"]["per_level"])
