@@ -13,11 +13,12 @@ spikes and the residual L–F hysteresis always stay) and prints, per α and see
 * force and length NRMSE (% of the true range; length from the calibrated PI model) of the observer with
   its defaults on ``ptca sim dataset fig7 --seed S+10`` (100 Hz), with the paper's model and with
   ``--swing-gain`` (``CalibrationOptions(fit_swing_gain=True)``);
-* Fig. 11 (``sim.reproduce.experiments.fig11`` with that calibration; trial (a), the length loop on the
-  laser): the self-sensed force's RMSE (N) under random weights, a run that stays below the peak of L(F)
-  where the inductance is informative — the paper measured 0.026 N on its rig.
+* Fig. 11 (``sim.reproduce.experiments.fig11`` with each calibration; trials (a) the length loop on the
+  laser and (b) on the self-sensed length): the self-sensed force's RMSE (N) under random weights, runs
+  that stay below the peak of L(F) where the inductance is informative — the paper measured 0.026 N and
+  0.035 N on its rig.
 
-Takes ~6 min on 2 CPUs (``--jobs``).  Deterministic: the same arguments give the same figures.
+Takes ~7 min on 2 CPUs (``--jobs``).  Deterministic: the same arguments give the same figures.
 
     .venv/bin/python bench/bench_observer_error_budget.py [--alphas 0,0.1,0.3,1] [--seeds 0,1,2] [--jobs 2]
 """
@@ -95,8 +96,10 @@ def _job(alpha: float, seed: int) -> dict:
         c = run_observer(res.params, f7["t_s"], f7["inductance_uH"], f7["pressure_MPa"],
                          length_estimator=estimator_for(res.params))
         out[name] = (_nrmse(c["force_n"], f7["true_force_N"]), _nrmse(c["length_mm"], f7["true_length_mm"]))
-    f11 = ex.fig11(ex.settings(quick=False, seed=seed), base.params)
-    out["fig11_rmse_n"] = f11["trials"][0]["force"]["rmse"]
+    for name, res in fits.items():
+        f11 = ex.fig11(ex.settings(quick=False, seed=seed), res.params)
+        out["fig11 " + name] = [t["force"]["rmse"] for t in f11["trials"]]  # trials (a), (b)
+    out["fig11_rmse_n"] = out["fig11 paper model"][0]
     return out
 
 
@@ -126,17 +129,21 @@ def main(argv: list[str] | None = None) -> int:
     jobs = [(a, s) for a in alphas for s in seeds]
     with ProcessPoolExecutor(args.jobs) as ex:
         rows = list(ex.map(_job, *zip(*jobs, strict=True)))
-    print("alpha seed     R2  RMSE uH  peak err uH   force / length NRMSE %          Fig.11 (a)")
-    print(f"{'':40}{'paper model':>14}{'swing gain':>16}   force RMSE N")
+    print("alpha seed     R2  RMSE uH  peak err uH   Fig. 7 force / length NRMSE %    Fig. 11 force RMSE N (a) (b)")
+    print(f"{'':40}{'paper model':>14}{'swing gain':>16}{'paper model':>16}{'swing gain':>14}")
     for a in alphas:
         sel = [r for r in rows if r["alpha"] == a]
         for r in sel:
             pm, sg = r["paper model"], r["swing gain"]
+            fp, fs = r["fig11 paper model"], r["fig11 swing gain"]
             print(f"{a:5.2f} {r['seed']:4d} {r['r2']:6.4f} {r['rmse_uh']:8.4f} {r['peak_err_uh']:12.4f}"
-                  f"   {pm[0]:6.2f} /{pm[1]:6.2f}  {sg[0]:6.2f} /{sg[1]:6.2f}   {r['fig11_rmse_n']:8.3f}")
+                  f"   {pm[0]:6.2f} /{pm[1]:6.2f}  {sg[0]:6.2f} /{sg[1]:6.2f}"
+                  f"   {fp[0]:5.3f} {fp[1]:5.3f}   {fs[0]:5.3f} {fs[1]:5.3f}")
         m = {k: np.mean([r[k][0] for r in sel]) for k in ("paper model", "swing gain")}
-        print(f"{a:5.2f} mean {'':30}   {m['paper model']:6.2f}{'':9}{m['swing gain']:6.2f}"
-              f"{'':11}{np.mean([r['fig11_rmse_n'] for r in sel]):8.3f}")
+        f = {k: np.mean([r["fig11 " + k] for r in sel], axis=0) for k in ("paper model", "swing gain")}
+        print(f"{a:5.2f} mean {'':30}   {m['paper model']:6.2f}{'':9}{m['swing gain']:6.2f}{'':9}"
+              f"{f['paper model'][0]:5.3f} {f['paper model'][1]:5.3f}   "
+              f"{f['swing gain'][0]:5.3f} {f['swing gain'][1]:5.3f}")
     return 0
 
 
