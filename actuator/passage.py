@@ -181,10 +181,11 @@ def passage_window(obs, ea, eb):
         obs._pc_rep = rep
         return eb if rep else ea
     # A hypothesis pinned at a bound of its side while the other is free cannot explain the inductance on
-    # its side: it loses whatever the velocity costs say.  (Until 2026-12-14 it was charged 50 nats, which
-    # velocities driven by a fast pressure transient outweighed: measured in the simulated Fig. 11, a
-    # mirror pinned at the top of Ω_F won at cost 387 against 208+ and held the estimate at 4.85 N for the
-    # remaining 95 s while the true force was 1 N.)
+    # its side: it loses whatever the velocity costs say.  (Until 2026-12-14 it was charged 50 nats.  But
+    # pinning drops the velocity that points out of the side, which zeroes its drift cost: in the simulated
+    # Fig. 11 a fast pressure transient had driven both velocities to ±3–4 N/s (costs 208 and 337 nats);
+    # the mirror then hit the top of Ω_F, its cost fell to ≈ 50, it won, and the estimate stayed at 4.85 N
+    # for the remaining 95 s while the true force was 1 N.  Measured; tests/test_observer_sim.py.)
     switch = pa if pa != pb else cb < ca
     if switch:
         keep = {k: obs.__dict__[k] for k in ("_pc_on", "_splits", "_switches")}

@@ -29,8 +29,9 @@ def test_fig11_weight_change_does_not_send_the_estimate_to_the_far_branch(cli_pa
     """Fig. 11's hanging actuator (true force 0.7–1.7 N, well below the peak of L(F) near 2.5 N) with the
     length loop on the laser: at t ≈ 24 s a weight change and the loop's fast pressure transient push the
     estimate into the peak band; the passage check's mirror then ran into the top of Ω_F.  Before
-    2026-12-14 a pinned hypothesis was only charged 50 nats, the transient's velocity costs were larger,
-    and the pinned mirror won: the estimate sat at 4.85 N for the rest of the run (force RMSE 3.1 N over
+    2026-12-14 a pinned hypothesis was charged 50 nats, but pinning also zeroes its velocity and with it
+    its drift cost, while the free primary's had grown past 200 nats in the transient, so the pinned mirror
+    won: the estimate sat at 4.85 N for the rest of the run (force RMSE 3.1 N over
     120 s, measured).  A pinned hypothesis now always loses against a free one (RMSE 0.13 N)."""
     s = ex.with_(ex.settings(quick=False, seed=0), fig11_duration_s=30.0)
     with warnings.catch_warnings():
