@@ -319,8 +319,7 @@ def test_peak_residual_names_a_level_whose_swing_the_model_cannot_follow(tmp_pat
     lam = np.asarray(P_DEMO)
     at = np.isclose(tr.pressure_mpa, 0.3)
     l5 = lam[8] * tr.pressure_mpa + lam[9]
-    ind = np.where(at, l5 + 1.08 * (inductance_uh(P_DEMO, tr.force_n, tr.pressure_mpa) - l5), tr.inductance_uh)
-    tr.inductance_uh[:] = ind
+    tr.inductance_uh[:] += at * 0.08 * (inductance_uh(P_DEMO, tr.force_n, tr.pressure_mpa) - l5)  # noise kept
     res = calibrate([to_csv(tmp_path, tr)])
     lv = next(lv for lv in res.inductance.levels if abs(lv.pressure_mpa - 0.3) < 1e-6)
     assert lv.peak_residual_uh < -0.02
