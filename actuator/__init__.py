@@ -7,7 +7,8 @@ start-up — stays free of numpy/scipy.
 Modules: :mod:`actuator.model` (L(F,P), dynamic model), :mod:`actuator.params` (parameter file),
 :mod:`actuator.recording` (CSV contract), :mod:`actuator.calibration` (fit),
 :mod:`actuator.observer` (hybrid EKF-optimisation observer), :mod:`actuator.length`
-(hysteresis-aware length estimator), :mod:`actuator.control` (PID +
+(hysteresis-aware length estimator), :mod:`actuator.stop_length` (its forward-model successor, library
+only so far), :mod:`actuator.control` (PID +
 feedforward), :mod:`actuator.errors` (user-facing errors).
 """
 
@@ -63,6 +64,10 @@ _EXPORTS: dict[str, str] = {
     "fit_pi_length": "actuator.length",
     "identify_length_model": "actuator.length",
     "estimator_for": "actuator.length",
+    # the forward stop-operator length model (library only, not yet in the parameter file)
+    "StopLengthModel": "actuator.stop_length",
+    "StopLengthEstimator": "actuator.stop_length",
+    "fit_stop_length": "actuator.stop_length",
     # observer
     "HybridObserver": "actuator.observer",
     "ObserverConfig": "actuator.observer",
@@ -162,3 +167,4 @@ if TYPE_CHECKING:  # for type checkers and IDEs: the same names, eagerly
         read_recording,
         write_recording,
     )
+    from actuator.stop_length import StopLengthEstimator, StopLengthModel, fit_stop_length  # noqa: F401

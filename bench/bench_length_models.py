@@ -7,9 +7,9 @@ same data, with the *forward* structure — force as a hysteretic function of le
     F − cP = a0 + a1 e + a2 e² + a3 e³ + Σ w_i stop_{r_i}(x),   e = x − x_ref (mm),  w_i ≥ 0
 
 (stop operators = elastic–plastic elements; linear in its parameters, so identified by bounded least
-squares with c among them; x_ref the shortest calibrated length).  Online, each sample solves the monotone
-1-D equation for x with the current operator states (bisection), then commits the states.  The prototype
-lives in this file only; it is *not* what ``ptca calibrate`` / ``ptca estimate`` use.
+squares with c among them; x_ref the shortest calibrated length).  Online, each sample solves the 1-D
+equation for x with the current operator states, then commits the states: ``actuator/stop_length.py``
+(tested; *not yet* what ``ptca calibrate`` / ``ptca estimate`` use).
 
 Data: the calibration ``ptca sim dataset isobaric --rate-hz 50 --seed S`` (both models identified on it);
 then, with the simulator's true force as the input (what the length models alone can do):
@@ -35,70 +35,9 @@ import warnings
 from pathlib import Path
 
 import numpy as np
-from scipy.optimize import lsq_linear
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-
-N_STOPS = 8
-STOP_SPAN_MM = 35.0  # thresholds 0 … 35 mm (0 = the identity, dropped: it is the a1 term)
-SLACK_FRACTION = 0.02
-
-
-def _plays(x: np.ndarray, r: np.ndarray) -> np.ndarray:
-    """(n, len(r)) play outputs along x, starting relaxed at x[0]."""
-    out = np.empty((x.size, r.size))
-    z = np.full(r.size, float(x[0]))
-    for t, xt in enumerate(x):
-        z = np.minimum(np.maximum(z, xt - r), xt + r)
-        out[t] = z
-    return out
-
-
-class StopLengthModel:
-    """Forward stop-operator model F − cP = poly3(x − x_ref) + Σ w_i stop_{r_i}(x) (module doc)."""
-
-    def __init__(self, force_n, length_mm, pressure_mpa) -> None:
-        f, x, p = (np.asarray(a, float) for a in (force_n, length_mm, pressure_mpa))
-        ok = np.isfinite(f) & np.isfinite(x) & np.isfinite(p)
-        f, x, p = f[ok], x[ok], p[ok]
-        self.x_ref = float(x.min())
-        self.r = np.linspace(0.0, STOP_SPAN_MM, N_STOPS)
-        stops = x[:, None] - _plays(x, self.r)
-        e = x - self.x_ref
-        a = np.column_stack([np.ones_like(e), e, e**2, e**3, stops[:, 1:], p])
-        taut = f > SLACK_FRACTION * f.max()
-        lo = np.r_[np.full(4, -np.inf), np.zeros(N_STOPS - 1), -np.inf]
-        sol = lsq_linear(a[taut], f[taut], bounds=(lo, np.full(a.shape[1], np.inf)), method="bvls")
-        self.coef = sol.x
-        self.c_n_per_mpa = float(sol.x[-1])
-        self.rmse_n = float(np.sqrt(np.mean((a[taut] @ sol.x - f[taut]) ** 2)))
-
-    def _force(self, x: float, z: np.ndarray) -> tuple[float, np.ndarray]:
-        zz = np.minimum(np.maximum(z, x - self.r), x + self.r)
-        e = x - self.x_ref
-        c = self.coef
-        return c[0] + e * (c[1] + e * (c[2] + e * c[3])) + float(np.dot(c[4:-1], (x - zz)[1:])), zz
-
-    def estimator(self):
-        model = self
-        state: dict = {"z": None, "x": None}
-
-        def update(force_n: float, pressure_mpa: float) -> float:
-            u = max(force_n, 0.0) - model.c_n_per_mpa * pressure_mpa  # slack: the zero-force length
-            z, x_last = state["z"], state["x"]
-            lo, hi = ((model.x_ref - 20.0, model.x_ref + 150.0) if z is None else (x_last - 40.0, x_last + 40.0))
-            for _ in range(50):
-                m = 0.5 * (lo + hi)
-                v, _ = model._force(m, np.full(model.r.size, m) if z is None else z)
-                lo, hi = (m, hi) if v < u else (lo, m)
-            x = 0.5 * (lo + hi)
-            state["z"] = model._force(x, np.full(model.r.size, x) if z is None else z)[1]
-            state["x"] = x
-            return x
-
-        return update
-
 
 def _run(update, force, pressure) -> np.ndarray:
     return np.array([update(f, p) for f, p in zip(force.tolist(), pressure.tolist(), strict=True)])
@@ -113,6 +52,7 @@ def main(argv: list[str] | None = None) -> int:
     from actuator.control import ControllerConfig, ControlMode, Feedback, make_trajectory
     from actuator.length import PILengthEstimator
     from actuator.recording import read_recording
+    from actuator.stop_length import fit_stop_length
     from sim import datasets
     from sim.plant import RigConfig
     from sim.reproduce import experiments as ex
@@ -122,7 +62,7 @@ def main(argv: list[str] | None = None) -> int:
         datasets.write_csv(datasets.isobaric(rate_hz=50.0, seed=args.seed), path)
         rec = read_recording(path)
     params = calibrate([rec]).params
-    stop = StopLengthModel(rec.force_n, rec.length_mm, rec.pressure_mpa)
+    stop = fit_stop_length(rec.force_n, rec.length_mm, rec.pressure_mpa)
     pi = params.hysteresis
     print(f"identified on {rec.force_n.size} isobaric samples: PI c = {pi.c_n_per_mpa:.3f} N/MPa, length RMSE "
           f"{pi.rmse_mm:.2f} mm; stop model c = {stop.c_n_per_mpa:.3f} N/MPa, force RMSE {stop.rmse_n:.4f} N "
@@ -141,7 +81,8 @@ def main(argv: list[str] | None = None) -> int:
     taut = f7["true_force_N"] > 0.05
     print("length error (mm)   isotonic, true force   isotonic, observer's force   fig7 true force, RMSE")
     print(f"{'model':<12} {'mean':>13} {'RMSE':>8} {'mean':>16} {'RMSE':>8} {'taut':>14} {'slack':>8}")
-    for name, make in (("PI (ptca)", lambda: PILengthEstimator(pi).update), ("stop (proto)", stop.estimator)):
+    makers = (("PI (ptca)", lambda: PILengthEstimator(pi).update), ("stop model", lambda: stop.estimator().update))
+    for name, make in makers:
         xt = run["true_length_mm"][k]
         e_iso = _run(make(), run["true_force_n"], run["pressure_mpa"])[k] - xt
         e_obs = _run(make(), run["force_est_n"], run["pressure_mpa"])[k] - xt

@@ -1,0 +1,225 @@
+"""Length from force through a *forward* stop-operator model, inverted online — pure maths, no I/O.
+
+Not yet used by ``ptca calibrate`` / ``ptca estimate`` (they use the PI model of :mod:`actuator.length`);
+this is the tested library half of its successor (docs/observer.md, "Where the PI model falls short").
+
+Model (force as a hysteretic function of length, as the actuator is built: the stage sets the length,
+the coil answers with a force; pressure's part is additive, Fig. 4b)::
+
+    F − c·P = a0 + a1·e + a2·e² + a3·e³ + Σ_i w_i · stop_{r_i}(x)      e = x − x_ref (mm),  w_i ≥ 0
+
+``stop_r(x) = x − play_r(x)`` is Prandtl's elastic–plastic element (slope 1 until it has moved r since the
+last reversal, then 0), so every term but the cubic is non-decreasing along x.  The model is linear in
+(a0..a3, w, c): identification is bounded least squares (BVLS, ``w ≥ 0``) on the taut samples, the plays
+running over every sample of a recording from a relaxed start (:func:`fit_stop_length`).
+
+Online (:class:`StopLengthEstimator`), each sample solves u(x; z) = F − cP for x with the operators'
+current states z — Newton from the last solution, a bracketed Newton/bisection when that fails, plain
+floats — then commits the states.  A
+slack actuator (F ≤ 0) carries no length information; it is given the zero-force length (u = −cP).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from actuator.hysteresis import play_outputs
+
+__all__ = ["StopLengthModel", "StopLengthEstimator", "fit_stop_length"]
+
+#: the inversion stops when the bracket, or a Newton step, is narrower than this (mm)
+_X_TOL_MM = 1e-7
+_MAX_ITER = 60
+
+
+@dataclass(frozen=True)
+class StopLengthModel:
+    """Parameters of the forward model (module doc).  Units: mm, N, MPa."""
+
+    x_ref_mm: float  #: shortest calibrated length (mm)
+    x_max_mm: float  #: longest calibrated length (mm)
+    poly_n: tuple[float, float, float, float]  #: a0 (N), a1 (N/mm), a2 (N/mm²), a3 (N/mm³)
+    thresholds_mm: tuple[float, ...]  #: r_i > 0, ascending
+    weights_n_per_mm: tuple[float, ...]  #: w_i ≥ 0
+    c_n_per_mpa: float
+    rmse_n: float = math.nan  #: force RMSE of the fit on its taut samples
+    n: int = 0  #: taut samples of the fit
+
+    def __post_init__(self) -> None:
+        vals = (self.x_ref_mm, self.x_max_mm, *self.poly_n, *self.thresholds_mm, *self.weights_n_per_mm,
+                self.c_n_per_mpa)
+        if len(self.poly_n) != 4 or not all(math.isfinite(v) for v in vals):
+            raise ValueError("stop length model: x_ref, four polynomial coefficients, thresholds, weights and c "
+                             "must be finite")
+        if not self.x_max_mm > self.x_ref_mm:
+            raise ValueError("stop length model: x_max_mm must exceed x_ref_mm")
+        r, w = self.thresholds_mm, self.weights_n_per_mm
+        if len(r) != len(w) or not r:
+            raise ValueError("stop length model: one weight per threshold, at least one")
+        if any(b <= a for a, b in zip(r, r[1:], strict=False)) or r[0] <= 0:
+            raise ValueError("stop length model: thresholds must be > 0 and ascending")
+        if any(v < 0 for v in w):
+            raise ValueError("stop length model: weights must be >= 0 (elastic-plastic elements)")
+
+    def force_n(self, length_mm, pressure_mpa) -> np.ndarray:
+        """Batch forward model along a length trajectory (operators relaxed at its first sample), (n,) N."""
+        x = np.asarray(length_mm, dtype=float)
+        p = np.asarray(pressure_mpa, dtype=float)
+        r = np.asarray(self.thresholds_mm)
+        stops = x[:, None] - play_outputs(x, r, x_init=float(x[0]))
+        e = x - self.x_ref_mm
+        a0, a1, a2, a3 = self.poly_n
+        return a0 + e * (a1 + e * (a2 + e * a3)) + stops @ np.asarray(self.weights_n_per_mm) + self.c_n_per_mpa * p
+
+    def estimator(self) -> StopLengthEstimator:
+        return StopLengthEstimator(self)
+
+
+class StopLengthEstimator:
+    """Streaming inverse: ``update(force_n, pressure_mpa) -> length_mm`` (plain floats); ``reset()`` relaxes
+    the operators at the next sample.  The first sample is solved with relaxed operators (the actuator rested
+    there) within the calibrated lengths ± 25 % of their range; a solution moves at most one range per
+    sample (the cubic need not be monotone far outside the calibrated lengths)."""
+
+    __slots__ = ("model", "_ops", "_z", "_x", "_poly", "_xr", "_c", "_span")
+
+    def __init__(self, model: StopLengthModel) -> None:
+        self.model = model
+        self._ops = tuple(zip(model.thresholds_mm, model.weights_n_per_mm, strict=True))
+        self._poly = tuple(model.poly_n)
+        self._xr = model.x_ref_mm
+        self._c = model.c_n_per_mpa
+        self._span = model.x_max_mm - model.x_ref_mm
+        self._z: list[float] | None = None
+        self._x = math.nan
+
+    def reset(self) -> None:
+        self._z = None
+
+    @property
+    def state(self) -> tuple[float, ...] | None:
+        return None if self._z is None else tuple(self._z)
+
+    def _u(self, x: float, z) -> tuple[float, float]:
+        """(u(x), du/dx) with operator states z (None: relaxed at x)."""
+        a0, a1, a2, a3 = self._poly
+        e = x - self._xr
+        u = a0 + e * (a1 + e * (a2 + e * a3))
+        du = a1 + e * (2.0 * a2 + 3.0 * a3 * e)
+        if z is not None:
+            i = 0
+            for r, w in self._ops:
+                zi = z[i]
+                if x - zi > r:  # saturated going up: the play follows, the stop holds +r
+                    u += w * r
+                elif zi - x > r:
+                    u -= w * r
+                else:
+                    u += w * (x - zi)
+                    du += w
+                i += 1
+        return u, du
+
+    def update(self, force_n: float, pressure_mpa: float) -> float:
+        target = (force_n if force_n > 0.0 else 0.0) - self._c * pressure_mpa
+        z = self._z
+        if z is None:
+            lo, hi = self._xr - 0.25 * self._span, self.model.x_max_mm + 0.25 * self._span
+            x = self._solve(target, None, lo, hi, 0.5 * (lo + hi))
+            self._z = [x] * len(self._ops)
+        else:
+            x0 = self._x
+            x = self._newton(target, z, x0)
+            if x is None:
+                x = self._bracketed(target, z, x0)
+            i = 0
+            for r, _w in self._ops:  # commit the play states at the solution
+                zi = z[i]
+                if zi < x - r:
+                    z[i] = x - r
+                elif zi > x + r:
+                    z[i] = x + r
+                i += 1
+        self._x = x
+        return x
+
+    def _newton(self, target: float, z, x: float):
+        """Plain Newton from the last solution (2–3 model evaluations as a rule); None if it does not converge
+        within 8 steps or steps beyond one calibrated range — then :meth:`_bracketed` takes over."""
+        for _ in range(8):
+            u, du = self._u(x, z)
+            if not du > 0.0:
+                return None
+            dx = (target - u) / du
+            if abs(dx) > self._span:
+                return None
+            x += dx
+            if abs(dx) < _X_TOL_MM:
+                return x
+        return None
+
+    def _bracketed(self, target: float, z, x0: float) -> float:
+        """Expand a bracket around x0 until u(lo) ≤ target ≤ u(hi) (at most one calibrated range), then
+        :meth:`_solve`."""
+        step = 1.0
+        lo, hi = x0 - step, x0 + step
+        while self._u(lo, z)[0] > target and step < self._span:
+            step *= 2.0
+            lo = x0 - step
+        while self._u(hi, z)[0] < target and step < self._span:
+            step *= 2.0
+            hi = x0 + step
+        return self._solve(target, z, lo, hi, x0)
+
+    def _solve(self, target: float, z, lo: float, hi: float, x: float) -> float:
+        """Newton from x inside [lo, hi], bisection whenever Newton leaves the bracket or stalls."""
+        for _ in range(_MAX_ITER):
+            u, du = self._u(x, z)
+            f = u - target
+            if f > 0.0:
+                hi = x
+            else:
+                lo = x
+            if hi - lo < _X_TOL_MM or f == 0.0:
+                break
+            xn = x - f / du if du > 0.0 else math.nan
+            if lo < xn < hi:
+                if abs(xn - x) < _X_TOL_MM:  # Newton converged (the bracket may close from one side only)
+                    return xn
+                x = xn
+            else:
+                x = 0.5 * (lo + hi)
+        return x
+
+
+def fit_stop_length(force_n, length_mm, pressure_mpa, *, n_operators: int = 7, span_fraction: float = 0.3,
+                    slack_fraction: float = 0.02) -> StopLengthModel:
+    """Identify :class:`StopLengthModel` from one recording's arrays (N, mm, MPa; rows with a NaN are left
+    out).  Thresholds r_i = i/n · ``span_fraction`` · (length range), i = 1..n; taut = F above
+    ``slack_fraction`` of the largest force.  Raises ValueError with fewer than 20 taut samples."""
+    f, x, p = (np.asarray(a, dtype=float) for a in (force_n, length_mm, pressure_mpa))
+    ok = np.isfinite(f) & np.isfinite(x) & np.isfinite(p)
+    f, x, p = f[ok], x[ok], p[ok]
+    if not 1 <= n_operators <= 64:
+        raise ValueError("n_operators must be 1..64")
+    taut = f > slack_fraction * (float(f.max()) if f.size else 0.0)
+    if taut.sum() < 20 or not np.ptp(x) > 0:
+        raise ValueError(f"too few taut samples ({int(taut.sum())}) or no length variation for a stop length model")
+    from scipy.optimize import lsq_linear
+
+    x_ref = float(x.min())
+    r = np.arange(1, n_operators + 1) * (span_fraction * float(np.ptp(x)) / n_operators)
+    stops = x[:, None] - play_outputs(x, r, x_init=float(x[0]))
+    e = x - x_ref
+    a = np.column_stack([np.ones_like(e), e, e**2, e**3, stops, p])[taut]
+    lo = np.r_[np.full(4, -np.inf), np.zeros(n_operators), -np.inf]
+    sol = lsq_linear(a, f[taut], bounds=(lo, np.full(a.shape[1], np.inf)), method="bvls")
+    c = sol.x
+    rmse = float(np.sqrt(np.mean((a @ c - f[taut]) ** 2)))
+    return StopLengthModel(x_ref_mm=x_ref, x_max_mm=float(x.max()), poly_n=tuple(float(v) for v in c[:4]),
+                           thresholds_mm=tuple(float(v) for v in r),
+                           weights_n_per_mm=tuple(float(v) for v in c[4:4 + n_operators]),
+                           c_n_per_mpa=float(c[-1]), rmse_n=rmse, n=int(taut.sum()))
