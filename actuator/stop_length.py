@@ -205,7 +205,9 @@ def fit_stop_length(force_n, length_mm, pressure_mpa, *, n_operators: int = 7, s
     f, x, p = f[ok], x[ok], p[ok]
     if not 1 <= n_operators <= 64:
         raise ValueError("n_operators must be 1..64")
-    taut = f > slack_fraction * (float(f.max()) if f.size else 0.0)
+    if f.size < 20:
+        raise ValueError(f"too few taut samples ({f.size} complete rows) for a stop length model")
+    taut = f > slack_fraction * float(f.max())
     if taut.sum() < 20 or not np.ptp(x) > 0:
         raise ValueError(f"too few taut samples ({int(taut.sum())}) or no length variation for a stop length model")
     from scipy.optimize import lsq_linear

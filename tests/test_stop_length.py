@@ -117,3 +117,5 @@ def test_fit_refuses_data_without_taut_samples():
     x = np.linspace(100.0, 150.0, 100)
     with pytest.raises(ValueError, match="too few taut samples"):
         fit_stop_length(np.zeros(100), x, np.zeros(100))
+    with pytest.raises(ValueError, match="too few taut samples"):  # no complete row at all
+        fit_stop_length(np.full(100, np.nan), x, np.zeros(100))
