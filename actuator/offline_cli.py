@@ -324,9 +324,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     g.add_argument("--no-length-model", action="store_true",
                    help="do not identify the hysteresis-aware (Prandtl-Ishlinskii) length model")
     g.add_argument("--swing-gain", action="store_true",
-                   help="also fit a gain on the model's swing per pressure level (beyond the paper; better "
-                        "force estimation on the simulated Fig. 7, worse self-sensed length control: "
-                        "docs/calibration.md)")
+                   help="also fit a gain on the model's swing per pressure level (beyond the paper; on the "
+                        "simulated rig it halves the force error below the peak, Fig. 11, while past the peak "
+                        "the effect changes sign by seed: docs/calibration.md)")
     g.add_argument("--length-operators", type=_operators, default=8, metavar="N",
                    help="play operators of the PI length model (default: %(default)s, at most 64)")
     cal.add_argument("--progress", action="store_true", help=_PROGRESS_HELP)
