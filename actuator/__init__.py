@@ -7,9 +7,8 @@ start-up — stays free of numpy/scipy.
 Modules: :mod:`actuator.model` (L(F,P), dynamic model), :mod:`actuator.params` (parameter file),
 :mod:`actuator.recording` (CSV contract), :mod:`actuator.calibration` (fit),
 :mod:`actuator.observer` (hybrid EKF-optimisation observer), :mod:`actuator.length`
-(hysteresis-aware length estimator), :mod:`actuator.stop_length` (its forward-model successor, library
-only so far), :mod:`actuator.control` (PID +
-feedforward), :mod:`actuator.errors` (user-facing errors).
+(hysteresis-aware length estimator), :mod:`actuator.stop_length` (the opt-in forward length model),
+:mod:`actuator.control` (PID + feedforward), :mod:`actuator.errors` (user-facing errors).
 """
 
 from __future__ import annotations
@@ -64,7 +63,7 @@ _EXPORTS: dict[str, str] = {
     "fit_pi_length": "actuator.length",
     "identify_length_model": "actuator.length",
     "estimator_for": "actuator.length",
-    # the forward stop-operator length model (library only, not yet in the parameter file)
+    # the forward stop-operator length model (opt-in: ptca calibrate --length-model stop)
     "StopLengthModel": "actuator.stop_length",
     "StopLengthEstimator": "actuator.stop_length",
     "fit_stop_length": "actuator.stop_length",

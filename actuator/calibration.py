@@ -106,6 +106,10 @@ class CalibrationOptions:
     force_process_n_per_s2: float | None = None  #: None → from the force data (or the default)
     fit_length_model: bool = True  #: identify the PI length model where force and length are recorded
     length_operators: int = 8  #: play operators of the PI length model
+    #: which length model: "pi" (Prandtl–Ishlinskii from force, actuator.length) or "stop" (the forward
+    #: stop-operator model of force in length, inverted online, actuator.stop_length; beyond the paper,
+    #: opt-in: docs/calibration.md)
+    length_model: str = "pi"
     #: fit a gain on the model's swing per calibrated pressure level (actuator.model.SwingGain); off by
     #: default: it helps estimation on the simulated Fig. 7 but not self-sensed length control
     #: (docs/calibration.md, measured trade-off)
@@ -124,6 +128,8 @@ class CalibrationOptions:
             raise ValueError("force_process_n_per_s2 must be > 0")
         if not 1 <= self.length_operators <= 64:
             raise ValueError(f"length_operators must be 1..64, got {self.length_operators}")
+        if self.length_model not in ("pi", "stop"):
+            raise ValueError(f"length_model must be 'pi' or 'stop', got {self.length_model!r}")
 
 
 @dataclass(frozen=True)
@@ -233,10 +239,47 @@ def _swing_report_lines(fit: SwingGainFit | None) -> list[str]:
             + " (gain@MPa)"]
 
 
+@dataclass(frozen=True)
+class _StopLengthStats:
+    """Length statistics of a stop length model on its calibration recordings (for the report / file)."""
+
+    model: Any
+    rmse_mm: float
+    eq1_rmse_mm: float
+    n: int
+
+
+def _identify_stop_length(recs, dynamic, slack_fraction: float) -> LengthFit:
+    """The forward stop-operator length model on the recordings' rows with force and length (in the given
+    order, one sequence), with its length RMSE when run online over them and Eq. 1's on the same taut rows."""
+    from actuator.stop_length import fit_stop_length
+
+    f = np.concatenate([r.force_n for r in recs])
+    x = np.concatenate([r.length_mm for r in recs])
+    p = np.concatenate([r.pressure_mpa for r in recs])
+    ok = np.isfinite(f) & np.isfinite(x) & np.isfinite(p)
+    try:
+        model = fit_stop_length(f[ok], x[ok], p[ok], slack_fraction=slack_fraction)
+    except ValueError as exc:
+        return LengthFit(None, str(exc))
+    xe = model.length_mm(f[ok], p[ok])
+    taut = f[ok] > slack_fraction * float(np.max(f[ok]))
+    rmse = float(np.sqrt(np.mean((xe[taut] - x[ok][taut]) ** 2)))
+    eq1 = dynamic.length_mm(f[ok][taut], p[ok][taut]) if hasattr(dynamic, "length_mm") else None
+    eq1_rmse = float(np.sqrt(np.mean((eq1 - x[ok][taut]) ** 2))) if eq1 is not None else math.nan
+    return LengthFit(_StopLengthStats(model, rmse, eq1_rmse, int(taut.sum())))
+
+
 def _length_report_line(fit: LengthFit) -> str:
     m = fit.model
     if m is None:
-        return f"length model (Prandtl-Ishlinskii): not identified ({fit.note})"
+        return f"length model: not identified ({fit.note})"
+    if isinstance(m, _StopLengthStats):
+        sm = m.model
+        gain = (f", {100 * (1 - m.rmse_mm / m.eq1_rmse_mm):.0f}% lower" if m.eq1_rmse_mm > 0 else "")
+        return (f"length model (forward stop operators, {sm.n_operators} stops on length, c = {sm.c_n_per_mpa:.4g} "
+                f"N/MPa): force RMSE {sm.rmse_n:.4f} N; length RMSE online {m.rmse_mm:.3f} mm vs Eq. 1 "
+                f"{m.eq1_rmse_mm:.3f} mm on the same {m.n} taut samples{gain}")
     gain = (f", {100 * (1 - m.rmse_mm / m.eq1_rmse_mm):.0f}% lower" if m.eq1_rmse_mm > 0 else "")
     return (f"length model (Prandtl-Ishlinskii, {m.n_operators} plays on F - cP, c = {m.c_n_per_mpa:.4g} N/MPa): "
             f"length RMSE {m.rmse_mm:.3f} mm vs Eq. 1 {m.eq1_rmse_mm:.3f} mm on the same {m.n} taut "
@@ -838,8 +881,11 @@ def calibrate(recordings: Sequence[Recording], options: CalibrationOptions | Non
     else:
         if progress:
             progress(0.92, "length model")
-        length = identify_length_model(recs, dyn.model, n_operators=opt.length_operators,
-                                       slack_fraction=opt.slack_fraction)
+        if opt.length_model == "stop":
+            length = _identify_stop_length(recs, dyn.model, opt.slack_fraction)
+        else:
+            length = identify_length_model(recs, dyn.model, n_operators=opt.length_operators,
+                                           slack_fraction=opt.slack_fraction)
         if not length.fitted:
             warnings.append(f"length model: not identified ({length.note})")
         elif not dyn.fitted:
@@ -895,6 +941,8 @@ def calibrate(recordings: Sequence[Recording], options: CalibrationOptions | Non
         warnings.append(f"length range: default {x_range} mm kept (no length_mm variation recorded)")
     ranges = Ranges(force_n=(max(f_lo, 0.0), f_hi), pressure_mpa=(p_lo, p_hi), length_mm=x_range)
 
+    # the model the parameter file carries (a stop model comes with its online length statistics)
+    hyst = length.model.model if isinstance(length.model, _StopLengthStats) else length.model
     elapsed = time.perf_counter() - t0
     fit_doc = {
         "r2": fit.r2,
@@ -911,9 +959,9 @@ def calibrate(recordings: Sequence[Recording], options: CalibrationOptions | Non
         "best_start": fit.best_start,
         "nfev_polish": fit.nfev_polish,
         "dynamic": {"fitted": dyn.fitted, "n": dyn.n, "rmse_n": dyn.rmse_n, "r2": dyn.r2, "note": dyn.note},
-        "length_model": ({"fitted": True, "kind": "pi-length", "n": length.model.n, "rmse_mm": length.model.rmse_mm,
-                          "eq1_rmse_mm": length.model.eq1_rmse_mm, "note": ""} if length.fitted
-                         else {"fitted": False, "note": length.note}),
+        "length_model": ({"fitted": True, "kind": hyst.to_json_dict()["kind"], "n": length.model.n,
+                          "rmse_mm": length.model.rmse_mm, "eq1_rmse_mm": length.model.eq1_rmse_mm, "note": ""}
+                         if length.fitted else {"fitted": False, "note": length.note}),
         "swing_gain": (None if swing is None else
                        {"fitted": swing.gain is not None, "n": swing.n, "rmse_before_uh": swing.rmse_before_uh,
                         "rmse_after_uh": swing.rmse_after_uh, "robust_std_after_uh": swing.robust_std_after_uh,
@@ -932,7 +980,7 @@ def calibrate(recordings: Sequence[Recording], options: CalibrationOptions | Non
         "versions": {"numpy": np.__version__, "scipy": _scipy_version()},
     }
     params = ActuatorParams(inductance=fit.model, dynamic=dyn.model, noise=noise, ranges=ranges,
-                            hysteresis=length.model, swing_gain=None if swing is None else swing.gain,
+                            hysteresis=hyst, swing_gain=None if swing is None else swing.gain,
                             fit=_json_safe(fit_doc), provenance=_json_safe(provenance))
     if progress:
         progress(1.0, "done")

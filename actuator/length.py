@@ -44,6 +44,7 @@ __all__ = [
     "fit_pi_length",
     "identify_length_model",
     "estimator_for",
+    "length_model_from_json",
 ]
 
 #: The ``kind`` tag of the parameter file's ``hysteresis`` section.
@@ -215,12 +216,32 @@ class PILengthEstimator:
         return x
 
 
-def estimator_for(params) -> PILengthEstimator | None:
+def estimator_for(params):
     """The live process's length estimator for an :class:`~actuator.params.ActuatorParams`: a fresh
-    :class:`PILengthEstimator` when the parameter file has a ``hysteresis`` section, else None (the
+    streaming estimator of the parameter file's ``hysteresis`` model (:class:`PILengthEstimator`, or
+    :class:`actuator.stop_length.StopLengthEstimator` for a ``stop-length`` section), else None (the
     observer then uses the dynamic model, Eq. 1)."""
+    from actuator.stop_length import StopLengthModel
+
     model = getattr(params, "hysteresis", None)
-    return model.estimator() if isinstance(model, PILengthModel) else None
+    return model.estimator() if isinstance(model, PILengthModel | StopLengthModel) else None
+
+
+def length_model_from_json(doc: Any):
+    """A ``hysteresis`` section → :class:`PILengthModel` (kind ``pi-length``) or
+    :class:`actuator.stop_length.StopLengthModel` (kind ``stop-length``); :class:`LengthModelError` names
+    the key within the section."""
+    from actuator.stop_length import STOP_LENGTH_KIND, StopLengthModel
+
+    if isinstance(doc, dict) and doc.get("kind") == STOP_LENGTH_KIND:
+        try:
+            return StopLengthModel.from_json_dict(doc)
+        except (ValueError, KeyError, TypeError) as exc:
+            raise LengthModelError("", str(exc)) from None
+    if isinstance(doc, dict) and doc.get("kind") != LENGTH_MODEL_KIND:
+        raise LengthModelError("kind", f"unknown length model {doc.get('kind')!r} "
+                               f"(this ptca reads '{LENGTH_MODEL_KIND}' and '{STOP_LENGTH_KIND}')")
+    return PILengthModel.from_json_dict(doc)
 
 
 # ---------------------------------------------------------------------------------- identification

@@ -148,7 +148,7 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
         subsample=args.subsample, level_tolerance_mpa=args.level_tolerance, range_margin=args.range_margin,
         fit_dynamic=not args.no_dynamic, force_process_n_per_s2=args.force_process_noise,
         fit_length_model=not args.no_length_model, length_operators=args.length_operators,
-        fit_swing_gain=args.swing_gain,
+        fit_swing_gain=args.swing_gain, length_model=args.length_model,
     )
     result = calibrate(recs, opts, progress=lambda f, m: bar(0.1 + 0.9 * f, m))
     bar.done()
@@ -266,7 +266,9 @@ def _cmd_estimate(args: argparse.Namespace) -> int:
         rej = int(np.sum(cols["rejected"]))
         print(f"estimated {rec.n_rows} samples of {rec.path} in {elapsed:.2f} s ({rate:,.0f} samples/s)"
               f"{' with RTS smoothing' if args.smooth else ''}; {rej} samples without an update")
-        print("  length model: " + ("Prandtl-Ishlinskii (the parameter file's hysteresis section)"
+        kind = params.hysteresis.to_json_dict()["kind"] if params.hysteresis is not None else ""
+        name = "Prandtl-Ishlinskii" if kind == "pi-length" else "forward stop operators"
+        print("  length model: " + (f"{name} (the parameter file's hysteresis section)"
                                     if length_model == "pi" else "dynamic, x = x0 + (F - cP)/k (Eq. 1)"))
         lines = []
         rows_m = [("force", cols["force_n"], rec.force_n, "N"), ("length", cols["length_mm"], rec.length_mm, "mm")]
@@ -322,7 +324,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     g.add_argument("--force-process-noise", type=_positive_float, default=None, metavar="N/S2",
                    help="observer force process noise (default: from the force data)")
     g.add_argument("--no-length-model", action="store_true",
-                   help="do not identify the hysteresis-aware (Prandtl-Ishlinskii) length model")
+                   help="do not identify the hysteresis-aware length model")
+    g.add_argument("--length-model", choices=("pi", "stop"), default="pi",
+                   help="hysteresis-aware length model: 'pi' (Prandtl-Ishlinskii from force, default) or 'stop' "
+                        "(forward stop operators on length, inverted online; beyond the paper, new: "
+                        "docs/calibration.md)")
     g.add_argument("--swing-gain", action="store_true",
                    help="also fit a gain on the model's swing per pressure level (beyond the paper; on the "
                         "simulated rig it halves the force error below the peak, Fig. 11, while past the peak "
@@ -349,8 +355,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     est.add_argument("--cutoff", type=_positive_float, default=None, metavar="HZ",
                      help="inductance low-pass cutoff (default: the observer's 10 Hz)")
     est.add_argument("--length-model", choices=["auto", "dynamic", "pi"], default="auto",
-                     help="length from the hysteresis-aware PI model ('pi') or the dynamic model, Eq. 1 "
-                     "('dynamic'); 'auto' (default): PI when the parameter file has it, as the live process")
+                     help="length from the parameter file's hysteresis-aware model ('pi': its PI or stop model, "
+                     "whichever ptca calibrate wrote) or the dynamic model, Eq. 1 ('dynamic'); 'auto' "
+                     "(default): the hysteresis-aware one when the file has it, as the live process")
     est.add_argument("--progress", action="store_true", help=_PROGRESS_HELP)
     est.add_argument("-q", "--quiet", action="store_true", help="print nothing but errors")
     est.set_defaults(func=_cmd_estimate)

@@ -35,7 +35,7 @@ from pathlib import Path
 from typing import Any
 
 from actuator.errors import InputError
-from actuator.length import LengthModelError, PILengthModel
+from actuator.length import LengthModelError, PILengthModel, length_model_from_json
 from actuator.model import N_PARAMS, DynamicModel, InductanceModel, SwingGain
 
 __all__ = ["PARAMS_FORMAT", "PARAMS_VERSION", "NoiseLevels", "Ranges", "ActuatorParams"]
@@ -99,16 +99,19 @@ class ActuatorParams:
     dynamic: DynamicModel = DynamicModel()
     noise: NoiseLevels = NoiseLevels()
     ranges: Ranges = Ranges()
-    hysteresis: PILengthModel | None = None  #: optional hysteresis-aware length model (actuator.length)
+    hysteresis: Any = None  #: optional length model: PILengthModel or StopLengthModel (actuator.length)
     swing_gain: SwingGain | None = None  #: optional per-pressure gain on the swing (actuator.model)
     fit: dict[str, Any] = field(default_factory=dict)
     provenance: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
+        from actuator.stop_length import StopLengthModel
+
         if isinstance(self.hysteresis, dict):  # the section as read from JSON
-            object.__setattr__(self, "hysteresis", PILengthModel.from_json_dict(self.hysteresis))
-        elif self.hysteresis is not None and not isinstance(self.hysteresis, PILengthModel):
-            raise ValueError(f"hysteresis must be a PILengthModel or None, got {type(self.hysteresis).__name__}")
+            object.__setattr__(self, "hysteresis", length_model_from_json(self.hysteresis))
+        elif self.hysteresis is not None and not isinstance(self.hysteresis, PILengthModel | StopLengthModel):
+            raise ValueError("hysteresis must be a PILengthModel, a StopLengthModel or None, got "
+                             f"{type(self.hysteresis).__name__}")
 
     # ------------------------------------------------------------------ JSON
     def to_json_dict(self) -> dict[str, Any]:
@@ -189,7 +192,7 @@ class ActuatorParams:
             hyst = doc.get("hysteresis")
             if hyst is not None:
                 try:
-                    hyst = PILengthModel.from_json_dict(hyst)
+                    hyst = length_model_from_json(hyst)
                 except LengthModelError as exc:
                     raise bad(exc.reason, "hysteresis" + (f".{exc.key}" if exc.key else "")) from None
             sg = doc.get("swing_gain")

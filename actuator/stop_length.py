@@ -1,7 +1,8 @@
 """Length from force through a *forward* stop-operator model, inverted online — pure maths, no I/O.
 
-Not yet used by ``ptca calibrate`` / ``ptca estimate`` (they use the PI model of :mod:`actuator.length`);
-this is the tested library half of its successor (docs/observer.md, "Where the PI model falls short").
+Opt-in: ``ptca calibrate --length-model stop`` stores it as the parameter file's ``hysteresis`` section
+(kind ``stop-length``), which ``ptca estimate`` and the live process then use; the default stays the PI
+model of :mod:`actuator.length` (docs/observer.md, "Where the PI model falls short").
 
 Model (force as a hysteretic function of length, as the actuator is built: the stage sets the length,
 the coil answers with a force; pressure's part is additive, Fig. 4b)::
@@ -23,12 +24,16 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
 from actuator.hysteresis import play_outputs
 
-__all__ = ["StopLengthModel", "StopLengthEstimator", "fit_stop_length"]
+__all__ = ["STOP_LENGTH_KIND", "StopLengthModel", "StopLengthEstimator", "fit_stop_length"]
+
+#: The ``kind`` tag of this model in the parameter file's ``hysteresis`` section.
+STOP_LENGTH_KIND = "stop-length"
 
 #: the inversion stops when the bracket, or a Newton step, is narrower than this (mm)
 _X_TOL_MM = 1e-7
@@ -74,8 +79,52 @@ class StopLengthModel:
         a0, a1, a2, a3 = self.poly_n
         return a0 + e * (a1 + e * (a2 + e * a3)) + stops @ np.asarray(self.weights_n_per_mm) + self.c_n_per_mpa * p
 
+    @property
+    def n_operators(self) -> int:
+        return len(self.thresholds_mm)
+
     def estimator(self) -> StopLengthEstimator:
+        """A fresh streaming estimator (relaxed at its first sample)."""
         return StopLengthEstimator(self)
+
+    def length_mm(self, force_n, pressure_mpa) -> np.ndarray:
+        """Batch length for a force/pressure sequence (time order): the streaming estimator run over it."""
+        est = self.estimator()
+        f = np.asarray(force_n, dtype=float).tolist()
+        p = np.asarray(pressure_mpa, dtype=float).tolist()
+        return np.array([est.update(a, b) for a, b in zip(f, p, strict=True)], dtype=float)
+
+    # ------------------------------------------------------------------ JSON (params 'hysteresis')
+    def to_json_dict(self) -> dict[str, Any]:
+        return {"kind": STOP_LENGTH_KIND,
+                "form": "F - c*P = a0 + a1*e + a2*e^2 + a3*e^3 + sum_i w_i*stop_{r_i}(x), e = x - x_ref",
+                "x_ref_mm": self.x_ref_mm, "x_max_mm": self.x_max_mm, "poly_n": list(self.poly_n),
+                "thresholds_mm": list(self.thresholds_mm), "weights_n_per_mm": list(self.weights_n_per_mm),
+                "c_n_per_mpa": self.c_n_per_mpa,
+                "fit": {"rmse_n": self.rmse_n if math.isfinite(self.rmse_n) else None, "n": self.n}}
+
+    @classmethod
+    def from_json_dict(cls, doc: Any) -> StopLengthModel:
+        """Validate a ``hysteresis`` section of this kind; ValueError (``LengthModelError`` via
+        :func:`actuator.length.length_model_from_json`) names the rule."""
+        def numbers(k: str, n: int | None = None) -> tuple[float, ...]:
+            v = doc.get(k)
+            if not isinstance(v, list) or (n is not None and len(v) != n) or not all(
+                    isinstance(x, int | float) and not isinstance(x, bool) for x in v):
+                raise ValueError(f"{k}: must be a list of {n or 'some'} numbers")
+            return tuple(float(x) for x in v)
+
+        for k in ("x_ref_mm", "x_max_mm", "c_n_per_mpa"):
+            v = doc.get(k)
+            if isinstance(v, bool) or not isinstance(v, int | float):
+                raise ValueError(f"{k}: must be a number")
+        fit = doc.get("fit") or {}
+        rmse = fit.get("rmse_n") if isinstance(fit, dict) else None
+        n = fit.get("n", 0) if isinstance(fit, dict) else 0
+        return cls(x_ref_mm=float(doc["x_ref_mm"]), x_max_mm=float(doc["x_max_mm"]),
+                   poly_n=numbers("poly_n", 4), thresholds_mm=numbers("thresholds_mm"),
+                   weights_n_per_mm=numbers("weights_n_per_mm"), c_n_per_mpa=float(doc["c_n_per_mpa"]),
+                   rmse_n=math.nan if rmse is None else float(rmse), n=int(n) if isinstance(n, int) else 0)
 
 
 class StopLengthEstimator:

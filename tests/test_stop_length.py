@@ -119,3 +119,76 @@ def test_fit_refuses_data_without_taut_samples():
         fit_stop_length(np.zeros(100), x, np.zeros(100))
     with pytest.raises(ValueError, match="too few taut samples"):  # no complete row at all
         fit_stop_length(np.full(100, np.nan), x, np.zeros(100))
+
+
+# ------------------------------------------------------------- parameter file and CLI (opt-in model)
+def test_cli_calibrate_length_model_stop_stores_it_and_estimate_uses_it(tmp_path):
+    """``ptca calibrate --length-model stop`` writes a ``stop-length`` section that loads back equal, the live
+    process's ``estimator_for`` streams it, and ``ptca estimate`` uses it by default; on the simulated rig its
+    length error from the true force is below the PI model's (bench/bench_length_models.py)."""
+    import json
+
+    from actuator.length import estimator_for
+    from actuator.params import ActuatorParams
+    from actuator.recording import read_recording
+    from actuator.stop_length import StopLengthEstimator
+    from sim import datasets
+    from tests.test_length import _metric
+    from tests.test_offline_cli import ptca
+
+    iso = datasets.isobaric(seed=1, rate_hz=20.0, levels_mpa=[0.0, 0.2, 0.4, 0.6], cycles=1)
+    fig7 = datasets.fig7(seed=3, rate_hz=50.0, levels_mpa=[0.0, 0.3, 0.6])
+    cal, val = tmp_path / "iso.csv", tmp_path / "fig7.csv"
+    datasets.write_csv(iso, cal)
+    datasets.write_csv(fig7, val)
+    out = {}
+    for kind in ("pi", "stop"):
+        params = tmp_path / f"{kind}.json"
+        r = ptca("calibrate", cal, "-o", params, "--starts", "2", "--length-model", kind)
+        assert r.returncode == 0, r.stderr
+        out[kind] = (params, r)
+    params, r = out["stop"]
+    line = next(ln for ln in r.stdout.splitlines() if ln.startswith("length model"))
+    assert "forward stop operators" in line and "vs Eq. 1" in line
+    doc = json.loads(params.read_text())
+    assert doc["hysteresis"]["kind"] == "stop-length" and doc["fit"]["length_model"]["kind"] == "stop-length"
+    loaded = ActuatorParams.load(params)
+    assert loaded.hysteresis.to_json_dict() == doc["hysteresis"]
+    assert isinstance(estimator_for(loaded), StopLengthEstimator)
+    # the model alone, fed the held-out run's true force: better than the PI model
+    c = read_recording(val)
+    truth = datasets.fig7(seed=3, rate_hz=50.0, levels_mpa=[0.0, 0.3, 0.6]).columns
+    f, pres, x = truth["true_force_N"], c.pressure_mpa, truth["true_length_mm"]
+    taut = f > 0.05
+    rmse = {k: float(np.sqrt(np.mean((ActuatorParams.load(out[k][0]).hysteresis.length_mm(f, pres) - x)[taut] ** 2)))
+            for k in out}
+    assert rmse["stop"] < rmse["pi"], rmse
+    est = ptca("estimate", val, "--params", params, "-o", tmp_path / "est.csv")
+    assert est.returncode == 0, est.stderr
+    assert "length model: forward stop operators" in est.stdout
+    assert _metric(est.stdout, "length") > 0
+
+
+def test_a_bad_stop_length_section_is_one_line_naming_it(tmp_path):
+    from actuator.calibration import CalibrationOptions, calibrate
+    from actuator.errors import InputError
+    from actuator.params import ActuatorParams
+    from actuator.recording import read_recording
+    from tests.test_offline_cli import CAL
+
+    res = calibrate([read_recording(CAL)], CalibrationOptions(length_model="stop", n_starts=2))
+    p = tmp_path / "p.json"
+    res.params.save(p)
+    import json
+
+    doc = json.loads(p.read_text())
+    doc["hysteresis"]["weights_n_per_mm"][0] = -1.0
+    p.write_text(json.dumps(doc))
+    with pytest.raises(InputError, match=r"hysteresis.*weights must be >= 0"):
+        ActuatorParams.load(p)
+    doc["hysteresis"]["poly_n"] = [1.0, 2.0]
+    p.write_text(json.dumps(doc))
+    with pytest.raises(InputError, match=r"hysteresis.*poly_n: must be a list of 4 numbers"):
+        ActuatorParams.load(p)
+    with pytest.raises(ValueError, match="length_model must be 'pi' or 'stop'"):
+        CalibrationOptions(length_model="preisach")
