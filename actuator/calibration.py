@@ -111,8 +111,8 @@ class CalibrationOptions:
     #: opt-in: docs/calibration.md)
     length_model: str = "pi"
     #: fit a gain on the model's swing per calibrated pressure level (actuator.model.SwingGain); off by
-    #: default: it helps estimation on the simulated Fig. 7 but not self-sensed length control
-    #: (docs/calibration.md, measured trade-off)
+    #: default: below the peak it halves the simulated force error, past it the effect changes sign by
+    #: seed (docs/calibration.md, measured)
     fit_swing_gain: bool = False
 
     def __post_init__(self) -> None:
@@ -265,8 +265,7 @@ def _identify_stop_length(recs, dynamic, slack_fraction: float) -> LengthFit:
     xe = model.length_mm(f[ok], p[ok])
     taut = f[ok] > slack_fraction * float(np.max(f[ok]))
     rmse = float(np.sqrt(np.mean((xe[taut] - x[ok][taut]) ** 2)))
-    eq1 = dynamic.length_mm(f[ok][taut], p[ok][taut]) if hasattr(dynamic, "length_mm") else None
-    eq1_rmse = float(np.sqrt(np.mean((eq1 - x[ok][taut]) ** 2))) if eq1 is not None else math.nan
+    eq1_rmse = float(np.sqrt(np.mean((dynamic.length_mm(f[ok][taut], p[ok][taut]) - x[ok][taut]) ** 2)))
     return LengthFit(_StopLengthStats(model, rmse, eq1_rmse, int(taut.sum())))
 
 
