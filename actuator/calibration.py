@@ -32,7 +32,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from datetime import UTC, datetime
 from typing import Any
 
@@ -44,6 +44,7 @@ from actuator.length import LengthFit, identify_length_model
 from actuator.model import FORCE_FLOOR_N, N_PARAMS, DynamicModel, InductanceModel, SwingGain, inductance_uh, lambdas
 from actuator.params import ActuatorParams, NoiseLevels, Ranges
 from actuator.recording import FORCE_COL, Recording
+from actuator.stop_length import StopLengthModel, fit_stop_length
 
 __all__ = [
     "CalibrationOptions",
@@ -239,21 +240,9 @@ def _swing_report_lines(fit: SwingGainFit | None) -> list[str]:
             + " (gain@MPa)"]
 
 
-@dataclass(frozen=True)
-class _StopLengthStats:
-    """Length statistics of a stop length model on its calibration recordings (for the report / file)."""
-
-    model: Any
-    rmse_mm: float
-    eq1_rmse_mm: float
-    n: int
-
-
 def _identify_stop_length(recs, dynamic, slack_fraction: float) -> LengthFit:
     """The forward stop-operator length model on the recordings' rows with force and length (in the given
     order, one sequence), with its length RMSE when run online over them and Eq. 1's on the same taut rows."""
-    from actuator.stop_length import fit_stop_length
-
     f = np.concatenate([r.force_n for r in recs])
     x = np.concatenate([r.length_mm for r in recs])
     p = np.concatenate([r.pressure_mpa for r in recs])
@@ -266,20 +255,18 @@ def _identify_stop_length(recs, dynamic, slack_fraction: float) -> LengthFit:
     taut = f[ok] > slack_fraction * float(np.max(f[ok]))
     rmse = float(np.sqrt(np.mean((xe[taut] - x[ok][taut]) ** 2)))
     eq1_rmse = float(np.sqrt(np.mean((dynamic.length_mm(f[ok][taut], p[ok][taut]) - x[ok][taut]) ** 2)))
-    return LengthFit(_StopLengthStats(model, rmse, eq1_rmse, int(taut.sum())))
+    return LengthFit(replace(model, rmse_mm=rmse, eq1_rmse_mm=eq1_rmse))
 
 
 def _length_report_line(fit: LengthFit) -> str:
     m = fit.model
     if m is None:
         return f"length model: not identified ({fit.note})"
-    if isinstance(m, _StopLengthStats):
-        sm = m.model
-        gain = (f", {100 * (1 - m.rmse_mm / m.eq1_rmse_mm):.0f}% lower" if m.eq1_rmse_mm > 0 else "")
-        return (f"length model (forward stop operators, {sm.n_operators} stops on length, c = {sm.c_n_per_mpa:.4g} "
-                f"N/MPa): force RMSE {sm.rmse_n:.4f} N; length RMSE online {m.rmse_mm:.3f} mm vs Eq. 1 "
-                f"{m.eq1_rmse_mm:.3f} mm on the same {m.n} taut samples{gain}")
     gain = (f", {100 * (1 - m.rmse_mm / m.eq1_rmse_mm):.0f}% lower" if m.eq1_rmse_mm > 0 else "")
+    if isinstance(m, StopLengthModel):
+        return (f"length model (forward stop operators, {m.n_operators} stops on length, c = {m.c_n_per_mpa:.4g} "
+                f"N/MPa): force RMSE {m.rmse_n:.4f} N; length RMSE online {m.rmse_mm:.3f} mm vs Eq. 1 "
+                f"{m.eq1_rmse_mm:.3f} mm on the same {m.n} taut samples{gain}")
     return (f"length model (Prandtl-Ishlinskii, {m.n_operators} plays on F - cP, c = {m.c_n_per_mpa:.4g} N/MPa): "
             f"length RMSE {m.rmse_mm:.3f} mm vs Eq. 1 {m.eq1_rmse_mm:.3f} mm on the same {m.n} taut "
             f"samples{gain}")
@@ -940,8 +927,6 @@ def calibrate(recordings: Sequence[Recording], options: CalibrationOptions | Non
         warnings.append(f"length range: default {x_range} mm kept (no length_mm variation recorded)")
     ranges = Ranges(force_n=(max(f_lo, 0.0), f_hi), pressure_mpa=(p_lo, p_hi), length_mm=x_range)
 
-    # the model the parameter file carries (a stop model comes with its online length statistics)
-    hyst = length.model.model if isinstance(length.model, _StopLengthStats) else length.model
     elapsed = time.perf_counter() - t0
     fit_doc = {
         "r2": fit.r2,
@@ -958,7 +943,7 @@ def calibrate(recordings: Sequence[Recording], options: CalibrationOptions | Non
         "best_start": fit.best_start,
         "nfev_polish": fit.nfev_polish,
         "dynamic": {"fitted": dyn.fitted, "n": dyn.n, "rmse_n": dyn.rmse_n, "r2": dyn.r2, "note": dyn.note},
-        "length_model": ({"fitted": True, "kind": hyst.to_json_dict()["kind"], "n": length.model.n,
+        "length_model": ({"fitted": True, "kind": length.model.to_json_dict()["kind"], "n": length.model.n,
                           "rmse_mm": length.model.rmse_mm, "eq1_rmse_mm": length.model.eq1_rmse_mm, "note": ""}
                          if length.fitted else {"fitted": False, "note": length.note}),
         "swing_gain": (None if swing is None else
@@ -979,7 +964,7 @@ def calibrate(recordings: Sequence[Recording], options: CalibrationOptions | Non
         "versions": {"numpy": np.__version__, "scipy": _scipy_version()},
     }
     params = ActuatorParams(inductance=fit.model, dynamic=dyn.model, noise=noise, ranges=ranges,
-                            hysteresis=hyst, swing_gain=None if swing is None else swing.gain,
+                            hysteresis=length.model, swing_gain=None if swing is None else swing.gain,
                             fit=_json_safe(fit_doc), provenance=_json_safe(provenance))
     if progress:
         progress(1.0, "done")

@@ -52,6 +52,8 @@ class StopLengthModel:
     c_n_per_mpa: float
     rmse_n: float = math.nan  #: force RMSE of the fit on its taut samples
     n: int = 0  #: taut samples of the fit
+    rmse_mm: float = math.nan  #: length RMSE of the online inverse on those samples (as PILengthModel's)
+    eq1_rmse_mm: float = math.nan  #: Eq. 1 length RMSE on the same samples
 
     def __post_init__(self) -> None:
         vals = (self.x_ref_mm, self.x_max_mm, *self.poly_n, *self.thresholds_mm, *self.weights_n_per_mm,
@@ -101,7 +103,8 @@ class StopLengthModel:
                 "x_ref_mm": self.x_ref_mm, "x_max_mm": self.x_max_mm, "poly_n": list(self.poly_n),
                 "thresholds_mm": list(self.thresholds_mm), "weights_n_per_mm": list(self.weights_n_per_mm),
                 "c_n_per_mpa": self.c_n_per_mpa,
-                "fit": {"rmse_n": self.rmse_n if math.isfinite(self.rmse_n) else None, "n": self.n}}
+                "fit": {"rmse_n": _num(self.rmse_n), "rmse_mm": _num(self.rmse_mm),
+                        "eq1_rmse_mm": _num(self.eq1_rmse_mm), "n": self.n}}
 
     @classmethod
     def from_json_dict(cls, doc: Any) -> StopLengthModel:
@@ -118,13 +121,22 @@ class StopLengthModel:
             v = doc.get(k)
             if isinstance(v, bool) or not isinstance(v, int | float):
                 raise ValueError(f"{k}: must be a number")
-        fit = doc.get("fit") or {}
-        rmse = fit.get("rmse_n") if isinstance(fit, dict) else None
-        n = fit.get("n", 0) if isinstance(fit, dict) else 0
+        fit = doc.get("fit") if isinstance(doc.get("fit"), dict) else {}
+        n = fit.get("n", 0)
+
+        def stat(k: str) -> float:
+            v = fit.get(k)
+            return float(v) if isinstance(v, int | float) and not isinstance(v, bool) else math.nan
+
         return cls(x_ref_mm=float(doc["x_ref_mm"]), x_max_mm=float(doc["x_max_mm"]),
                    poly_n=numbers("poly_n", 4), thresholds_mm=numbers("thresholds_mm"),
                    weights_n_per_mm=numbers("weights_n_per_mm"), c_n_per_mpa=float(doc["c_n_per_mpa"]),
-                   rmse_n=math.nan if rmse is None else float(rmse), n=int(n) if isinstance(n, int) else 0)
+                   rmse_n=stat("rmse_n"), n=n if isinstance(n, int) and not isinstance(n, bool) else 0,
+                   rmse_mm=stat("rmse_mm"), eq1_rmse_mm=stat("eq1_rmse_mm"))
+
+
+def _num(v: float) -> float | None:
+    return v if math.isfinite(v) else None  # JSON has no NaN
 
 
 class StopLengthEstimator:
