@@ -306,6 +306,14 @@ def _peak_residual(p, level_mpa: float, force: np.ndarray, res: np.ndarray) -> t
     return int(r.size), float(r.mean()) if r.size >= PEAK_MIN_SAMPLES else math.nan
 
 
+#: a pressure bin is a dwell (part of a level) when it holds this fraction of the fullest bin's samples ...
+_DWELL_FRACTION = 0.01
+#: ... and at least this many samples
+_DWELL_MIN = 5
+#: a run of adjacent dwell bins wider than this (bins of half the level tolerance) is a sweep, not a level
+_DWELL_MAX_BINS = 8
+
+
 def robust_std(x: np.ndarray) -> float:
     """1.4826 · median absolute deviation (NaN for an empty array)."""
     x = np.asarray(x, dtype=float)
@@ -321,22 +329,45 @@ def _inliers(res: np.ndarray, rstd: float) -> np.ndarray:
 
 def pressure_levels(pressure_mpa: np.ndarray, *, tolerance_mpa: float = 0.01,
                     max_levels: int = 40) -> np.ndarray:
-    """The recording's pressure levels: clusters of pressures closer than ``tolerance_mpa``.
+    """The recording's pressure levels: the pressures it dwells at.
 
-    Each level is the median of its cluster.  Pressure swept continuously (more than ``max_levels``
-    clusters) is binned into fixed-width bins instead (width: span / ``max_levels``, at least the
-    tolerance).
+    Pressures are binned ``tolerance_mpa``/2 wide; a bin holding at least :data:`_DWELL_FRACTION` of the
+    fullest bin's count (and at least :data:`_DWELL_MIN` samples) is a dwell; each run of adjacent dwell
+    bins is one level, the median of its samples.  The few samples recorded while the pressure moves
+    from one level to the next fall in sparse bins and join no level (:func:`assign_levels` still gives
+    each of them its nearest level).  Before 2026-12-14 levels were split at gaps wider than the tolerance
+    between sorted pressures, and those transition samples bridged the gaps: the simulated isobaric set's
+    14 levels came out as 9–10 (0–0.15 MPa as one "0.099 MPa" level), which misplaced the swing gain's
+    table and merged the report's rows.
+
+    Pressure swept continuously (more than ``max_levels`` levels, a run wider than
+    :data:`_DWELL_MAX_BINS` bins, or under half the samples in dwell bins) is binned into fixed-width bins
+    instead (width: span / ``max_levels``, at least the tolerance).
     """
     p = np.sort(np.asarray(pressure_mpa, dtype=float))
     if p.size == 0:
         return np.empty(0)
-    breaks = np.flatnonzero(np.diff(p) > tolerance_mpa) + 1
-    if breaks.size + 1 > max_levels:
-        width = max((p[-1] - p[0]) / max_levels, tolerance_mpa)
+    span = float(p[-1] - p[0])
+    if span <= tolerance_mpa:
+        return np.array([float(np.median(p))])
+    half = 0.5 * tolerance_mpa
+    nb = int(math.ceil(span / half)) + 1
+    idx = np.minimum(((p - p[0]) / half).astype(np.int64), nb - 1)
+    counts = np.bincount(idx, minlength=nb)
+    dense = counts >= max(_DWELL_MIN, _DWELL_FRACTION * counts.max())
+    # runs of adjacent dwell bins: [starts[i], ends[i]) in bin indices
+    edge = np.diff(np.concatenate(([0], dense.astype(np.int8), [0])))
+    starts, ends = np.flatnonzero(edge == 1), np.flatnonzero(edge == -1)
+    dwelling = int(counts[dense].sum())
+    if (starts.size > max_levels or int((ends - starts).max()) > _DWELL_MAX_BINS
+            or dwelling < 0.5 * p.size):
+        width = max(span / max_levels, tolerance_mpa)
         edges = p[0] + width * np.arange(max_levels + 1)
-        idx = np.clip(np.searchsorted(edges, p, side="right") - 1, 0, max_levels - 1)
-        return np.array([np.median(p[idx == i]) for i in np.unique(idx)])
-    return np.array([np.median(c) for c in np.split(p, breaks)])
+        bidx = np.clip(np.searchsorted(edges, p, side="right") - 1, 0, max_levels - 1)
+        return np.array([np.median(p[bidx == i]) for i in np.unique(bidx)])
+    lo = np.searchsorted(idx, starts, side="left")
+    hi = np.searchsorted(idx, ends, side="left")
+    return np.array([float(np.median(p[a:b])) for a, b in zip(lo, hi, strict=True)])
 
 
 def assign_levels(pressure_mpa: np.ndarray, levels: np.ndarray) -> np.ndarray:

@@ -155,6 +155,30 @@ def test_pressure_levels_cluster_and_bin():
     assert len(pressure_levels(np.full(10, 0.3))) == 1
 
 
+def test_pressure_levels_ignore_the_samples_between_levels():
+    # As a rig records a stepped protocol: long dwells at each level, a few samples while the valve moves the
+    # pressure to the next one.  The gaps between sorted pressures are then all narrower than the tolerance;
+    # the old gap rule merged levels (the simulated isobaric set's 14 came out as 9-10).
+    rng = np.random.default_rng(1)
+    want = np.arange(0, 0.651, 0.05)
+    parts = []
+    for a, b in zip(want[:-1], want[1:], strict=True):
+        parts.append(a + rng.normal(0, 0.001, 3000))
+        parts.append(np.linspace(a, b, 8)[1:-1])  # the transition
+    parts.append(want[-1] + rng.normal(0, 0.001, 3000))
+    p = np.concatenate(parts)
+    lv = pressure_levels(p)
+    np.testing.assert_allclose(lv, want, atol=0.001)
+    assert np.bincount(assign_levels(p, lv)).min() >= 3000
+
+
+def test_pressure_levels_of_the_simulated_isobaric_set():
+    from sim import datasets
+
+    p = datasets.isobaric(rate_hz=50.0, seed=1).columns["pressure_MPa"]
+    np.testing.assert_allclose(pressure_levels(p), np.arange(0, 0.651, 0.05), atol=0.002)
+
+
 def test_dynamic_fit_single_level_keeps_c_and_rejects_bad_stiffness():
     x = np.linspace(100, 170, 200)
     p = np.full(200, 0.3)
