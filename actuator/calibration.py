@@ -234,10 +234,11 @@ def _swing_report_lines(fit: SwingGainFit | None) -> list[str]:
     if fit.gain is None:
         return [f"swing gain per pressure: none ({fit.note})"]
     g = fit.gain
-    return [f"swing gain per pressure (L = l5 + g(P)*swing): RMSE {fit.rmse_before_uh:.4f} -> "
+    offs = g.offset_uh or (0.0,) * len(g.gain)
+    return [f"swing gain per pressure (L = l5 + o(P) + g(P)*swing): RMSE {fit.rmse_before_uh:.4f} -> "
             f"{fit.rmse_after_uh:.4f} uH on {fit.n} samples; g = "
             + ", ".join(f"{gi:.3f}@{pi:.3f}" for pi, gi in zip(g.pressure_mpa, g.gain, strict=True))
-            + " (gain@MPa)"]
+            + " (gain@MPa); o = " + ", ".join(f"{oi:+.4f}" for oi in offs) + " uH"]
 
 
 def _identify_stop_length(recs, dynamic, slack_fraction: float) -> LengthFit:
@@ -764,14 +765,12 @@ class SwingGainFit:
     robust_std_after_uh: float = math.nan
 
 
-def fit_swing_gain(model: InductanceModel, force_n: np.ndarray, pressure_mpa: np.ndarray,
-                   inductance_uh_: np.ndarray, *, tolerance_mpa: float = 0.01,
-                   max_levels: int = 40) -> SwingGainFit:
-    """One gain per calibrated pressure level on the fitted model's swing (see
-    :class:`actuator.model.SwingGain`): g_k = Σ u·(L − λ5) / Σ u² over the level's inliers, with
-    u = L_model − λ5 at the measured force.  Levels with fewer than :data:`SWING_MIN_SAMPLES` inliers or
-    a swing narrower than :data:`SWING_MIN_SPAN` of the widest are left out; fewer than two usable
-    levels → no table (one level's gain is what the global fit already found)."""
+def _level_lines(model: InductanceModel, force_n, pressure_mpa, inductance_uh_, tolerance_mpa: float,
+                 max_levels: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[tuple]]:
+    """Per pressure level, the straight line L − λ5 = b + g·u through the level's inliers, u = L_model − λ5
+    at the measured force (the swing gain g and the level's offset b).  Levels with fewer than
+    :data:`SWING_MIN_SAMPLES` inliers or a swing narrower than :data:`SWING_MIN_SPAN` of the widest are
+    left out.  Returns (u, y = L − λ5, residual y − u, [(level MPa, mask, g, b, standard error of g)])."""
     p = model.array
     f = np.maximum(np.asarray(force_n, dtype=float), 0.0)
     pres = np.asarray(pressure_mpa, dtype=float)
@@ -788,24 +787,51 @@ def fit_swing_gain(model: InductanceModel, force_n: np.ndarray, pressure_mpa: np
         m = inl & (idx == i)
         if m.sum() >= SWING_MIN_SAMPLES:
             cand.append((float(lv), m, float(np.ptp(u[m]))))
-    if not cand:
-        return SwingGainFit(None, f"no pressure level with {SWING_MIN_SAMPLES} samples")
-    widest = max(c[2] for c in cand)
-    ps, gs, used = [], [], np.zeros(f.shape, bool)
-    lo, hi = SwingGain.GAIN_RANGE
-    departs = 0.0  # the largest |g − 1| that is significant
+    widest = max((c[2] for c in cand), default=0.0)
+    rows = []
     for lv, m, span in cand:
         if span < SWING_MIN_SPAN * widest:
             continue
-        uu = float(np.sum(u[m] ** 2))
-        g = float(np.sum(u[m] * y[m]) / uu)
+        # A free offset b per level: what λ5 (linear in P) misses at a level, and the sensor's drift while the
+        # level was recorded, move the level's L by a constant; a gain through the origin takes that for a
+        # wrong swing (0.01 uH of offset on a level whose mean swing is 0.25 uH is a 4 % gain error, i.e.
+        # 0.02 uH at the peak).  Measured: docs/calibration.md.
+        um, ym = u[m], y[m]
+        uc = um - um.mean()
+        uu = float(np.sum(uc * uc))
+        if uu <= 0.0:
+            continue
+        g = float(np.sum(uc * (ym - ym.mean())) / uu)
+        b = float(ym.mean() - g * um.mean())
+        rows.append((lv, m, g, b, robust_std(ym - b - g * um) / math.sqrt(uu)))
+    return u, y, res, rows
+
+
+def fit_swing_gain(model: InductanceModel, force_n: np.ndarray, pressure_mpa: np.ndarray,
+                   inductance_uh_: np.ndarray, *, tolerance_mpa: float = 0.01,
+                   max_levels: int = 40) -> SwingGainFit:
+    """One gain per calibrated pressure level on the fitted model's swing (see
+    :class:`actuator.model.SwingGain`): the least-squares line L − λ5 = b_k + g_k·u over the level's inliers,
+    u = L_model − λ5 at the measured force — the gain g_k and the offset b_k (what λ5 linear in P missed at
+    that level, and whatever the sensor's zero drifted by while it was recorded: one visit per level cannot
+    tell the two apart, docs/calibration.md).  Levels with fewer than :data:`SWING_MIN_SAMPLES` inliers or a
+    swing narrower than :data:`SWING_MIN_SPAN` of the widest are left out; fewer than two usable levels → no
+    table (one level's gain is what the global fit already found)."""
+    pres = np.asarray(pressure_mpa, dtype=float)
+    u, y, res, rows = _level_lines(model, force_n, pres, inductance_uh_, tolerance_mpa, max_levels)
+    if not rows:
+        return SwingGainFit(None, f"no pressure level with {SWING_MIN_SAMPLES} samples")
+    ps, gs, bs, used = [], [], [], np.zeros(u.shape, bool)
+    lo, hi = SwingGain.GAIN_RANGE
+    departs = 0.0  # the largest |g − 1| that is significant
+    for lv, m, g, b, se in rows:
         if not lo <= g <= hi:
             continue
-        se = robust_std(y[m] - g * u[m]) / math.sqrt(uu)
         if abs(g - 1.0) > max(SWING_MIN_DEPARTURE, 3.0 * se):
             departs = max(departs, abs(g - 1.0))
         ps.append(lv)
         gs.append(g)
+        bs.append(b)
         used |= m
     if len(ps) < 2:
         return SwingGainFit(None, f"{len(ps)} usable pressure level(s); needs 2")
@@ -813,11 +839,12 @@ def fit_swing_gain(model: InductanceModel, force_n: np.ndarray, pressure_mpa: np
         return SwingGainFit(None, f"every level's gain is within {100 * SWING_MIN_DEPARTURE:g} % (or 3 standard "
                                   f"errors) of 1: the paper's model fits (largest |g - 1| "
                                   f"{max(abs(g - 1.0) for g in gs):.4f})")
-    gain = SwingGain(tuple(ps), tuple(gs))
+    gain = SwingGain(tuple(ps), tuple(gs), tuple(bs))
     before = float(np.sqrt(np.mean(res[used] ** 2)))
-    res_g = y - gain.array(pres) * u
+    res_g = y - gain.offset_array(pres) - gain.array(pres) * u
     after = float(np.sqrt(np.mean(res_g[used] ** 2)))
     return SwingGainFit(gain, "", int(used.sum()), before, after, robust_std(res_g))
+
 
 
 # ----------------------------------------------------------------------------------------- calibrate

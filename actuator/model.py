@@ -143,52 +143,77 @@ class DynamicModel:
         )
 
 
+def _interp_scalar(ps: tuple[float, ...], vs: tuple[float, ...], x: float) -> float:
+    """np.interp's rule (piecewise linear, constant beyond the ends) for one float, without numpy."""
+    if not x > ps[0]:  # also NaN → the first value
+        return vs[0]
+    if x >= ps[-1]:
+        return vs[-1]
+    i = bisect.bisect_right(ps, x)
+    w = (x - ps[i - 1]) / (ps[i] - ps[i - 1])
+    return vs[i - 1] + w * (vs[i] - vs[i - 1])
+
+
 @dataclass(frozen=True)
 class SwingGain:
-    """A per-pressure gain g(P) on the model's swing (beyond the paper, optional):
+    """A per-pressure gain g(P) on the model's swing, and an offset o(P) (beyond the paper, optional):
 
-        L(F, P) = λ5(P) + g(P)·λ1(P)·F^λ2(P)·exp(λ3(P)·F^λ4(P))
+        L(F, P) = λ5(P) + o(P) + g(P)·λ1(P)·F^λ2(P)·exp(λ3(P)·F^λ4(P))
 
-    g is piecewise linear through ``(pressure_mpa[i], gain[i])`` and constant beyond the first and
-    last points.  Why: the paper's λi are linear in P, so a swing whose amplitude depends on P in any
-    other way leaves a residual of one sign per pressure level (``ptca calibrate``'s per-level mean
-    residual), and near the peak of L(F) such an offset moves the estimate by ~1 N or hides the peak
-    from the observer.  ``ptca calibrate --swing-gain`` fits one gain per calibrated pressure level (least squares of
-    the measured L − λ5 on the model's swing at the measured force).
+    g and o are piecewise linear through ``(pressure_mpa[i], gain[i])`` / ``offset_uh[i]`` and constant
+    beyond the first and last points; no ``offset_uh`` (empty) means o = 0.  Why: the paper's λi are
+    linear in P, so a swing whose amplitude depends on P in any other way leaves a residual of one sign per
+    pressure level (``ptca calibrate``'s per-level mean residual), and near the peak of L(F) such an error
+    moves the estimate by ~1 N or hides the peak from the observer.  ``ptca calibrate --swing-gain`` fits
+    a line L − λ5 = b_k + g_k·u per calibrated pressure level (u the model's swing at the measured force);
+    o is the part of the b_k that is smooth in P (a quadratic), the rest is the sensor's drift.
     """
 
     pressure_mpa: tuple[float, ...]
     gain: tuple[float, ...]
+    offset_uh: tuple[float, ...] = ()
 
     #: gains outside this range are refused: they would mean the model does not describe the level
     GAIN_RANGE = (0.5, 2.0)
+    #: |offsets| above this (µH) are refused: an offset that large is not a correction of the model
+    OFFSET_MAX_UH = 1.0
 
     def __post_init__(self) -> None:
         ps = tuple(float(v) for v in self.pressure_mpa)
         gs = tuple(float(v) for v in self.gain)
+        os_ = tuple(float(v) for v in self.offset_uh)
         if not ps or len(ps) != len(gs):
             raise ValueError("swing gain needs as many gains as pressures (at least one)")
-        if not all(math.isfinite(v) for v in ps + gs):
-            raise ValueError("swing gain pressures and gains must be finite")
+        if os_ and len(os_) != len(ps):
+            raise ValueError("swing gain offsets: one per pressure, or none")
+        if not all(math.isfinite(v) for v in ps + gs + os_):
+            raise ValueError("swing gain pressures, gains and offsets must be finite")
         if any(b <= a for a, b in zip(ps, ps[1:], strict=False)):
             raise ValueError("swing gain pressures must be strictly increasing")
         lo, hi = self.GAIN_RANGE
         if not all(lo <= g <= hi for g in gs):
             raise ValueError(f"swing gains must be in [{lo}, {hi}], got {[round(g, 4) for g in gs]}")
+        if any(abs(o) > self.OFFSET_MAX_UH for o in os_):
+            raise ValueError(f"swing gain offsets must be within +-{self.OFFSET_MAX_UH} uH")
         object.__setattr__(self, "pressure_mpa", ps)
         object.__setattr__(self, "gain", gs)
+        object.__setattr__(self, "offset_uh", os_)
 
     def at(self, pressure_mpa: float) -> float:
         """g(P) (dimensionless), plain floats (the observer calls it once per new pressure value)."""
-        ps, gs = self.pressure_mpa, self.gain
-        if not pressure_mpa > ps[0]:  # also NaN → the first gain
-            return gs[0]
-        if pressure_mpa >= ps[-1]:
-            return gs[-1]
-        i = bisect.bisect_right(ps, pressure_mpa)
-        w = (pressure_mpa - ps[i - 1]) / (ps[i] - ps[i - 1])
-        return gs[i - 1] + w * (gs[i] - gs[i - 1])
+        return _interp_scalar(self.pressure_mpa, self.gain, pressure_mpa)
 
     def array(self, pressure_mpa) -> np.ndarray:
         """g(P) for an array of pressures (np.interp: the same piecewise-linear rule)."""
         return np.interp(np.asarray(pressure_mpa, dtype=float), self.pressure_mpa, self.gain)
+
+    def offset_at(self, pressure_mpa: float) -> float:
+        """o(P) (µH), plain floats; 0 without offsets."""
+        return _interp_scalar(self.pressure_mpa, self.offset_uh, pressure_mpa) if self.offset_uh else 0.0
+
+    def offset_array(self, pressure_mpa) -> np.ndarray:
+        """o(P) for an array of pressures (µH)."""
+        pr = np.asarray(pressure_mpa, dtype=float)
+        if not self.offset_uh:
+            return np.zeros(pr.shape)
+        return np.interp(pr, self.pressure_mpa, self.offset_uh)

@@ -286,16 +286,16 @@ def _lams(p: tuple[float, ...], pres: float) -> tuple[float, float, float, float
 
 def lams_function(params: ActuatorParams) -> Callable[[float], tuple[float, float, float, float, float]]:
     """P (MPa) → (λ1, …, λ5) of ``params``: the paper's linear-in-P λi, with λ1 scaled by the swing gain
-    g(P) when the parameter file has one (:class:`actuator.model.SwingGain`)."""
+    g(P) and o(P) added to λ5 when the parameter file has them (:class:`actuator.model.SwingGain`)."""
     p = tuple(float(v) for v in params.inductance.p)
     gain = params.swing_gain
     if gain is None:
         return partial(_lams, p)
-    at = gain.at
+    at, off = gain.at, gain.offset_at
 
     def lams(pres: float) -> tuple[float, float, float, float, float]:
         l1, l2, l3, l4, l5 = _lams(p, pres)
-        return (l1 * at(pres), l2, l3, l4, l5)
+        return (l1 * at(pres), l2, l3, l4, l5 + off(pres))
 
     return lams
 

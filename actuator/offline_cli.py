@@ -330,9 +330,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         "(forward stop operators on length, inverted online; beyond the paper, new: "
                         "docs/calibration.md)")
     g.add_argument("--swing-gain", action="store_true",
-                   help="also fit a gain on the model's swing per pressure level (beyond the paper; on the "
-                        "simulated rig it halves the force error below the peak, Fig. 11, while past the peak "
-                        "the effect changes sign by seed: docs/calibration.md)")
+                   help="also fit a gain and an offset on the model's swing per pressure level (beyond the "
+                        "paper; on the simulated rig it halves the force error below the peak, Fig. 11, and "
+                        "lowers it past the peak in 3 seeds of 4: docs/calibration.md)")
     g.add_argument("--length-operators", type=_operators, default=8, metavar="N",
                    help="play operators of the PI length model (default: %(default)s, at most 64)")
     cal.add_argument("--progress", action="store_true", help=_PROGRESS_HELP)

@@ -10,7 +10,7 @@ A versioned JSON document (``"format": "ptca-params"``, ``"version": 1``)::
       "noise": {"inductance_uh": .., "pressure_mpa": .., "force_process_n_per_s2": ..},
       "ranges": {"force_n": [lo, hi], "pressure_mpa": [lo, hi], "length_mm": [lo, hi]},
       "hysteresis": null | {"kind": "pi-length", ...},  # optional length model, see actuator.length
-      "swing_gain": null | {"pressure_mpa": [..], "gain": [..]},  # optional g(P), actuator.model.SwingGain
+      "swing_gain": null | {"pressure_mpa": [..], "gain": [..], "offset_uh": [..]},  # optional g, o: model.SwingGain
       "fit": {...},                                     # statistics of the fit (R², RMSE, per level)
       "provenance": {...}                               # source files, dates, tool version
     }
@@ -128,8 +128,10 @@ class ActuatorParams:
             "ranges": {k: list(v) for k, v in asdict(self.ranges).items()},
             "hysteresis": None if self.hysteresis is None else self.hysteresis.to_json_dict(),
             "swing_gain": None if self.swing_gain is None else {
-                "form": "L = l5 + g(P)*l1*F^l2*exp(l3*F^l4), g piecewise linear in P, constant beyond the ends",
-                "pressure_mpa": list(self.swing_gain.pressure_mpa), "gain": list(self.swing_gain.gain)},
+                "form": "L = l5 + o(P) + g(P)*l1*F^l2*exp(l3*F^l4), g and o piecewise linear in P, constant "
+                        "beyond the ends (no offset_uh: o = 0)",
+                "pressure_mpa": list(self.swing_gain.pressure_mpa), "gain": list(self.swing_gain.gain),
+                **({"offset_uh": list(self.swing_gain.offset_uh)} if self.swing_gain.offset_uh else {})},
             "fit": self.fit,
             "provenance": self.provenance,
         }
@@ -205,8 +207,12 @@ class ActuatorParams:
                     if not isinstance(v, list) or not v:
                         raise bad("must be a non-empty list of numbers", f"swing_gain.{k}")
                     lists[k] = tuple(num({"v": x}, "v", f"swing_gain.{k}[{i}]") for i, x in enumerate(v))
+                ov = sg.get("offset_uh", [])  # optional (files written before 2026-12-14 have none)
+                if not isinstance(ov, list):
+                    raise bad("must be a list of numbers", "swing_gain.offset_uh")
+                offs = tuple(num({"v": x}, "v", f"swing_gain.offset_uh[{i}]") for i, x in enumerate(ov))
                 try:
-                    sg = SwingGain(lists["pressure_mpa"], lists["gain"])
+                    sg = SwingGain(lists["pressure_mpa"], lists["gain"], offs)
                 except ValueError as exc:
                     raise bad(str(exc), "swing_gain") from None
             return cls(

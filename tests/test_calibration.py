@@ -289,11 +289,13 @@ def test_swing_gain_recovers_a_pressure_dependent_swing_and_lowers_the_residual(
     pf = np.asarray(res.params.inductance.p)
     l5 = lambdas(pf, tr.pressure_mpa)[4]
     plain = inductance_uh(pf, tr.force_n, tr.pressure_mpa)
-    corrected = l5 + sg.array(tr.pressure_mpa) * (plain - l5)
+    corrected = l5 + sg.offset_array(tr.pressure_mpa) + sg.array(tr.pressure_mpa) * (plain - l5)
     clean = _with_swing_gain(tr, true_gain, 0.0).inductance_uh
     err_plain = np.sqrt(np.mean((plain - clean) ** 2))
     err_corr = np.sqrt(np.mean((corrected - clean) ** 2))
-    assert err_corr < 0.6 * err_plain, (err_plain, err_corr)  # measured 0.0063 against 0.0118 µH
+    # measured 0.0058 against 0.0118 µH (0.0063 with the gain through the origin and no offset, before 2026-12-14)
+    assert err_corr < 0.6 * err_plain, (err_plain, err_corr)
+    assert len(sg.offset_uh) == 14
     assert res.swing.rmse_after_uh < res.swing.rmse_before_uh  # 0.0209 against 0.0230 µH (noise 0.02)
     # the observer's inductance noise is the residual about the corrected model (≈ the true 0.02 µH)
     assert res.params.noise.inductance_uh == pytest.approx(NOISE, rel=0.15)
@@ -320,6 +322,9 @@ def test_swing_gain_in_the_parameter_file_is_validated(tmp_path, result):
                      ({"pressure_mpa": [0.1, 0.2], "gain": [1.0, 3.0]}, "must be in"),
                      ({"pressure_mpa": [], "gain": []}, "swing_gain.pressure_mpa"),
                      ({"pressure_mpa": [0.1, "x"], "gain": [1.0, 1.0]}, "swing_gain.pressure_mpa[1]"),
+                     ({"pressure_mpa": [0.1, 0.2], "gain": [1.0, 1.0], "offset_uh": [0.0]}, "one per pressure"),
+                     ({"pressure_mpa": [0.1, 0.2], "gain": [1.0, 1.0], "offset_uh": 0.1}, "swing_gain.offset_uh"),
+                     ({"pressure_mpa": [0.1, 0.2], "gain": [1.0, 1.0], "offset_uh": [0.0, 5.0]}, "within"),
                      ([1, 2], "must be null or an object")]:
         f = tmp_path / "bad.json"
         f.write_text(json.dumps({**doc, "swing_gain": bad}))
@@ -355,3 +360,28 @@ def test_peak_residual_names_a_level_whose_swing_the_model_cannot_follow(tmp_pat
     res.params.save(saved)  # NaN-free JSON: levels that do not reach the peak are null
     doc = json.loads(saved.read_text())
     assert all("peak_residual_uh" in x for x in doc["fit"]["per_level"])
+
+
+def test_swing_gain_offset_enters_the_observers_model_and_old_files_load(tmp_path, result):
+    """o(P) is added to λ5 (interpolated like g); a file without ``offset_uh`` (written before 2026-12-14)
+    loads with o = 0."""
+    import dataclasses
+
+    from actuator.model import SwingGain
+    from actuator.observer import lams_function
+
+    sg = SwingGain((0.1, 0.5), (1.0, 1.1), (0.01, -0.03))
+    params = dataclasses.replace(result.params, swing_gain=sg)
+    base = lams_function(result.params)(0.2)
+    got = lams_function(params)(0.2)
+    assert got[4] == pytest.approx(base[4] + 0.0)  # 0.01 + 0.25*(−0.04)
+    assert got[0] == pytest.approx(base[0] * 1.025)
+    assert lams_function(params)(0.6)[4] == pytest.approx(lams_function(result.params)(0.6)[4] - 0.03)
+    np.testing.assert_allclose(sg.offset_array([0.0, 0.3, 0.9]), [0.01, -0.01, -0.03])
+    f = tmp_path / "p.json"
+    params.save(f)
+    assert ActuatorParams.load(f).swing_gain == sg
+    doc = json.loads(f.read_text())
+    del doc["swing_gain"]["offset_uh"]
+    f.write_text(json.dumps(doc))
+    assert ActuatorParams.load(f).swing_gain == SwingGain((0.1, 0.5), (1.0, 1.1))
