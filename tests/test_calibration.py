@@ -385,3 +385,34 @@ def test_swing_gain_offset_enters_the_observers_model_and_old_files_load(tmp_pat
     del doc["swing_gain"]["offset_uh"]
     f.write_text(json.dumps(doc))
     assert ActuatorParams.load(f).swing_gain == SwingGain((0.1, 0.5), (1.0, 1.1))
+
+
+def test_swing_gain_does_not_take_a_levels_offset_for_a_gain(tmp_path):
+    """The paper's model exactly, plus a constant per pressure level (the sensor's zero drifting between levels
+    recorded minutes apart, ±0.012 µH): the line per level puts it in the offset o(P), the corrected surface is
+    back at the truth, and its gains depart from 1 less than a gain through the origin's (the rule before
+    2026-12-14), which took the offsets for wrong swings."""
+    from actuator.model import lambdas
+
+    tr = fig7_trace(rate_hz=50.0, noise_uh=0.0, seed=5)
+    clean = tr.inductance_uh.copy()
+    rng = np.random.default_rng(11)
+    lv = np.round(tr.pressure_mpa / 0.05).astype(int)
+    shift = rng.choice([-0.012, 0.012], size=lv.max() + 1)
+    noisy = clean + shift[lv] + rng.normal(0.0, 0.005, clean.size)
+    tr = type(tr)(**{**tr.__dict__, "inductance_uh": noisy})
+    res = calibrate([to_csv(tmp_path, tr)], CalibrationOptions(fit_swing_gain=True))
+    sg = res.params.swing_gain
+    assert sg is not None and len(sg.offset_uh) == 14
+    p = res.params.inductance.array
+    l5 = lambdas(p, tr.pressure_mpa)[4]
+    u = inductance_uh(p, tr.force_n, tr.pressure_mpa) - l5
+    corrected = l5 + sg.offset_array(tr.pressure_mpa) + sg.array(tr.pressure_mpa) * u
+    truth = clean + shift[lv]  # noise-free
+    plain_err = np.sqrt(np.mean((l5 + u - truth) ** 2))
+    corr_err = np.sqrt(np.mean((corrected - truth) ** 2))
+    assert corr_err < 0.3 * plain_err, (plain_err, corr_err)  # measured 0.0023 against 0.0112 µH
+    y = tr.inductance_uh - l5
+    origin = [float(np.sum(u[lv == k] * y[lv == k]) / np.sum(u[lv == k] ** 2)) for k in range(lv.max() + 1)]
+    line = max(abs(g - 1.0) for g in sg.gain)
+    assert line < 0.6 * max(abs(g - 1.0) for g in origin), (sg.gain, origin)

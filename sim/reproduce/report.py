@@ -267,8 +267,9 @@ def write_report(results: dict, figures: dict[str, str], out: Path, *, command: 
         f"({min(s['levels']):g}-{max(s['levels']):g} MPa), zero force to 170 % in 2 % steps, "
         f"{s['cal_cycles']} cycle(s), {s['cal_rate_hz']:g} Hz; isometric pressure cycles 0-0.66 MPa in "
         f"0.02 MPa steps, {s['iso_cycles']} cycle(s) per length. Calibration uses the isobaric set's settled "
-        "samples (pressure within 4 kPa of a level: `calibrate()` clusters pressure levels by gaps, and the "
-        "valve's transitions between levels would chain them into one); the isometric set is held out.",
+        "samples (pressure within 4 kPa of a level; the valve's transitions between levels are left out, as "
+        "in earlier reports — `ptca calibrate` on the whole set finds the same 14 levels); the isometric set "
+        "is held out.",
         f"* Fig. 7: cyclic stretching zero force to 170 % at 10 mm/s, pressure stepped after each cycle, "
         f"{s['fig7_rate_hz']:g} Hz.",
         f"* Table I force tracking (isometric): fixture length {s['force_length_mm']:g} mm, reference "
