@@ -847,6 +847,25 @@ def fit_swing_gain(model: InductanceModel, force_n: np.ndarray, pressure_mpa: np
 
 
 
+def _peak_residuals_with_gain(model: InductanceModel, gain: SwingGain, force, pres, ind,
+                              opt: CalibrationOptions) -> list[tuple[float, float]]:
+    """[(level MPa, mean residual µH of the gain-corrected model at the top of L(F))] for the levels that
+    reach the peak (model − data, as :class:`LevelStats.peak_residual_uh`)."""
+    p = model.array
+    levels = pressure_levels(pres, tolerance_mpa=opt.level_tolerance_mpa, max_levels=opt.max_levels)
+    idx = assign_levels(pres, levels)
+    l5 = lambdas(p, pres)[4]
+    u = inductance_uh(p, np.maximum(force, 0.0), pres) - l5
+    res = l5 + gain.offset_array(pres) + gain.array(pres) * u - ind
+    out = []
+    for i, lv in enumerate(levels):
+        m = idx == i
+        _n, r = _peak_residual(p, float(lv), force[m], res[m])
+        if math.isfinite(r):
+            out.append((float(lv), r))
+    return out
+
+
 # ----------------------------------------------------------------------------------------- calibrate
 def calibrate(recordings: Sequence[Recording], options: CalibrationOptions | None = None, *,
               progress: Progress | None = None) -> CalibrationResult:
@@ -890,16 +909,21 @@ def calibrate(recordings: Sequence[Recording], options: CalibrationOptions | Non
         return lambda frac, msg: progress(lo + (hi - lo) * frac, msg)
 
     fit = fit_inductance_model(force, pres, ind, opt, progress=sub_progress(0.0, 0.9))
-    peak = [lv for lv in fit.levels if math.isfinite(lv.peak_residual_uh)]
-    worst = max(peak, key=lambda lv: abs(lv.peak_residual_uh), default=None)
-    if worst is not None and abs(worst.peak_residual_uh) > PEAK_WARN_UH:
-        side = "above" if worst.peak_residual_uh > 0 else "below"
-        warnings.append(f"at the peak of L(F) the model is {abs(worst.peak_residual_uh):.4f} uH {side} the data "
-                        f"at {worst.pressure_mpa:.3f} MPa (largest of {len(peak)} levels): estimates past the peak "
-                        f"are unreliable at that level (docs/observer.md, 'How exact the model's peak must be'); "
-                        "--swing-gain may help")
     swing = (fit_swing_gain(fit.model, force, pres, ind, tolerance_mpa=opt.level_tolerance_mpa,
                             max_levels=opt.max_levels) if opt.fit_swing_gain else None)
+    # The residual at the top of L(F) per level, of the model the observer will use (with the gain if any).
+    if swing is not None and swing.gain is not None:
+        peak = _peak_residuals_with_gain(fit.model, swing.gain, force, pres, ind, opt)
+        which, hint = "the model with the swing gain", ""
+    else:
+        peak = [(lv.pressure_mpa, lv.peak_residual_uh) for lv in fit.levels if math.isfinite(lv.peak_residual_uh)]
+        which, hint = "the model", "; --swing-gain may help"
+    worst = max(peak, key=lambda pr: abs(pr[1]), default=None)
+    if worst is not None and abs(worst[1]) > PEAK_WARN_UH:
+        side = "above" if worst[1] > 0 else "below"
+        warnings.append(f"at the peak of L(F) {which} is {abs(worst[1]):.4f} uH {side} the data at {worst[0]:.3f} "
+                        f"MPa (largest of {len(peak)} levels): estimates past the peak are unreliable at that level "
+                        f"(docs/observer.md, 'How exact the model's peak must be'){hint}")
 
     # Dynamic model.
     default_dyn = DynamicModel()

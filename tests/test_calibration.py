@@ -416,3 +416,29 @@ def test_swing_gain_does_not_take_a_levels_offset_for_a_gain(tmp_path):
     origin = [float(np.sum(u[lv == k] * y[lv == k]) / np.sum(u[lv == k] ** 2)) for k in range(lv.max() + 1)]
     line = max(abs(g - 1.0) for g in sg.gain)
     assert line < 0.6 * max(abs(g - 1.0) for g in origin), (sg.gain, origin)
+
+
+def test_peak_warning_judges_the_model_the_observer_uses(tmp_path):
+    """With --swing-gain the warning looks at the gain-corrected model: the level whose swing is 8 % larger is
+    mostly corrected by its gain (its residual at the top of L(F) shrinks to a fraction), and the warning no
+    longer advises --swing-gain."""
+    tr = fig7_trace(rate_hz=50.0, noise_uh=0.005, seed=4)
+    lam = np.asarray(P_DEMO)
+    at = np.isclose(tr.pressure_mpa, 0.3)
+    l5 = lam[8] * tr.pressure_mpa + lam[9]
+    tr.inductance_uh[:] += at * 0.08 * (inductance_uh(P_DEMO, tr.force_n, tr.pressure_mpa) - l5)
+    rec = to_csv(tmp_path, tr)
+    import re
+
+    def worst(warnings):
+        w = [x for x in warnings if "at the peak of L(F)" in x]
+        return (float(re.search(r"is ([0-9.]+) uH", w[0]).group(1)), w[0]) if w else (0.0, "")
+
+    plain = calibrate([rec])
+    before, text = worst(plain.warnings)
+    assert text.startswith("at the peak of L(F) the model is") and "--swing-gain may help" in text
+    res = calibrate([rec], CalibrationOptions(fit_swing_gain=True))
+    assert res.params.swing_gain is not None
+    after, text = worst(res.warnings)
+    assert after < 0.5 * before, (before, after)  # measured 0.0088 against 0.0394 µH
+    assert "--swing-gain may help" not in text and (not text or "with the swing gain" in text)
