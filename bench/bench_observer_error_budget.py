@@ -21,6 +21,11 @@ spikes and the residual L–F hysteresis always stay) and prints, per α and see
 Takes ~7 min on 2 CPUs (``--jobs``).  Deterministic: the same arguments give the same figures.
 
     .venv/bin/python bench/bench_observer_error_budget.py [--alphas 0,0.1,0.3,1] [--seeds 0,1,2] [--jobs 2]
+        [--errors both|shape|drift]
+
+``--errors shape`` / ``drift`` scale only one of the two (the other off); the last column is the swing gain's
+Fig. 7 with the simulator's true drift subtracted from the validation run (what is left is the calibration's
+share of the error).
 """
 
 from __future__ import annotations
@@ -28,6 +33,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import math
 import os
 import sys
 import tempfile
@@ -45,15 +51,38 @@ def _nrmse(est, truth) -> float:
     return float(100.0 * np.sqrt(np.mean((est - truth) ** 2)) / np.ptp(truth))
 
 
-def scaled_params(alpha: float):
-    """The shipped simulator parameters with the model-form error and the drift scaled by ``alpha``."""
+def scaled_params(alpha: float, errors: str = "both"):
+    """The shipped simulator parameters with the model-form error and the drift scaled by ``alpha``
+    (``errors`` "shape": the drift off, "drift": the model-form error off)."""
     from sim.physics import load_params
 
     sp = load_params()
+    a_shape = 0.0 if errors == "drift" else alpha
+    a_drift = 0.0 if errors == "shape" else alpha
     sensors = json.loads(json.dumps(sp.sensors))
-    sensors["ldc1614"]["drift_sigma_uh"] = alpha * float(sensors["ldc1614"].get("drift_sigma_uh", 0.0))
-    ind = dataclasses.replace(sp.inductance, shape_cubic=alpha * sp.inductance.shape_cubic)
+    sensors["ldc1614"]["drift_sigma_uh"] = a_drift * float(sensors["ldc1614"].get("drift_sigma_uh", 0.0))
+    ind = dataclasses.replace(sp.inductance, shape_cubic=a_shape * sp.inductance.shape_cubic)
     return dataclasses.replace(sp, inductance=ind, sensors=sensors)
+
+
+def _with_drift_log(make):
+    """``make()`` with every LDC conversion's drift recorded: (its result, the drift per sample in µH)."""
+    from sim import sensors as ldc
+
+    log: list[float] = []
+    read = ldc.LDC1614.read
+
+    def logged(self, l_uh):
+        code = read(self, l_uh)
+        log.append(self.drift_uh)
+        return code
+
+    ldc.LDC1614.read = logged
+    try:
+        out = make()
+    finally:
+        ldc.LDC1614.read = read
+    return out, np.asarray(log)
 
 
 def peak_error_uh(sim_inductance, fitted_p) -> float:
@@ -70,7 +99,7 @@ def peak_error_uh(sim_inductance, fitted_p) -> float:
     return worst
 
 
-def _job(alpha: float, seed: int) -> dict:
+def _job(alpha: float, seed: int, errors: str = "both") -> dict:
     from actuator.calibration import CalibrationOptions, calibrate
     from actuator.length import estimator_for
     from actuator.observer import run_observer
@@ -79,7 +108,7 @@ def _job(alpha: float, seed: int) -> dict:
     from sim.reproduce import experiments as ex
 
     warnings.simplefilter("ignore", RuntimeWarning)
-    sp = scaled_params(alpha)
+    sp = scaled_params(alpha, errors)
     plant.load_params = lambda d=None: sp  # this worker process only: the rig reads its physics here
     out: dict = {"alpha": alpha, "seed": seed}
     with tempfile.TemporaryDirectory() as d:
@@ -88,7 +117,8 @@ def _job(alpha: float, seed: int) -> dict:
         rec = read_recording(path)
         fits = {name: calibrate([rec], CalibrationOptions(fit_swing_gain=sw))
                 for name, sw in (("paper model", False), ("swing gain", True))}
-    f7 = datasets.fig7(seed=seed + 10).columns
+    ds7, drift = _with_drift_log(lambda: datasets.fig7(seed=seed + 10))
+    f7 = ds7.columns
     base = fits["paper model"]
     out["r2"], out["rmse_uh"] = base.inductance.r2, base.inductance.rmse_uh
     out["peak_err_uh"] = peak_error_uh(sp.inductance, base.params.inductance.p)
@@ -96,6 +126,12 @@ def _job(alpha: float, seed: int) -> dict:
         c = run_observer(res.params, f7["t_s"], f7["inductance_uH"], f7["pressure_MPa"],
                          length_estimator=estimator_for(res.params))
         out[name] = (_nrmse(c["force_n"], f7["true_force_N"]), _nrmse(c["length_mm"], f7["true_length_mm"]))
+    # the swing gain's calibration with the validation run's own drift taken out (an oracle: what is left is
+    # the calibration's share); only when the rig read the LDC once per recorded row
+    out["drift removed"] = math.nan
+    if drift.size == f7["inductance_uH"].size:
+        c = run_observer(fits["swing gain"].params, f7["t_s"], f7["inductance_uH"] - drift, f7["pressure_MPa"])
+        out["drift removed"] = _nrmse(c["force_n"], f7["true_force_N"])
     for name, res in fits.items():
         f11 = ex.fig11(ex.settings(quick=False, seed=seed), res.params)
         out["fig11 " + name] = [t["force"]["rmse"] for t in f11["trials"]]  # trials (a), (b)
@@ -119,6 +155,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="scales of the model-form error and drift (default 0,0.05,0.1,0.3,1; 1 = as shipped)")
     ap.add_argument("--seeds", default="0,1,2", help="comma-separated seeds (default 0,1,2)")
     ap.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
+    ap.add_argument("--errors", choices=("both", "shape", "drift"), default="both",
+                    help="which of the simulator's errors alpha scales; the other one is off (default both)")
     args = ap.parse_args(argv)
     alphas = _floats(args.alphas, "--alphas", ap)
     seeds = _floats(args.seeds, "--seeds", ap, int)
@@ -126,10 +164,12 @@ def main(argv: list[str] | None = None) -> int:
         ap.error("--jobs must be >= 1")
     if any(not 0.0 <= a <= 1.0 for a in alphas):
         ap.error("--alphas must lie in [0, 1] (the simulator enforces |shape_cubic| <= 0.2)")
-    jobs = [(a, s) for a in alphas for s in seeds]
+    jobs = [(a, s, args.errors) for a in alphas for s in seeds]
     with ProcessPoolExecutor(args.jobs) as ex:
         rows = list(ex.map(_job, *zip(*jobs, strict=True)))
-    print("alpha seed     R2  RMSE uH  peak err uH   Fig. 7 force / length NRMSE %    Fig. 11 force RMSE N (a) (b)")
+    print(f"errors scaled by alpha: {args.errors}")
+    print("alpha seed     R2  RMSE uH  peak err uH   Fig. 7 force / length NRMSE %    Fig. 11 force RMSE N (a) (b)"
+          "   Fig. 7 force, gain, drift removed %")
     print(f"{'':40}{'paper model':>14}{'swing gain':>16}{'paper model':>16}{'swing gain':>14}")
     for a in alphas:
         sel = [r for r in rows if r["alpha"] == a]
@@ -138,7 +178,7 @@ def main(argv: list[str] | None = None) -> int:
             fp, fs = r["fig11 paper model"], r["fig11 swing gain"]
             print(f"{a:5.2f} {r['seed']:4d} {r['r2']:6.4f} {r['rmse_uh']:8.4f} {r['peak_err_uh']:12.4f}"
                   f"   {pm[0]:6.2f} /{pm[1]:6.2f}  {sg[0]:6.2f} /{sg[1]:6.2f}"
-                  f"   {fp[0]:5.3f} {fp[1]:5.3f}   {fs[0]:5.3f} {fs[1]:5.3f}")
+                  f"   {fp[0]:5.3f} {fp[1]:5.3f}   {fs[0]:5.3f} {fs[1]:5.3f}   {r['drift removed']:8.2f}")
         m = {k: np.mean([r[k][0] for r in sel]) for k in ("paper model", "swing gain")}
         f = {k: np.mean([r["fig11 " + k] for r in sel], axis=0) for k in ("paper model", "swing gain")}
         print(f"{a:5.2f} mean {'':30}   {m['paper model']:6.2f}{'':9}{m['swing gain']:6.2f}{'':9}"
