@@ -847,12 +847,11 @@ def fit_swing_gain(model: InductanceModel, force_n: np.ndarray, pressure_mpa: np
 
 
 
-def _peak_residuals_with_gain(model: InductanceModel, gain: SwingGain, force, pres, ind,
-                              opt: CalibrationOptions) -> list[tuple[float, float]]:
-    """[(level MPa, mean residual µH of the gain-corrected model at the top of L(F))] for the levels that
-    reach the peak (model − data, as :class:`LevelStats.peak_residual_uh`)."""
-    p = model.array
-    levels = pressure_levels(pres, tolerance_mpa=opt.level_tolerance_mpa, max_levels=opt.max_levels)
+def _peak_residuals_with_gain(fit: InductanceFit, gain: SwingGain, force, pres, ind) -> list[tuple[float, float]]:
+    """[(level MPa, mean residual µH of the gain-corrected model at the top of L(F))] for the fit's levels
+    that reach the peak (model − data, as :class:`LevelStats.peak_residual_uh`)."""
+    p = fit.model.array
+    levels = np.array([lv.pressure_mpa for lv in fit.levels])
     idx = assign_levels(pres, levels)
     l5 = lambdas(p, pres)[4]
     u = inductance_uh(p, np.maximum(force, 0.0), pres) - l5
@@ -913,7 +912,7 @@ def calibrate(recordings: Sequence[Recording], options: CalibrationOptions | Non
                             max_levels=opt.max_levels) if opt.fit_swing_gain else None)
     # The residual at the top of L(F) per level, of the model the observer will use (with the gain if any).
     if swing is not None and swing.gain is not None:
-        peak = _peak_residuals_with_gain(fit.model, swing.gain, force, pres, ind, opt)
+        peak = _peak_residuals_with_gain(fit, swing.gain, force, pres, ind)
         which, hint = "the model with the swing gain", ""
     else:
         peak = [(lv.pressure_mpa, lv.peak_residual_uh) for lv in fit.levels if math.isfinite(lv.peak_residual_uh)]

@@ -166,7 +166,8 @@ class SwingGain:
     pressure level (``ptca calibrate``'s per-level mean residual), and near the peak of L(F) such an error
     moves the estimate by ~1 N or hides the peak from the observer.  ``ptca calibrate --swing-gain`` fits
     a line L − λ5 = b_k + g_k·u per calibrated pressure level (u the model's swing at the measured force);
-    o is the part of the b_k that is smooth in P (a quadratic), the rest is the sensor's drift.
+    o(P_k) = b_k, which holds what λ5 linear in P misses at the level and the sensor's drift while it was
+    recorded (one visit per level cannot tell the two apart, docs/calibration.md).
     """
 
     pressure_mpa: tuple[float, ...]
