@@ -18,6 +18,9 @@ spikes and the residual L–F hysteresis always stay) and prints, per α and see
   that stay below the peak of L(F) where the inductance is informative — the paper measured 0.026 N and
   0.035 N on its rig.
 
+A second table counts the Fig. 7 *decision episodes* (spans with |force error| > 1 N: a passage through the
+peak decided the wrong way) and gives the NRMSE outside them.
+
 Takes ~7 min on 2 CPUs (``--jobs``).  Deterministic: the same arguments give the same figures.
 
     .venv/bin/python bench/bench_observer_error_budget.py [--alphas 0,0.1,0.3,1] [--seeds 0,1,2] [--jobs 2]
@@ -49,6 +52,34 @@ sys.path.insert(0, str(ROOT))
 
 def _nrmse(est, truth) -> float:
     return float(100.0 * np.sqrt(np.mean((est - truth) ** 2)) / np.ptp(truth))
+
+
+def episodes(err_n, t_s, threshold_n: float = 1.0, min_s: float = 0.1, merge_s: float = 0.5):
+    """Spans where |force error| > ``threshold_n`` for at least ``min_s`` (runs closer than ``merge_s`` are one):
+    on the Fig. 7 protocol each is a passage through the peak of L(F) decided the wrong way (the estimate on
+    the mirror side until a later passage or Ω_F's bound puts it back).  Returns (count, mask of the samples
+    inside the spans)."""
+    bad = np.abs(np.asarray(err_n)) > threshold_n
+    t = np.asarray(t_s, dtype=float)
+    spans: list[list[float]] = []
+    i, n = 0, bad.size
+    while i < n:
+        if not bad[i]:
+            i += 1
+            continue
+        j = i
+        while j + 1 < n and bad[j + 1]:
+            j += 1
+        if t[j] - t[i] >= min_s:
+            if spans and t[i] - spans[-1][1] < merge_s:
+                spans[-1][1] = t[j]
+            else:
+                spans.append([t[i], t[j]])
+        i = j + 1
+    mask = np.zeros(n, dtype=bool)
+    for a, b in spans:
+        mask |= (t >= a) & (t <= b)
+    return len(spans), mask
 
 
 def scaled_params(alpha: float, errors: str = "both"):
@@ -126,6 +157,10 @@ def _job(alpha: float, seed: int, errors: str = "both") -> dict:
         c = run_observer(res.params, f7["t_s"], f7["inductance_uH"], f7["pressure_MPa"],
                          length_estimator=estimator_for(res.params))
         out[name] = (_nrmse(c["force_n"], f7["true_force_N"]), _nrmse(c["length_mm"], f7["true_length_mm"]))
+        n_ep, inside = episodes(c["force_n"] - f7["true_force_N"], f7["t_s"])
+        keep = ~inside
+        out["episodes " + name] = (n_ep, float(np.mean(inside)) * 100.0,
+                                   _nrmse(c["force_n"][keep], f7["true_force_N"][keep]) if keep.any() else math.nan)
     # the swing gain's calibration with the validation run's own drift taken out (an oracle: what is left is
     # the calibration's share); only when the rig read the LDC once per recorded row
     out["drift removed"] = math.nan
@@ -184,6 +219,12 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{a:5.2f} mean {'':30}   {m['paper model']:6.2f}{'':9}{m['swing gain']:6.2f}{'':9}"
               f"{f['paper model'][0]:5.3f} {f['paper model'][1]:5.3f}   "
               f"{f['swing gain'][0]:5.3f} {f['swing gain'][1]:5.3f}")
+    print("\nFig. 7 decision episodes (|force error| > 1 N for >= 0.1 s; 14 strokes, 28 passages through the peak):"
+          "\nalpha seed   paper model: n, % of time, force NRMSE % outside    swing gain: n, % of time, NRMSE outside")
+    for r in rows:
+        ep, eg = r["episodes paper model"], r["episodes swing gain"]
+        print(f"{r['alpha']:5.2f} {r['seed']:4d}   {ep[0]:12d} {ep[1]:6.1f} {ep[2]:8.2f}"
+              f"   {eg[0]:22d} {eg[1]:6.1f} {eg[2]:8.2f}")
     return 0
 
 
