@@ -8,7 +8,8 @@ Modules: :mod:`actuator.model` (L(F,P), dynamic model), :mod:`actuator.params` (
 :mod:`actuator.recording` (CSV contract), :mod:`actuator.calibration` (fit),
 :mod:`actuator.observer` (hybrid EKF-optimisation observer), :mod:`actuator.length`
 (hysteresis-aware length estimator), :mod:`actuator.stop_length` (the opt-in forward length model),
-:mod:`actuator.control` (PID + feedforward), :mod:`actuator.errors` (user-facing errors).
+:mod:`actuator.control` (PID + feedforward), :mod:`actuator.evaluation` (scoring against a
+recording's sensors), :mod:`actuator.errors` (user-facing errors).
 """
 
 from __future__ import annotations
@@ -67,6 +68,11 @@ _EXPORTS: dict[str, str] = {
     "StopLengthModel": "actuator.stop_length",
     "StopLengthEstimator": "actuator.stop_length",
     "fit_stop_length": "actuator.stop_length",
+    # evaluation (scoring an estimate against the recording's sensors)
+    "tracking_metrics": "actuator.evaluation",
+    "branch_check": "actuator.evaluation",
+    "BranchCheck": "actuator.evaluation",
+    "peak_forces": "actuator.evaluation",
     # observer
     "HybridObserver": "actuator.observer",
     "ObserverConfig": "actuator.observer",
@@ -129,6 +135,7 @@ if TYPE_CHECKING:  # for type checkers and IDEs: the same names, eagerly
         make_trajectory,
     )
     from actuator.errors import InputError, PtcaError  # noqa: F401
+    from actuator.evaluation import BranchCheck, branch_check, peak_forces, tracking_metrics  # noqa: F401
     from actuator.length import (  # noqa: F401
         LengthFit,
         LengthModelError,

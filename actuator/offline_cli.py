@@ -8,11 +8,12 @@ actuator maths are imported inside the handlers.  Bad input raises :class:`actua
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import sys
 import time
 
-__all__ = ["register", "ProgressBar", "estimate_columns", "tracking_metrics"]
+__all__ = ["register", "ProgressBar", "estimate_columns"]
 
 _CAL_EPILOG = """\
 recording format (CSV with a header; see docs/calibration.md):
@@ -183,20 +184,37 @@ def estimate_columns(names) -> dict[str, str]:
     return out
 
 
-def tracking_metrics(estimate, measured) -> dict[str, float] | None:
-    """RMSE, MAE, max error and NRMSE (% of the measured range) over rows where both are finite."""
+def branch_report(params, t_s, force_est, force_meas, pressure_mpa) -> str | None:
+    """The ``branch:`` line of ``ptca estimate`` (None when the recording has no load-cell force): spans
+    on the other side of the peak of L(F) than the load cell, judged where the measured force is more than
+    10 % of the calibrated force range from the model's peak (:func:`actuator.evaluation.branch_check`)."""
+    import textwrap
+
     import numpy as np
 
-    est, ref = np.asarray(estimate, float), np.asarray(measured, float)
-    m = np.isfinite(est) & np.isfinite(ref)
-    if m.sum() < 2:
+    from actuator.evaluation import branch_check, peak_forces, tracking_metrics
+
+    fm = np.asarray(force_meas, float)
+    if np.count_nonzero(np.isfinite(fm)) < 2:
         return None
-    e = est[m] - ref[m]
-    rmse = float(np.sqrt(np.mean(e**2)))
-    span = float(np.ptp(ref[m]))
-    return {"n": int(m.sum()), "rmse": rmse, "mae": float(np.mean(np.abs(e))),
-            "max": float(np.max(np.abs(e))), "range": span,
-            "nrmse_pct": 100.0 * rmse / span if span > 0 else float("nan")}
+    lo, hi = params.ranges.force_n
+    margin = 0.1 * (hi - lo)
+    bc = branch_check(t_s, force_est, fm, peak_forces(params, pressure_mpa), margin_n=margin)
+    head = (f"  branch: the load cell went through the peak of L(F) {bc.passages} times (sides judged where it "
+            f"is more than {margin:.3g} N from the model's peak force); ")
+    if not bc.judged_samples:
+        text = head + "no sample was far enough from it to judge"
+    elif not bc.spans_s:
+        text = head + "the estimate was on its side throughout"
+    else:
+        a, b = bc.longest
+        span_t = float(np.ptp(np.asarray(t_s, float))) or 1.0
+        m = tracking_metrics(np.asarray(force_est, float)[~bc.inside], fm[~bc.inside])
+        text = (head + f"the estimate was on the other side in {len(bc.spans_s)} span"
+                f"{'s' if len(bc.spans_s) > 1 else ''}, {bc.wrong_s:.1f} s in all ({100.0 * bc.wrong_s / span_t:.1f} % "
+                f"of the time; longest {b - a:.1f} s from t = {a:.1f} s)"
+                + (f"; force NRMSE outside them {m['nrmse_pct']:.2f} %" if m is not None else ""))
+    return textwrap.fill(text, 110, subsequent_indent="          ")
 
 
 def _cmd_estimate(args: argparse.Namespace) -> int:
@@ -205,6 +223,7 @@ def _cmd_estimate(args: argparse.Namespace) -> int:
     import numpy as np
 
     from actuator.errors import InputError
+    from actuator.evaluation import tracking_metrics
     from actuator.length import estimator_for
     from actuator.observer import Estimate, HybridObserver, ObserverConfig, smooth_rts
     from actuator.params import ActuatorParams
@@ -219,6 +238,11 @@ def _cmd_estimate(args: argparse.Namespace) -> int:
         raise InputError("key 'hysteresis': --length-model pi needs the hysteresis-aware length model, which "
                          "this parameter file does not have; re-run 'ptca calibrate' on recordings with "
                          "force_N and length_mm, or use --length-model dynamic", path=args.params)
+    if args.initial_force is not None:
+        lo, hi = params.ranges.force_n
+        if not (math.isfinite(args.initial_force) and lo <= args.initial_force <= hi):
+            raise InputError(f"--initial-force {args.initial_force:g} N: must lie within the calibrated force range "
+                             f"{lo:g}..{hi:g} N (ranges.force_n of {args.params})")
     rec = read_recording(args.recording)
     try:
         config = ObserverConfig(cutoff_hz=args.cutoff) if args.cutoff is not None else None
@@ -284,6 +308,9 @@ def _cmd_estimate(args: argparse.Namespace) -> int:
             print("  against the recording's sensors:")
             print(f"  {'':<7}{'n':>8} {'RMSE':>10} {'MAE':>10} {'max':>10} {'NRMSE':>10}")
             print("\n".join(lines))
+            branch = branch_report(params, rec.t_s, cols["force_n"], rec.force_n, rec.pressure_mpa)
+            if branch is not None:
+                print(branch)
         else:
             print("  (no force_N / length_mm in the recording: no error figures)")
         print(f"wrote {args.output}")

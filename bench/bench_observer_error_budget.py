@@ -59,27 +59,10 @@ def episodes(err_n, t_s, threshold_n: float = 1.0, min_s: float = 0.1, merge_s: 
     on the Fig. 7 protocol each is a passage through the peak of L(F) decided the wrong way (the estimate on
     the mirror side until a later passage or Ω_F's bound puts it back).  Returns (count, mask of the samples
     inside the spans)."""
-    bad = np.abs(np.asarray(err_n)) > threshold_n
-    t = np.asarray(t_s, dtype=float)
-    spans: list[list[float]] = []
-    i, n = 0, bad.size
-    while i < n:
-        if not bad[i]:
-            i += 1
-            continue
-        j = i
-        while j + 1 < n and bad[j + 1]:
-            j += 1
-        if t[j] - t[i] >= min_s:
-            if spans and t[i] - spans[-1][1] < merge_s:
-                spans[-1][1] = t[j]
-            else:
-                spans.append([t[i], t[j]])
-        i = j + 1
-    mask = np.zeros(n, dtype=bool)
-    for a, b in spans:
-        mask |= (t >= a) & (t <= b)
-    return len(spans), mask
+    from actuator.evaluation import span_mask, spans
+
+    found = spans(np.abs(np.asarray(err_n)) > threshold_n, t_s, min_s=min_s, merge_s=merge_s)
+    return len(found), span_mask(found, t_s)
 
 
 def scaled_params(alpha: float, errors: str = "both"):

@@ -12,7 +12,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from actuator.offline_cli import ProgressBar, estimate_columns, tracking_metrics
+from actuator.evaluation import tracking_metrics
+from actuator.offline_cli import ProgressBar, estimate_columns
 from actuator.recording import STANDARD_COLUMNS, read_recording
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -82,6 +83,42 @@ def test_round_trip_calibrate_then_estimate_on_the_example_data(params, tmp_path
     f = out.extra["force_est_N"]
     assert np.isfinite(f).all()
     assert float(np.sqrt(np.mean((f - rec.force_n) ** 2))) == pytest.approx(rmse, abs=1e-4)
+    # the branch check: the estimate stays on the load cell's side of the peak of L(F) throughout (the example
+    # is made with the paper's model, without drift)
+    m = re.search(r"branch: the load cell went through the peak of L\(F\) (\d+) times", r.stdout)
+    assert m and int(m[1]) >= 14, r.stdout
+    assert "the estimate was on its side throughout" in r.stdout
+
+
+def test_estimate_reports_the_spans_on_the_wrong_side_of_the_peak(params, tmp_path):
+    """A load-cell force that says "beyond the peak" for 2 s where the estimate is low: one span of 2 s."""
+    rec = read_recording(VAL)
+    f = rec.force_n.copy()
+    low = f < 0.3
+    # the first 2 s stretch of rows where the force is low
+    start = next(i for i in range(f.size - 200) if low[i:i + 200].all())
+    f[start:start + 200] = 3.9  # beyond the peak (≈ 2.2-2.6 N) by more than the margin
+    lines = VAL.read_text().splitlines()
+    cells = [ln.split(",") for ln in lines[1:]]
+    for k in range(start, start + 200):
+        cells[k][3] = "3.9"
+    bad = tmp_path / "moved.csv"
+    bad.write_text(lines[0] + "\n" + "\n".join(",".join(c) for c in cells) + "\n")
+    r = ptca("estimate", bad, "--params", params[0], "-o", tmp_path / "e.csv")
+    assert r.returncode == 0, r.stderr
+    text = " ".join(r.stdout.split())
+    m = re.search(r"on the other side in 1 span, ([\d.]+) s in all .*longest ([\d.]+) s from t = ([\d.]+) s", text)
+    assert m, r.stdout
+    assert float(m[1]) == pytest.approx(1.99, abs=0.011) and float(m[3]) == pytest.approx(rec.t_s[start], abs=0.011)
+    assert "force NRMSE outside them" in text
+
+
+def test_initial_force_outside_the_calibrated_range_is_one_line(params, tmp_path):
+    out = tmp_path / "e.csv"
+    for v in ("99", "-1", "nan"):
+        r = ptca("estimate", VAL, "--params", params[0], "-o", out, "--initial-force", v)
+        assert_one_line_error(r, "ptca estimate: error: --initial-force", "calibrated force range")
+        assert not out.exists()
 
 
 def test_estimate_smooth(params, tmp_path):
