@@ -50,7 +50,12 @@ Method (see docs/observer.md for the derivations)
   against the prediction L(F̂ + τ·Ḟ, P_raw) (τ = the filter's DC group delay), variance
   σ_L² + (∂L/∂F)²·var(F̂ + τḞ) — a spike is replaced by the held filter output *before* it enters the
   IIR filter (where it would smear over ~50 ms); (2) the force innovation F* − F̂ with S = P00 + R.  A
-  rejected sample gets no update (prediction only) and is counted.  After ``reacquire_after_s`` of
+  rejected sample gets no update (prediction only) and is counted.  (3) The bound gate (beyond the paper):
+  F* at the top of Ω_F with an inductance misfit |L(F*) − L_k| > ``bound_gate_sigma``·σ_L (3) is rejected
+  too — no force within Ω_F explains the reading, so the estimate is on the wrong side of the peak (it rode
+  the falling side up to Ω_F's top while the force went down), or the force is beyond the calibrated range
+  (then re-acquisition lands on the rising side: calibrate up to the highest working force).  After
+  ``reacquire_after_s`` of
   consecutive rejections the observer re-acquires, so a genuine jump cannot lock it out: the
   pseudo-measurement is recomputed with a weak prior (variance ≥ (|Ω_F|/4)²) and no J_reg — the
   inductance-consistent force next to the prior, on the side the estimate was on — and accepted as
@@ -138,6 +143,10 @@ class ObserverConfig:
     followed (beyond the paper; ``math.inf`` switches it off).  manoeuvre_window_s: time constant of
     that running NIS (s).  manoeuvre_power: exponent of the gain (≥ 1; steep, so it stays 1 in
     steady tracking).
+    bound_gate_sigma: a pseudo-measurement pinned at the top of Ω_F whose inductance misfit |L(F*) − L_k|
+    exceeds this × σ_L is rejected like an outlier (so that ``reacquire_after_s`` of them re-acquire): no
+    force within Ω_F explains the reading, so the estimate is on the wrong side of the peak — or the force
+    is beyond the calibrated range (beyond the paper; ``math.inf`` switches it off).
     """
 
     cutoff_hz: float = 10.0
@@ -166,6 +175,7 @@ class ObserverConfig:
     manoeuvre_nis: float = 2.0
     manoeuvre_window_s: float = 0.1
     manoeuvre_power: float = 3.0
+    bound_gate_sigma: float = 3.0
 
     def __post_init__(self) -> None:
         def pos(name: str, allow_none: bool = False, allow_zero: bool = False) -> None:
@@ -185,6 +195,8 @@ class ObserverConfig:
         if self.manoeuvre_nis != math.inf:  # inf switches the manoeuvre gain off
             pos("manoeuvre_nis")
         pos("manoeuvre_power")
+        if self.bound_gate_sigma != math.inf:  # inf switches the bound gate off
+            pos("bound_gate_sigma")
         if self.manoeuvre_power < 1:
             raise ValueError(f"observer config manoeuvre_power must be >= 1, got {self.manoeuvre_power!r}")
         pos("lambda_fit", allow_none=True)
@@ -495,6 +507,7 @@ class HybridObserver:
         self._h_max = span / cfg.grid_cells
         self._tol = cfg.newton_tol_n
         self._thr = cfg.spike_nis_threshold
+        self._bound_e2 = cfg.bound_gate_sigma ** 2 * self._sig2 if cfg.bound_gate_sigma != math.inf else math.inf
         self._f0_std = cfg.initial_force_std_n if cfg.initial_force_std_n is not None else 0.02 * span
         self._v0_std = (cfg.initial_velocity_std_n_per_s if cfg.initial_velocity_std_n_per_s is not None
                         else span)
@@ -854,7 +867,11 @@ class HybridObserver:
             self._qgain = g ** self._man_pow
         elif self._qgain != 1.0:
             self._qgain = 1.0
-        if nis > thr:
+        # bound gate: F* pinned at the top of Ω_F with a misfit beyond bound_gate_sigma·σ_L — no force in Ω_F
+        # explains the reading (typically: the estimate rode the falling side up to Ω_F's top while the force
+        # went down the rising side), so the sample is an outlier and re-acquisition follows.  (At the bottom
+        # of Ω_F there is no other side to re-acquire on.)
+        if nis > thr or (fs >= self._hi and e * e > self._bound_e2):
             if not reacquire:
                 self._outliers += 1
                 self._rejected += 1

@@ -354,3 +354,43 @@ def test_manoeuvre_config_is_validated():
     with pytest.raises(ValueError, match="manoeuvre_window_s"):
         ObserverConfig(manoeuvre_window_s=0.0)
     ObserverConfig(manoeuvre_nis=math.inf)  # off
+
+
+def test_bound_gate_reacquires_an_estimate_pinned_at_the_top_of_omega():
+    """The estimate starts on the falling side (the mirror of the true 1.6 N) while the force goes down the
+    rising side: the wrong-side estimate rides up to Ω_F's top and sits there while the reading falls below
+    anything Ω_F explains.  The bound gate rejects those samples, so re-acquisition puts the estimate on the
+    rising side within ~0.3 s of pinning (measured 0.33 s pinned, rising side from t = 3.18 s); without it the
+    estimate stays pinned for 1.4 s (rising side from t = 4.41 s)."""
+    pr = demo_params()
+    hi = pr.ranges.force_n[1]
+    p = 0.3
+    t = np.arange(0.0, 10.0, 0.01)
+    f = np.clip(1.6 - (1.4 / 6.0) * t, 0.2, None)
+    pres = np.full_like(t, p)
+    ind = inductance_uh(P_DEMO, f, pres) + np.random.default_rng(0).normal(0.0, 0.01, t.size)
+    l16 = float(inductance_uh(P_DEMO, np.array([1.6]), np.array([p]))[0])
+    fpk = truth_branch(np.array([0.0]), np.array([p]))[1][0]
+    grid = np.linspace(fpk, hi, 20001)
+    mirror = float(grid[np.argmin(np.abs(inductance_uh(P_DEMO, grid, np.full_like(grid, p)) - l16))])
+    assert fpk + 0.5 < mirror < hi
+    res = {}
+    for gate in (3.0, math.inf):
+        obs = HybridObserver(pr, ObserverConfig(bound_gate_sigma=gate), initial_force_n=mirror)
+        rows = [obs.step(a, b, c) for a, b, c in zip(ind.tolist(), pres.tolist(), t.tolist(), strict=True)]
+        fe = np.array([r.force_n for r in rows])
+        rising = np.array([r.branch for r in rows]) == 1
+        res[gate] = (np.count_nonzero(fe >= hi - 1e-9) * 0.01, float(t[np.argmax(rising)]), obs.stats)
+        assert rising[t > 5.0].all() and np.abs(fe - f)[t > 8.0].max() < 0.05, gate  # both end up right
+    pinned_on, back_on, stats_on = res[3.0]
+    pinned_off, back_off, _ = res[math.inf]
+    assert pinned_on < 0.5 and back_on < 3.5 and stats_on.reacquisitions >= 1
+    assert pinned_off > 2.0 * pinned_on and back_off > back_on + 0.5
+
+
+def test_bound_gate_config_is_validated():
+    with pytest.raises(ValueError, match="bound_gate_sigma"):
+        ObserverConfig(bound_gate_sigma=0.0)
+    with pytest.raises(ValueError, match="bound_gate_sigma"):
+        ObserverConfig(bound_gate_sigma=-1.0)
+    ObserverConfig(bound_gate_sigma=math.inf)  # off
