@@ -73,6 +73,8 @@ _EXPORTS: dict[str, str] = {
     "branch_check": "actuator.evaluation",
     "BranchCheck": "actuator.evaluation",
     "peak_forces": "actuator.evaluation",
+    # the opt-in offset front-end of the observer
+    "OffsetBounds": "actuator.offset",
     # observer
     "HybridObserver": "actuator.observer",
     "ObserverConfig": "actuator.observer",
@@ -163,6 +165,7 @@ if TYPE_CHECKING:  # for type checkers and IDEs: the same names, eagerly
         run_observer,
         smooth_rts,
     )
+    from actuator.offset import OffsetBounds  # noqa: F401
     from actuator.params import PARAMS_FORMAT, PARAMS_VERSION, ActuatorParams, NoiseLevels, Ranges  # noqa: F401
     from actuator.recording import (  # noqa: F401
         OPTIONAL_COLUMNS,

@@ -51,8 +51,9 @@ Method (see docs/observer.md for the derivations)
   σ_L² + (∂L/∂F)²·var(F̂ + τḞ) — a spike is replaced by the held filter output *before* it enters the
   IIR filter (where it would smear over ~50 ms); (2) the force innovation F* − F̂ with S = P00 + R.  A
   rejected sample gets no update (prediction only) and is counted.  (3) The bound gate (beyond the paper):
-  F* at the top of Ω_F with an inductance misfit |L(F*) − L_k| > ``bound_gate_sigma``·σ_L (3) is rejected
-  too — no force within Ω_F explains the reading, so the estimate is on the wrong side of the peak (it rode
+  F* at the top of Ω_F with an inductance misfit |L(F*) − L_k| > ``bound_gate_sigma``·σ_L (3), or with a
+  smaller misfit that persists (CUSUM of e²/σ_L² − 1 per independent sample beyond the threshold), is
+  rejected too — no force within Ω_F explains the reading, so the estimate is on the wrong side of the peak (it rode
   the falling side up to Ω_F's top while the force went down), or the force is beyond the calibrated range
   (then re-acquisition lands on the rising side: calibrate up to the highest working force).  After
   ``reacquire_after_s`` of
@@ -85,6 +86,7 @@ import numpy as np
 
 from actuator.filters import SampleClock, SOSFilter, design_lowpass_sos, sos_dc_group_delay_s
 from actuator.model import FORCE_FLOOR_N
+from actuator.offset import OffsetBounds
 from actuator.params import ActuatorParams
 from actuator.passage import passage_watch, passage_window, reset_passage
 
@@ -144,9 +146,16 @@ class ObserverConfig:
     that running NIS (s).  manoeuvre_power: exponent of the gain (≥ 1; steep, so it stays 1 in
     steady tracking).
     bound_gate_sigma: a pseudo-measurement pinned at the top of Ω_F whose inductance misfit |L(F*) − L_k|
-    exceeds this × σ_L is rejected like an outlier (so that ``reacquire_after_s`` of them re-acquire): no
-    force within Ω_F explains the reading, so the estimate is on the wrong side of the peak — or the force
-    is beyond the calibrated range (beyond the paper; ``math.inf`` switches it off).
+    exceeds this × σ_L is rejected like an outlier (so that ``reacquire_after_s`` of them re-acquire), and so
+    is one whose smaller misfit persists (a CUSUM of e²/σ_L² − 1 over the low-passed reading's independent
+    samples, 2 × cutoff per second, beyond ``spike_nis_threshold``): no force within Ω_F explains the
+    reading, so the estimate is on the wrong side of the peak — or the force is beyond the calibrated range
+    (beyond the paper; ``math.inf`` switches both off).
+    offset_bounds: estimate the reading's offset (the sensor's drift) online from two one-sided bounds — the
+    model's peak from below, its zero-force value from above — and subtract it before everything else
+    (:mod:`actuator.offset`; beyond the paper, opt-in: with ``ptca calibrate --swing-gain`` on a rig whose
+    reading drifts and that comes to rest at zero force; docs/observer.md).  offset_relax_uh_per_min: how
+    fast a bound widens when nothing tightens it (µH/min).
     """
 
     cutoff_hz: float = 10.0
@@ -176,6 +185,8 @@ class ObserverConfig:
     manoeuvre_window_s: float = 0.1
     manoeuvre_power: float = 3.0
     bound_gate_sigma: float = 3.0
+    offset_bounds: bool = False
+    offset_relax_uh_per_min: float = 0.05
 
     def __post_init__(self) -> None:
         def pos(name: str, allow_none: bool = False, allow_zero: bool = False) -> None:
@@ -197,6 +208,9 @@ class ObserverConfig:
         pos("manoeuvre_power")
         if self.bound_gate_sigma != math.inf:  # inf switches the bound gate off
             pos("bound_gate_sigma")
+        pos("offset_relax_uh_per_min", allow_zero=True)
+        if not isinstance(self.offset_bounds, bool):
+            raise ValueError(f"observer config offset_bounds must be true or false, got {self.offset_bounds!r}")
         if self.manoeuvre_power < 1:
             raise ValueError(f"observer config manoeuvre_power must be >= 1, got {self.manoeuvre_power!r}")
         pos("lambda_fit", allow_none=True)
@@ -508,6 +522,10 @@ class HybridObserver:
         self._tol = cfg.newton_tol_n
         self._thr = cfg.spike_nis_threshold
         self._bound_e2 = cfg.bound_gate_sigma ** 2 * self._sig2 if cfg.bound_gate_sigma != math.inf else math.inf
+        self._bound_on = cfg.bound_gate_sigma != math.inf
+        # the persistent part of the bound gate counts independent samples of the low-passed reading: about
+        # 2 × cutoff per second
+        self._bound_rate = 2.0 * cfg.cutoff_hz
         self._f0_std = cfg.initial_force_std_n if cfg.initial_force_std_n is not None else 0.02 * span
         self._v0_std = (cfg.initial_velocity_std_n_per_s if cfg.initial_velocity_std_n_per_s is not None
                         else span)
@@ -520,6 +538,12 @@ class HybridObserver:
         self._p_tol = (cfg.pressure_cache_mpa if cfg.pressure_cache_mpa is not None
                        else 1e-3 * (params.ranges.pressure_mpa[1] - params.ranges.pressure_mpa[0]))
         self._cp = math.nan
+        self._ob: OffsetBounds | None = None  # the offset front-end (actuator.offset), when on
+        if cfg.offset_bounds:
+            sig = params.noise.inductance_uh
+            self._ob = OffsetBounds(self._peak_uh, lambda pres: _ind(0.0, *self._lams_of(pres)), sig, 3.0 * sig,
+                                    relax_uh_per_s=cfg.offset_relax_uh_per_min / 60.0,
+                                    settle_mpa=max(self._p_dead, 0.004))
         self._set_noise_gain(None)
         self._clock = SampleClock(sample_rate_hz=sample_rate_hz, gap_factor=cfg.gap_factor,
                                   rate_estimation_samples=cfg.rate_estimation_samples)
@@ -582,6 +606,7 @@ class HybridObserver:
         self._lhold = math.nan
         self._pf = math.nan
         self._run = 0
+        self._bound_cusum = 0.0
         self._step_var = 0.0
         self._n = self._rejected = self._gaps = self._spikes = self._outliers = 0
         self._invalid = self._reacq = 0
@@ -601,6 +626,8 @@ class HybridObserver:
         self._cp = math.nan
         self._lam_p = math.nan
         self._lam = self._lams_of(0.0)
+        if self._ob is not None:
+            self._ob.reset()
         if self.length_estimator is not None and hasattr(self.length_estimator, "reset"):
             self.length_estimator.reset()
 
@@ -631,7 +658,18 @@ class HybridObserver:
         self._sig_f = math.sqrt(self._sig2) * g
         self._cp = math.nan  # recompute the band with the peak
 
+    @property
+    def offset_uh(self) -> float:
+        """The reading's offset subtracted before everything else (µH; 0 unless ``offset_bounds`` is on)."""
+        return self._ob.offset_uh if self._ob is not None else 0.0
+
     # ------------------------------------------------------------------ per-pressure cache
+    def _peak_uh(self, pres: float) -> float:
+        """max_F L(F, P) of the model at pressure ``pres`` (µH); +inf when the peak is outside Ω_F."""
+        lam = self._lams_of(pres)
+        fpk = peak_force_n(lam[1], lam[2], lam[3])
+        return _ind(fpk, *lam) if self._lo < fpk < self._hi else math.inf
+
     def _peak_at(self, pres: float) -> None:
         """Cache F_peak(P) and the passage band half-width at pressure ``pres``."""
         self._cp = pres
@@ -701,7 +739,11 @@ class HybridObserver:
     # ------------------------------------------------------------------ the hot path
     def step(self, inductance_uh: float, pressure_mpa: float, t_s: float) -> Estimate:
         """Process one sample (raw inductance µH, pressure MPa, rig time s) → :class:`Estimate`
-        (:meth:`_step1`, then the passage check of :mod:`actuator.passage` when enabled)."""
+        (:meth:`_step1`, then the passage check of :mod:`actuator.passage` when enabled; with ``offset_bounds``
+        the offset estimate is subtracted from the reading first, once for both hypotheses)."""
+        ob = self._ob
+        if ob is not None:
+            inductance_uh = float(inductance_uh) - ob.update(float(inductance_uh), float(pressure_mpa), float(t_s))
         if self._pc_shadow is not None:
             return passage_window(self, self._step1(inductance_uh, pressure_mpa, t_s),
                                   self._pc_shadow._step1(inductance_uh, pressure_mpa, t_s))
@@ -869,9 +911,18 @@ class HybridObserver:
             self._qgain = 1.0
         # bound gate: F* pinned at the top of Ω_F with a misfit beyond bound_gate_sigma·σ_L — no force in Ω_F
         # explains the reading (typically: the estimate rode the falling side up to Ω_F's top while the force
-        # went down the rising side), so the sample is an outlier and re-acquisition follows.  (At the bottom
-        # of Ω_F there is no other side to re-acquire on.)
-        if nis > thr or (fs >= self._hi and e * e > self._bound_e2):
+        # went down the rising side), so the sample is an outlier and re-acquisition follows.  A smaller misfit
+        # that persists counts too: a CUSUM of (e²/σ_L² − 1) per independent sample of the low-passed reading
+        # beyond the gate threshold.  (At the bottom of Ω_F there is no other side to re-acquire on.)
+        pinned_off = False
+        if fs >= self._hi and self._bound_on:
+            e2 = e * e
+            c = self._bound_cusum + (e2 / self._sig2 - 1.0) * dt * self._bound_rate
+            self._bound_cusum = c if c > 0.0 else 0.0
+            pinned_off = e2 > self._bound_e2 or c > thr
+        elif self._bound_cusum != 0.0:
+            self._bound_cusum = 0.0
+        if nis > thr or pinned_off:
             if not reacquire:
                 self._outliers += 1
                 self._rejected += 1

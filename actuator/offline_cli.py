@@ -244,8 +244,11 @@ def _cmd_estimate(args: argparse.Namespace) -> int:
             raise InputError(f"--initial-force {args.initial_force:g} N: must lie within the calibrated force range "
                              f"{lo:g}..{hi:g} N (ranges.force_n of {args.params})")
     rec = read_recording(args.recording)
+    kw = {"offset_bounds": True} if args.offset_bounds else {}
+    if args.cutoff is not None:
+        kw["cutoff_hz"] = args.cutoff
     try:
-        config = ObserverConfig(cutoff_hz=args.cutoff) if args.cutoff is not None else None
+        config = ObserverConfig(**kw) if kw else None
     except ValueError as exc:
         raise InputError(f"--cutoff: {exc}") from None
     bar = ProgressBar("estimate", enabled=_progress_enabled(args))
@@ -261,15 +264,20 @@ def _cmd_estimate(args: argparse.Namespace) -> int:
         obs = HybridObserver(params, config, initial_force_n=args.initial_force,
                              length_estimator=estimator_for(params) if length_model == "pi" else None)
         rows = []
+        offsets = []
         n = rec.n_rows
         chunk = max(n // 100, 1)
         step = obs.step
         for k, (li, pi, ti) in enumerate(zip(rec.inductance_uh.tolist(), rec.pressure_mpa.tolist(),
                                              rec.t_s.tolist(), strict=True)):
             rows.append(step(li, pi, ti))
+            if args.offset_bounds:
+                offsets.append(obs.offset_uh)
             if k % chunk == 0:
                 bar(k / n, f"{k}/{n} samples")
         cols = {name: np.array([getattr(r, name) for r in rows]) for name in names}
+        if args.offset_bounds:
+            cols["offset_uh"] = np.array(offsets)
     if length_model == "pi":  # Eq. 1 on the same force estimate, for comparison
         cols["length_dynamic_mm"] = np.asarray(params.dynamic.length_mm(cols["force_n"], rec.pressure_mpa), float)
     bar.done()
@@ -294,6 +302,11 @@ def _cmd_estimate(args: argparse.Namespace) -> int:
         name = "Prandtl-Ishlinskii" if kind == "pi-length" else "forward stop operators"
         print("  length model: " + (f"{name} (the parameter file's hysteresis section)"
                                     if length_model == "pi" else "dynamic, x = x0 + (F - cP)/k (Eq. 1)"))
+        if "offset_uh" in cols:
+            off = cols["offset_uh"]
+            print(f"  offset bounds: the reading's offset estimate went {off.min():+.4f} .. {off.max():+.4f} uH "
+                  f"(final {off[-1]:+.4f}; nonzero in {100.0 * np.mean(off != 0.0):.1f} % of the samples; "
+                  f"column offset_uH)")
         lines = []
         rows_m = [("force", cols["force_n"], rec.force_n, "N"), ("length", cols["length_mm"], rec.length_mm, "mm")]
         if "length_dynamic_mm" in cols:
@@ -379,6 +392,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     est.add_argument("--smooth", action="store_true", help="add an RTS backward pass (offline, not causal)")
     est.add_argument("--initial-force", type=float, default=None, metavar="N",
                      help="known force at the first sample (default: start on the rising side of L(F))")
+    est.add_argument("--offset-bounds", action="store_true",
+                     help="estimate the reading's offset (sensor drift) online from the model's peak and zero-force "
+                     "values and subtract it (opt-in; with a --swing-gain calibration on a rig that comes to rest "
+                     "at zero force; docs/observer.md)")
     est.add_argument("--cutoff", type=_positive_float, default=None, metavar="HZ",
                      help="inductance low-pass cutoff (default: the observer's 10 Hz)")
     est.add_argument("--length-model", choices=["auto", "dynamic", "pi"], default="auto",

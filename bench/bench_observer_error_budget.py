@@ -113,10 +113,10 @@ def peak_error_uh(sim_inductance, fitted_p) -> float:
     return worst
 
 
-def _job(alpha: float, seed: int, errors: str = "both") -> dict:
+def _job(alpha: float, seed: int, errors: str = "both", offset_bounds: bool = False) -> dict:
     from actuator.calibration import CalibrationOptions, calibrate
     from actuator.length import estimator_for
-    from actuator.observer import run_observer
+    from actuator.observer import ObserverConfig, run_observer
     from actuator.recording import read_recording
     from sim import datasets, plant
     from sim.reproduce import experiments as ex
@@ -136,8 +136,9 @@ def _job(alpha: float, seed: int, errors: str = "both") -> dict:
     base = fits["paper model"]
     out["r2"], out["rmse_uh"] = base.inductance.r2, base.inductance.rmse_uh
     out["peak_err_uh"] = peak_error_uh(sp.inductance, base.params.inductance.p)
+    cfg = ObserverConfig(offset_bounds=offset_bounds)
     for name, res in fits.items():
-        c = run_observer(res.params, f7["t_s"], f7["inductance_uH"], f7["pressure_MPa"],
+        c = run_observer(res.params, f7["t_s"], f7["inductance_uH"], f7["pressure_MPa"], cfg,
                          length_estimator=estimator_for(res.params))
         out[name] = (_nrmse(c["force_n"], f7["true_force_N"]), _nrmse(c["length_mm"], f7["true_length_mm"]))
         n_ep, inside = episodes(c["force_n"] - f7["true_force_N"], f7["t_s"])
@@ -148,7 +149,7 @@ def _job(alpha: float, seed: int, errors: str = "both") -> dict:
     # the calibration's share); only when the rig read the LDC once per recorded row
     out["drift removed"] = math.nan
     if drift.size == f7["inductance_uH"].size:
-        c = run_observer(fits["swing gain"].params, f7["t_s"], f7["inductance_uH"] - drift, f7["pressure_MPa"])
+        c = run_observer(fits["swing gain"].params, f7["t_s"], f7["inductance_uH"] - drift, f7["pressure_MPa"], cfg)
         out["drift removed"] = _nrmse(c["force_n"], f7["true_force_N"])
     for name, res in fits.items():
         f11 = ex.fig11(ex.settings(quick=False, seed=seed), res.params)
@@ -175,6 +176,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
     ap.add_argument("--errors", choices=("both", "shape", "drift"), default="both",
                     help="which of the simulator's errors alpha scales; the other one is off (default both)")
+    ap.add_argument("--offset-bounds", action="store_true",
+                    help="run the Fig. 7 observer with ObserverConfig(offset_bounds=True) (Fig. 11 as always)")
     args = ap.parse_args(argv)
     alphas = _floats(args.alphas, "--alphas", ap)
     seeds = _floats(args.seeds, "--seeds", ap, int)
@@ -182,10 +185,11 @@ def main(argv: list[str] | None = None) -> int:
         ap.error("--jobs must be >= 1")
     if any(not 0.0 <= a <= 1.0 for a in alphas):
         ap.error("--alphas must lie in [0, 1] (the simulator enforces |shape_cubic| <= 0.2)")
-    jobs = [(a, s, args.errors) for a in alphas for s in seeds]
+    jobs = [(a, s, args.errors, args.offset_bounds) for a in alphas for s in seeds]
     with ProcessPoolExecutor(args.jobs) as ex:
         rows = list(ex.map(_job, *zip(*jobs, strict=True)))
-    print(f"errors scaled by alpha: {args.errors}")
+    extra = "; Fig. 7 observer with offset_bounds" if args.offset_bounds else ""
+    print(f"errors scaled by alpha: {args.errors}{extra}")
     print("alpha seed     R2  RMSE uH  peak err uH   Fig. 7 force / length NRMSE %    Fig. 11 force RMSE N (a) (b)"
           "   Fig. 7 force, gain, drift removed %")
     print(f"{'':40}{'paper model':>14}{'swing gain':>16}{'paper model':>16}{'swing gain':>14}")

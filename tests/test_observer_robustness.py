@@ -360,8 +360,8 @@ def test_bound_gate_reacquires_an_estimate_pinned_at_the_top_of_omega():
     """The estimate starts on the falling side (the mirror of the true 1.6 N) while the force goes down the
     rising side: the wrong-side estimate rides up to Ω_F's top and sits there while the reading falls below
     anything Ω_F explains.  The bound gate rejects those samples, so re-acquisition puts the estimate on the
-    rising side within ~0.3 s of pinning (measured 0.33 s pinned, rising side from t = 3.18 s); without it the
-    estimate stays pinned for 1.4 s (rising side from t = 4.41 s)."""
+    rising side within ~0.3 s of pinning (measured 0.33 s pinned, rising side from t = 3.18 s; its persistent
+    part alone, 0.23 s and 3.18 s); without it the estimate stays pinned for 1.4 s (rising side from t = 4.41 s)."""
     pr = demo_params()
     hi = pr.ranges.force_n[1]
     p = 0.3
@@ -375,7 +375,7 @@ def test_bound_gate_reacquires_an_estimate_pinned_at_the_top_of_omega():
     mirror = float(grid[np.argmin(np.abs(inductance_uh(P_DEMO, grid, np.full_like(grid, p)) - l16))])
     assert fpk + 0.5 < mirror < hi
     res = {}
-    for gate in (3.0, math.inf):
+    for gate in (3.0, 1e6, math.inf):  # 1e6: only the persistent (CUSUM) part of the gate can fire
         obs = HybridObserver(pr, ObserverConfig(bound_gate_sigma=gate), initial_force_n=mirror)
         rows = [obs.step(a, b, c) for a, b, c in zip(ind.tolist(), pres.tolist(), t.tolist(), strict=True)]
         fe = np.array([r.force_n for r in rows])
@@ -386,6 +386,8 @@ def test_bound_gate_reacquires_an_estimate_pinned_at_the_top_of_omega():
     pinned_off, back_off, _ = res[math.inf]
     assert pinned_on < 0.5 and back_on < 3.5 and stats_on.reacquisitions >= 1
     assert pinned_off > 2.0 * pinned_on and back_off > back_on + 0.5
+    pinned_cusum, back_cusum, stats_cusum = res[1e6]
+    assert pinned_cusum < 0.5 and back_cusum < 3.5 and stats_cusum.reacquisitions >= 1
 
 
 def test_bound_gate_config_is_validated():

@@ -113,6 +113,18 @@ def test_estimate_reports_the_spans_on_the_wrong_side_of_the_peak(params, tmp_pa
     assert "force NRMSE outside them" in text
 
 
+def test_estimate_with_offset_bounds(params, tmp_path):
+    est = tmp_path / "e_ob.csv"
+    r = ptca("estimate", VAL, "--params", params[0], "-o", est, "--offset-bounds")
+    assert r.returncode == 0, r.stderr
+    m = re.search(r"offset bounds: the reading's offset estimate went ([-+][\d.]+) \.\. ([-+][\d.]+) uH", r.stdout)
+    assert m, r.stdout
+    assert -0.01 < float(m[1]) <= float(m[2]) < 0.01  # the example has no drift: it stays near zero
+    out = read_recording(est)
+    assert "offset_uH" in out.extra and np.all(np.abs(out.extra["offset_uH"]) < 0.01)
+    assert "branch:" in r.stdout
+
+
 def test_initial_force_outside_the_calibrated_range_is_one_line(params, tmp_path):
     out = tmp_path / "e.csv"
     for v in ("99", "-1", "nan"):
