@@ -155,7 +155,8 @@ class ObserverConfig:
     model's peak from below, its zero-force value from above — and subtract it before everything else
     (:mod:`actuator.offset`; beyond the paper, opt-in: with ``ptca calibrate --swing-gain`` on a rig whose
     reading drifts and that comes to rest at zero force; docs/observer.md).  offset_relax_uh_per_min: how
-    fast a bound widens when nothing tightens it (µH/min).
+    fast a bound widens when nothing tightens it (µH/min).  offset_margin_sigmas: the margin of both bounds,
+    in σ of the smoothed reading (larger: less drift followed, less model error taken for drift).
     """
 
     cutoff_hz: float = 10.0
@@ -187,6 +188,7 @@ class ObserverConfig:
     bound_gate_sigma: float = 3.0
     offset_bounds: bool = False
     offset_relax_uh_per_min: float = 0.05
+    offset_margin_sigmas: float = 1.5
 
     def __post_init__(self) -> None:
         def pos(name: str, allow_none: bool = False, allow_zero: bool = False) -> None:
@@ -209,6 +211,7 @@ class ObserverConfig:
         if self.bound_gate_sigma != math.inf:  # inf switches the bound gate off
             pos("bound_gate_sigma")
         pos("offset_relax_uh_per_min", allow_zero=True)
+        pos("offset_margin_sigmas", allow_zero=True)
         if not isinstance(self.offset_bounds, bool):
             raise ValueError(f"observer config offset_bounds must be true or false, got {self.offset_bounds!r}")
         if self.manoeuvre_power < 1:
@@ -543,7 +546,7 @@ class HybridObserver:
             sig = params.noise.inductance_uh
             self._ob = OffsetBounds(self._peak_uh, lambda pres: _ind(0.0, *self._lams_of(pres)), sig, 3.0 * sig,
                                     relax_uh_per_s=cfg.offset_relax_uh_per_min / 60.0,
-                                    settle_mpa=max(self._p_dead, 0.004))
+                                    margin_sigmas=cfg.offset_margin_sigmas, settle_mpa=max(self._p_dead, 0.004))
         self._set_noise_gain(None)
         self._clock = SampleClock(sample_rate_hz=sample_rate_hz, gap_factor=cfg.gap_factor,
                                   rate_estimation_samples=cfg.rate_estimation_samples)

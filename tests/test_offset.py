@@ -136,3 +136,5 @@ def test_bad_arguments_and_inputs():
         ObserverConfig(offset_relax_uh_per_min=-0.1)
     with pytest.raises(ValueError, match="offset_bounds"):
         ObserverConfig(offset_bounds=1)
+    with pytest.raises(ValueError, match="offset_margin_sigmas"):
+        ObserverConfig(offset_margin_sigmas=-1.0)
