@@ -307,6 +307,10 @@ def _cmd_estimate(args: argparse.Namespace) -> int:
             print(f"  offset bounds: the reading's offset estimate went {off.min():+.4f} .. {off.max():+.4f} uH "
                   f"(final {off[-1]:+.4f}; nonzero in {100.0 * np.mean(off != 0.0):.1f} % of the samples; "
                   f"column offset_uH)")
+            if params.swing_gain is None:
+                print("  note: the offset bounds assume the model's shape is right at each pressure; this parameter "
+                      "file has no swing gain (ptca calibrate --swing-gain), so a per-level shape error may be read "
+                      "as drift (docs/observer.md)")
         lines = []
         rows_m = [("force", cols["force_n"], rec.force_n, "N"), ("length", cols["length_mm"], rec.length_mm, "mm")]
         if "length_dynamic_mm" in cols:

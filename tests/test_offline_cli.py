@@ -123,6 +123,7 @@ def test_estimate_with_offset_bounds(params, tmp_path):
     out = read_recording(est)
     assert "offset_uH" in out.extra and np.all(np.abs(out.extra["offset_uH"]) < 0.01)
     assert "branch:" in r.stdout
+    assert "no swing gain" in r.stdout  # the example's parameter file has none: the user is told
 
 
 def test_initial_force_outside_the_calibrated_range_is_one_line(params, tmp_path):
