@@ -67,6 +67,9 @@ Method (see docs/observer.md for the derivations)
   cannot tell them apart.  Unless ``initial_force_n`` is given, the first sample is inverted on the
   rising (low-force) side of the peak, [F_min, F_peak(P)] — the zero-force state in which the paper's
   protocols start.  After that the prediction keeps the branch.
+* **Offset front-end** (opt-in, ``offset_bounds``; beyond the paper).  :class:`actuator.offset.OffsetBounds`
+  estimates the reading's offset (sensor drift) from two one-sided bounds — the model's peak from below, its
+  zero-force value from above — and :meth:`HybridObserver.step` subtracts it before everything else.
 * **Length.**  ``length_mm`` = x0 + (F − c·P)/k (the dynamic model), or ``length_estimator.update(F, P)``
   if one is given (the seam for actuator.length.PILengthEstimator; the live process passes
   actuator.length.estimator_for(params)).

@@ -48,7 +48,7 @@ class OffsetBounds:
 
     __slots__ = ("_peak", "_zero", "_sig", "range_uh", "_rho", "_k", "_tau", "_ptol", "_warm", "_gap",
                  "offset_uh", "lower_uh", "upper_uh", "_l1", "_l2", "_p1", "_p2", "_r1", "_r2", "_t", "_age",
-                 "_cp", "_cpk", "_cz", "_ca", "_cm")
+                 "_cp", "_cpk", "_cz")
 
     def __init__(self, peak_uh: Callable[[float], float], zero_uh: Callable[[float], float], noise_uh: float,
                  range_uh: float, *, relax_uh_per_s: float = 0.05 / 60.0, margin_sigmas: float = 1.5,
@@ -84,21 +84,12 @@ class OffsetBounds:
         self._l1 = self._l2 = self._p1 = self._p2 = math.nan
         self._r1 = self._r2 = math.nan  # the last two raw readings (median of three)
         self._cp = self._cpk = self._cz = math.nan  # pressure of the cached peak / zero-force values
-        self._ca = self._cm = math.nan  # the margin's cache: smoothing coefficient, margin (µH)
 
     def _restart(self, l_uh: float, p_mpa: float, t_s: float) -> None:
         self._l1 = self._l2 = self._r1 = self._r2 = l_uh
         self._p1 = self._p2 = p_mpa
         self._t = t_s
         self._age = 0.0
-
-    def _margin(self, a: float) -> float:
-        """k × σ of the twice one-pole-smoothed white noise: Σh² = a⁴(1 + b²)/(1 − b²)³, b = 1 − a."""
-        if a != self._ca:
-            b2 = (1.0 - a) ** 2
-            self._ca = a
-            self._cm = self._k * self._sig * math.sqrt(a ** 4 * (1.0 + b2) / (1.0 - b2) ** 3)
-        return self._cm
 
     def update(self, l_uh: float, p_mpa: float, t_s: float) -> float:
         """One raw reading (µH, MPa, s) → d̂ (µH).  Non-finite inputs and non-increasing time leave it as is."""
@@ -141,7 +132,9 @@ class OffsetBounds:
                     lb = et if et < lim else lim
                 if ef < ub:
                     ub = ef if ef > -lim else -lim
-            m = self._margin(a)
+            # margin: k × σ of the twice one-pole-smoothed white noise, Σh² = a⁴(1 + b²)/(1 − b²)³, b = 1 − a
+            b2 = (1.0 - a) ** 2
+            m = self._k * self._sig * math.sqrt(a ** 4 * (1.0 + b2) / (1.0 - b2) ** 3)
             d = lb - m
             d = 0.0 if d < 0.0 else d
             self.offset_uh = d if d < ub + m else ub + m  # clip(0, lb − m, ub + m); crossed bounds: the upper
