@@ -1037,7 +1037,8 @@ def smooth_rts(params: ActuatorParams, t_s, inductance_uh, pressure_mpa, config:
     ``filterpy.kalman.rts_smoother``.  Returns the :func:`run_observer` columns with ``force_n``,
     ``dforce_n_per_s``, ``force_std_n``, ``length_mm``, ``slope_uh_per_n`` and ``branch`` replaced by the
     smoothed values (force projected onto Ω_F; length from the dynamic model), plus the forward
-    values as ``forward_force_n`` and ``forward_force_std_n``.
+    values as ``forward_force_n`` and ``forward_force_std_n``; with ``config.offset_bounds`` also the forward
+    pass's offset estimate ``offset_uh`` (µH).
     """
     from filterpy.kalman import rts_smoother
 
@@ -1050,9 +1051,12 @@ def smooth_rts(params: ActuatorParams, t_s, inductance_uh, pressure_mpa, config:
     qs = np.zeros((n, 2, 2))
     rows = []
     pcost = np.zeros(n)
+    offsets = np.zeros(n) if obs.config.offset_bounds else None
     for k, (li, pi, ti) in enumerate(zip(ind.tolist(), pres.tolist(), t.tolist(), strict=True)):
         rows.append(obs.step(li, pi, ti))
         pcost[k] = obs._pf if math.isfinite(obs._pf) else pi
+        if offsets is not None:
+            offsets[k] = obs.offset_uh
         if k > 0:  # filterpy's convention: Fs[k], Qs[k] carry step k → k+1
             fs[k - 1, 0, 1] = obs._last_dt
             q00, q01, q11 = obs._last_q
@@ -1064,6 +1068,8 @@ def smooth_rts(params: ActuatorParams, t_s, inductance_uh, pressure_mpa, config:
     for name in _FIELDS:
         dtype = bool if name in ("rejected", "gap") else (np.int8 if name == "branch" else float)
         out[name] = np.array([getattr(r, name) for r in rows], dtype=dtype)
+    if offsets is not None:
+        out["offset_uh"] = offsets  # the forward pass's offset (causal; the smoother does not revisit it)
     if n == 0:
         return out
     xsm, psm, _, _ = rts_smoother(xs, ps, fs, qs)

@@ -124,6 +124,12 @@ def test_estimate_with_offset_bounds(params, tmp_path):
     assert "offset_uH" in out.extra and np.all(np.abs(out.extra["offset_uH"]) < 0.01)
     assert "branch:" in r.stdout
     assert "no swing gain" in r.stdout  # the example's parameter file has none: the user is told
+    # with --smooth the forward pass carries the same offset estimate (the backward pass does not revisit it)
+    sm = tmp_path / "e_ob_smooth.csv"
+    r = ptca("estimate", VAL, "--params", params[0], "-o", sm, "--offset-bounds", "--smooth")
+    assert r.returncode == 0, r.stderr
+    assert "offset bounds:" in r.stdout and "with RTS smoothing" in r.stdout
+    np.testing.assert_allclose(read_recording(sm).extra["offset_uH"], out.extra["offset_uH"], atol=1e-6)
 
 
 def test_initial_force_outside_the_calibrated_range_is_one_line(params, tmp_path):
