@@ -19,6 +19,7 @@ from actuator.errors import PtcaError
 #: Modules that contribute subcommands, in the order they appear in ``ptca --help``.
 REGISTRARS = (
     "actuator.offline_cli",  # calibrate, estimate
+    "actuator.noise_cli",  # noise
     "actuator.node_cli",  # actuator
     "actuator.crosstalk_cli",  # crosstalk identify, crosstalk monitor
     "sim.cli",  # sim ...

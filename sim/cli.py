@@ -15,14 +15,20 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     ds = sub.add_parser("dataset", help="write a paper-protocol data set as CSV",
                         description="Simulate a paper protocol on one rig and write the recording CSV "
                         "(t_s, inductance_uH, pressure_MPa, force_N, length_mm + true_* columns).")
-    ds.add_argument("name", choices=("isobaric", "isometric", "fig7", "fig11"),
+    ds.add_argument("name", choices=("isobaric", "isometric", "fig7", "fig11", "rest"),
                     help="isobaric: Sec. III-A sweeps; isometric: pressure cycles at fixed lengths; "
-                    "fig7: validation run; fig11: hanging mass with random weights")
+                    "fig7: validation run; fig11: hanging mass with random weights; rest: held at one length "
+                    "and pressure (for ptca noise)")
     ds.add_argument("-o", "--output", required=True, metavar="OUT.csv", help="CSV file to write")
     ds.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     ds.add_argument("--x0-mm", type=float, default=100.0, help="initial actuator length, 80-160 mm "
                     "in the paper (default 100)")
     ds.add_argument("--rate-hz", type=float, default=100.0, help="sample rate (default 100)")
+    ds.add_argument("--ldc", default=None, metavar="BUDGET.json",
+                    help="the LDC's white noise, drift and spikes from this budget file (ptca noise -o) instead of "
+                    "sim/data/sensors.json")
+    ds.add_argument("--duration-s", type=float, default=None, metavar="S",
+                    help="length of the rest (default 600 s) and fig11 (default 120 s) data sets")
     ds.add_argument("--continuous", action="store_true",
                     help="isobaric only: stretch at constant speed instead of 2 %% steps")
     ds.add_argument("--quiet", action="store_true",
@@ -65,13 +71,24 @@ def _dataset(args: argparse.Namespace) -> int:
         raise PtcaError(f"--rate-hz must be in 1..2000, got {args.rate_hz}")
     if args.continuous and args.name != "isobaric":
         raise PtcaError("--continuous applies to the isobaric data set only")
+    if args.duration_s is not None and args.name not in ("rest", "fig11"):
+        raise PtcaError("--duration-s applies to the rest and fig11 data sets only")
+    if args.duration_s is not None and not 1.0 <= args.duration_s <= 86400.0:
+        raise PtcaError(f"--duration-s must be in 1..86400, got {args.duration_s}")
+    ldc = None
+    if args.ldc is not None:
+        from actuator.noise_cli import read_budget
+
+        ldc = read_budget(args.ldc)
     import sys
 
     show = not args.quiet and sys.stderr.isatty()
     progress = datasets.stderr_progress(f"sim {args.name}") if show else None
-    kw = {"x0_mm": args.x0_mm, "seed": args.seed, "rate_hz": args.rate_hz, "progress": progress}
+    kw = {"x0_mm": args.x0_mm, "seed": args.seed, "rate_hz": args.rate_hz, "progress": progress, "ldc": ldc}
     if args.continuous:
         kw["continuous"] = True
+    if args.duration_s is not None:
+        kw["duration_s"] = args.duration_s
     ds = datasets.make_dataset(args.name, **kw)
     if progress is not None:
         progress(1.0)

@@ -53,6 +53,9 @@ class RigConfig:
     inductance_on_rig: bool = False
     ldc_noise_uh: float | None = None
     ldc_spike_prob: float | None = None
+    ldc_spike_uh: float | None = None
+    ldc_drift_uh: float | None = None
+    ldc_drift_tau_s: float | None = None
     params_dir: str | None = None
 
     def __post_init__(self) -> None:
@@ -66,6 +69,14 @@ class RigConfig:
             raise ValueError(f"rig {self.id}: pressure_limit_mpa must be in (0, 0.9]")
         if self.inductance_p is not None and len(self.inductance_p) != 10:
             raise ValueError(f"rig {self.id}: inductance_p needs 10 values")
+        for name in ("ldc_noise_uh", "ldc_spike_uh", "ldc_drift_uh"):
+            v = getattr(self, name)
+            if v is not None and not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"rig {self.id}: {name} must be a finite number >= 0, got {v}")
+        if self.ldc_spike_prob is not None and not 0 <= self.ldc_spike_prob <= 1:
+            raise ValueError(f"rig {self.id}: ldc_spike_prob must be in [0, 1], got {self.ldc_spike_prob}")
+        if self.ldc_drift_tau_s is not None and not (math.isfinite(self.ldc_drift_tau_s) and self.ldc_drift_tau_s > 0):
+            raise ValueError(f"rig {self.id}: ldc_drift_tau_s must be a finite number > 0, got {self.ldc_drift_tau_s}")
 
     @classmethod
     def from_dict(cls, d: dict) -> RigConfig:
@@ -168,6 +179,12 @@ class RigPlant:
             ldc_cfg["noise_uh"] = cfg.ldc_noise_uh
         if cfg.ldc_spike_prob is not None:
             ldc_cfg["spike_prob"] = cfg.ldc_spike_prob
+        if cfg.ldc_spike_uh is not None:
+            ldc_cfg["spike_uh"] = cfg.ldc_spike_uh
+        if cfg.ldc_drift_uh is not None:
+            ldc_cfg["drift_sigma_uh"] = cfg.ldc_drift_uh
+        if cfg.ldc_drift_tau_s is not None:
+            ldc_cfg["drift_tau_s"] = cfg.ldc_drift_tau_s
         self.ldc = LDC1614(ldc_cfg, streams[0], self.dt_s) if cfg.ldc else None
         self.loadcell = HX711(s.get("hx711", {}), streams[1], cfg.loadcell_sps) if cfg.loadcell else None
         self.laser = Laser(s.get("laser", {}), streams[2]) if cfg.has_laser else None

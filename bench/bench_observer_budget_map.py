@@ -1,0 +1,148 @@
+"""Which inductance error budget each observer survives on the simulated Fig. 7: the paper's method against ptca's.
+
+``bench_observer_error_budget.py`` scales the simulator's model-form error and drift together (α).  This one
+sets the three parts of the LDC reading's error budget *independently* and runs, on each point, the
+calibration (``ptca calibrate`` defaults on ``ptca sim dataset isobaric --rate-hz 50``, with and without
+``--swing-gain``) and four observers on ``ptca sim dataset fig7 --seed S+10``:
+
+* ``paper``: the paper's method as ptca implements it, i.e. the hybrid observer with ptca's additions off
+  (``passage_check=False, manoeuvre_nis=inf, filter_pressure=False, pressure_step_inflation=False``);
+* ``ptca``: the observer's defaults on the paper's model;
+* ``gain``: the defaults on the ``--swing-gain`` calibration;
+* ``gain+ob``: the same with ``offset_bounds=True`` (``ptca estimate --offset-bounds``).
+
+The budget's parts (the simulator ships 0.015 µH, 0.01 µH and 1):
+
+* ``--noise``: white noise of each LDC sample (µH rms; ``sensors.json`` ``ldc1614.noise_uh``);
+* ``--drift``: the slow Ornstein–Uhlenbeck drift (µH rms, τ 60 s; ``drift_sigma_uh``), in the calibration
+  recording and in the validation run alike;
+* ``--shape``: the scale of the model-form error (``actuator.json`` ``inductance.shape_cubic`` × this).
+
+Per point and seed it prints the force NRMSE (% of the true range), the largest |force error| (N; the paper
+reports 0.53 N on its rig for its Fig. 7, with an NRMSE of 3.79 %), and the decision episodes (|error| > 1 N
+for ≥ 0.1 s: a passage through the peak of L(F) decided the wrong way).  A summary gives each observer's mean
+NRMSE and the seeds without an episode.
+
+Note: the simulator draws the drift's normals from the LDC's noise stream only when the drift is on, so a
+point with ``--drift 0`` sees another white-noise realisation than the points with drift (the drift values
+> 0 share theirs, scaled).
+
+Deterministic.  ~15-40 s per point and seed on one CPU of this 2-vCPU VM.
+
+    .venv/bin/python bench/bench_observer_budget_map.py [--noise 0.008,0.015] [--drift 0,0.001,0.003,0.01]
+        [--shape 0,1] [--seeds 0,1,2,3] [--jobs 2]
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import os
+import sys
+import tempfile
+import warnings
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "bench"))
+
+from bench_observer_error_budget import _floats, _nrmse, episodes  # noqa: E402
+
+OBSERVERS = ("paper", "ptca", "gain", "gain+ob")
+
+
+def budget_params(noise_uh: float, drift_uh: float, shape: float):
+    """The shipped simulator parameters with the LDC's white noise and drift set (µH rms) and the model-form
+    error scaled by ``shape``."""
+    from sim.physics import load_params
+
+    sp = load_params()
+    sensors = json.loads(json.dumps(sp.sensors))
+    sensors["ldc1614"]["noise_uh"] = noise_uh
+    sensors["ldc1614"]["drift_sigma_uh"] = drift_uh
+    ind = dataclasses.replace(sp.inductance, shape_cubic=shape * sp.inductance.shape_cubic)
+    return dataclasses.replace(sp, inductance=ind, sensors=sensors)
+
+
+def _job(noise_uh: float, drift_uh: float, shape: float, seed: int) -> dict:
+    from actuator.calibration import CalibrationOptions, calibrate
+    from actuator.observer import ObserverConfig, run_observer
+    from actuator.recording import read_recording
+    from sim import datasets, plant
+
+    warnings.simplefilter("ignore", RuntimeWarning)
+    sp = budget_params(noise_uh, drift_uh, shape)
+    plant.load_params = lambda d=None: sp  # this worker process only: the rig reads its physics here
+    with tempfile.TemporaryDirectory() as d:
+        path = os.path.join(d, "iso.csv")
+        datasets.write_csv(datasets.isobaric(rate_hz=50.0, seed=seed), path)
+        rec = read_recording(path)
+        fits = {g: calibrate([rec], CalibrationOptions(fit_swing_gain=g)) for g in (False, True)}
+    c = datasets.fig7(seed=seed + 10).columns
+    paper = ObserverConfig(passage_check=False, manoeuvre_nis=math.inf, filter_pressure=False,
+                           pressure_step_inflation=False)
+    runs = {"paper": (fits[False], paper), "ptca": (fits[False], None), "gain": (fits[True], None),
+            "gain+ob": (fits[True], ObserverConfig(offset_bounds=True))}
+    out: dict = {"point": (noise_uh, drift_uh, shape), "seed": seed, "r2": fits[False].inductance.r2}
+    for name, (fit, cfg) in runs.items():
+        e = run_observer(fit.params, c["t_s"], c["inductance_uH"], c["pressure_MPa"], cfg)
+        err = e["force_n"] - c["true_force_N"]
+        out[name] = (_nrmse(e["force_n"], c["true_force_N"]), float(np.max(np.abs(err))),
+                     episodes(err, c["t_s"])[0])
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--noise", default="0.008,0.015", help="LDC white noise values, µH rms (default 0.008,0.015)")
+    ap.add_argument("--drift", default="0,0.001,0.003,0.01",
+                    help="LDC drift values, µH rms, tau 60 s (default 0,0.001,0.003,0.01)")
+    ap.add_argument("--shape", default="0,1", help="scales of the model-form error (default 0,1; 1 = as shipped)")
+    ap.add_argument("--seeds", default="0,1,2,3", help="comma-separated seeds (default 0,1,2,3)")
+    ap.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
+    args = ap.parse_args(argv)
+    noise = _floats(args.noise, "--noise", ap)
+    drift = _floats(args.drift, "--drift", ap)
+    shape = _floats(args.shape, "--shape", ap)
+    seeds = _floats(args.seeds, "--seeds", ap, int)
+    if args.jobs < 1:
+        ap.error("--jobs must be >= 1")
+    if any(not 0.0 < v <= 0.1 for v in noise):
+        ap.error("--noise values must lie in (0, 0.1] uH")
+    if any(not 0.0 <= v <= 0.1 for v in drift):
+        ap.error("--drift values must lie in [0, 0.1] uH")
+    if any(not 0.0 <= v <= 1.0 for v in shape):
+        ap.error("--shape values must lie in [0, 1] (the simulator enforces |shape_cubic| <= 0.2)")
+    jobs = [(n, d, s, seed) for n in noise for d in drift for s in shape for seed in seeds]
+    print(f"{len(jobs)} runs on {args.jobs} workers ...", file=sys.stderr, flush=True)
+    rows = []
+    with ProcessPoolExecutor(args.jobs) as ex:
+        for k, r in enumerate(ex.map(_job, *zip(*jobs, strict=True)), 1):
+            rows.append(r)
+            print(f"\r  {k}/{len(jobs)} done", end="", file=sys.stderr, flush=True)
+    print(file=sys.stderr)
+    head = "".join(f"{name:>24}" for name in OBSERVERS)
+    print("noise uH  drift uH  shape  seed    R2" + head)
+    print(f"{'':38}" + "   NRMSE %   max N   ep" * len(OBSERVERS))
+    for r in rows:
+        n, d, s = r["point"]
+        cells = "".join(f"   {r[o][0]:7.2f} {r[o][1]:7.2f} {r[o][2]:4d}" for o in OBSERVERS)
+        print(f"{n:8.3f} {d:9.4f} {s:6.2f} {r['seed']:5d} {r['r2']:6.3f}{cells}")
+    print("\nsummary: mean force NRMSE % (seeds without a decision episode / seeds)")
+    print("noise uH  drift uH  shape" + "".join(f"{name:>16}" for name in OBSERVERS))
+    for point in dict.fromkeys(r["point"] for r in rows):
+        sel = [r for r in rows if r["point"] == point]
+        cells = "".join(f"{np.mean([r[o][0] for r in sel]):9.2f} ({sum(r[o][2] == 0 for r in sel)}/{len(sel)})"
+                        for o in OBSERVERS)
+        print(f"{point[0]:8.3f} {point[1]:9.4f} {point[2]:6.2f}{cells}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
