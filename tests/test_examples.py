@@ -1,0 +1,41 @@
+"""The numbered examples in examples/ run as documented (from the repository root, with this Python's ptca)."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _ptca_launcher(tmp_path: Path) -> str:
+    exe = shutil.which("ptca", path=str(Path(sys.executable).parent))
+    if exe:
+        return exe
+    wrapper = tmp_path / "ptca"
+    wrapper.write_text(f"#!/bin/sh\nexec {sys.executable} -m ptca \"$@\"\n")
+    wrapper.chmod(0o755)
+    return str(wrapper)
+
+
+@pytest.mark.parametrize("script,outputs", [
+    ("01_calibrate_and_estimate.sh", ["params.json", "estimate.csv"]),
+    ("02_rig_budget.sh", ["rest.csv", "budget.json", "params.json", "estimate.csv"]),
+])
+def test_example_runs(script, outputs, tmp_path):
+    out = tmp_path / "out"
+    args = [str(out)] if script.startswith("01") else ["", str(out)]
+    env = dict(os.environ, PTCA=_ptca_launcher(tmp_path))
+    r = subprocess.run(["sh", str(REPO / "examples" / script), *args], cwd=REPO, env=env, capture_output=True,
+                       text=True, timeout=600)
+    assert r.returncode == 0, r.stdout + r.stderr
+    for name in outputs:
+        assert (out / name).stat().st_size > 0, name
+    assert "force" in r.stdout and "NRMSE" in r.stdout
+    if script.startswith("02"):
+        assert "white noise" in r.stdout and "branch:" in r.stdout
