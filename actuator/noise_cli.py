@@ -76,6 +76,32 @@ def _spread(a):
     return float(np.median(a)), float(hi - lo)
 
 
+def peak_depth(params, pressure_mpa: float, drift_uh: float) -> tuple[float, float, float]:
+    """What a reading offset of ``drift_uh`` below the model's peak means in force, at ``pressure_mpa``:
+    (the peak's force F_pk N, the curvature κ = −∂²L/∂F² there µH/N², the depth δ = √(2 d/κ) N of a turnaround
+    below the peak that reads like a crossing offset by d — docs/observer.md).  On a grid over the calibrated
+    force range, with the swing gain when the file has one.  NaN where the peak is at the range's end."""
+    import numpy as np
+
+    lo, hi = params.ranges.force_n
+    f = np.linspace(lo, hi, 4001)
+    p = np.full_like(f, pressure_mpa)
+    lam5 = params.inductance.lambdas(pressure_mpa)[4]
+    u = params.inductance.inductance_uh(f, p) - lam5
+    if params.swing_gain is not None:
+        u = u * params.swing_gain.at(pressure_mpa)
+    k = int(np.argmax(u))
+    if k == 0 or k == f.size - 1:
+        return math.nan, math.nan, math.nan
+    h = f[1] - f[0]
+    j = max(int(round(0.05 / h)), 1)  # curvature over ±0.05 N: above the grid's rounding
+    j = min(j, k, f.size - 1 - k)
+    kappa = float(-(u[k + j] - 2.0 * u[k] + u[k - j]) / (j * h) ** 2)
+    if not kappa > 0.0:
+        return float(f[k]), math.nan, math.nan
+    return float(f[k]), kappa, math.sqrt(2.0 * max(drift_uh, 0.0) / kappa)
+
+
 def _cmd_noise(args: argparse.Namespace) -> int:
     from actuator.errors import InputError
     from actuator.noise import filtered_noise_uh, measure_noise
@@ -128,6 +154,13 @@ def _cmd_noise(args: argparse.Namespace) -> int:
                 "this reading is noisier than the one the file was calibrated on (re-calibrate with this wiring: "
                 "the observer's inductance noise comes from the calibration)")
         lines.append(f"  the parameter file's inductance noise (its calibration residual): {res:.4f} uH; {text}")
+        ps = _spread(rec.pressure_mpa)
+        p_at = ps[0] if ps is not None else 0.0
+        fpk, kappa, depth = peak_depth(params, p_at, nb.drift_uh)
+        if math.isfinite(depth):
+            lines.append(f"  at the peak of L(F) ({fpk:.2f} N at {p_at:.3g} MPa, curvature {kappa:.3g} uH/N^2): "
+                         f"a reading {nb.drift_uh:.4f} uH low (one drift sigma) looks like a turnaround {depth:.2f} N "
+                         "below the peak; such passages are decided by the force's acceleration prior alone")
     lines.append("  what it means for passing the peak of L(F): docs/observer.md, 'Which error budget each observer "
                  f"survives'; to rerun the simulated Fig. 7 at it: bench/bench_observer_budget_map.py --noise "
                  f"{nb.white_uh:.4f} --drift {nb.drift_uh:.4f}")

@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,6 +15,8 @@ from scipy.integrate import quad
 from scipy.signal import lfilter
 
 from actuator.noise import allan_deviation, allan_variance_model, filtered_noise_uh, find_spikes, measure_noise
+
+REPO = Path(__file__).resolve().parents[1]
 
 
 def _ou(n: int, rate_hz: float, sigma: float, tau_s: float, rng) -> np.ndarray:
@@ -94,6 +98,19 @@ def test_filtered_noise_is_the_butterworth_noise_gain():
     assert filtered_noise_uh(0.015, 15.0) == 0.015  # cutoff above Nyquist: no filter
 
 
+def test_peak_depth_is_where_the_model_falls_by_the_offset():
+    from actuator.noise_cli import peak_depth
+    from tests.test_observer import demo_params
+
+    pr = demo_params()
+    for p in (0.0, 0.3, 0.6):
+        fpk, kappa, depth = peak_depth(pr, p, 0.003)
+        lpk = float(pr.inductance.inductance_uh(fpk, p))
+        drop = lpk - float(pr.inductance.inductance_uh(fpk - depth, p))
+        assert kappa > 0 and drop == pytest.approx(0.003, rel=0.1), (p, fpk, kappa, depth, drop)
+        assert peak_depth(pr, p, 0.0)[2] == 0.0
+
+
 def _ptca(*args, cwd):
     return subprocess.run([sys.executable, "-m", "ptca", *map(str, args)], capture_output=True, text=True,
                           cwd=cwd, timeout=300)
@@ -114,6 +131,14 @@ def test_cli_measures_the_simulated_rig_and_feeds_the_simulator(tmp_path):
     assert ldc["noise_uh"] == pytest.approx(0.015, rel=0.05)
     assert 0.003 < ldc["drift_sigma_uh"] < 0.02 and 0 < ldc["spike_prob"] < 1e-3
     assert doc["source"]["at_rest"] and doc["source"]["samples"] == 45000
+    params = tmp_path / "p.json"
+    r = _ptca("calibrate", REPO / "examples" / "data" / "fig7_calibration.csv", "-o", params, "-q", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    r = _ptca("noise", rest, "--params", params, cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    m = re.search(r"uH low \(one drift sigma\) looks like a turnaround ([\d.]+) N below the peak", r.stdout)
+    assert m and 0.05 < float(m[1]) < 1.0, r.stdout
+    assert "calibration residual" in r.stdout
     # a quieter rig: white 0.004, no drift, no spikes -> the simulator reads it, ptca noise finds it again
     ldc.update(noise_uh=0.004, drift_sigma_uh=0.0, spike_prob=0.0)
     budget.write_text(json.dumps(doc))
