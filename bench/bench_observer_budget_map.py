@@ -19,9 +19,10 @@ The budget's parts (the simulator ships 0.015 µH, 0.01 µH and 1):
 * ``--shape``: the scale of the model-form error (``actuator.json`` ``inductance.shape_cubic`` × this).
 
 Per point and seed it prints the force NRMSE (% of the true range), the largest |force error| (N; the paper
-reports 0.53 N on its rig for its Fig. 7, with an NRMSE of 3.79 %), and the decision episodes (|error| > 1 N
-for ≥ 0.1 s: a passage through the peak of L(F) decided the wrong way).  A summary gives each observer's mean
-NRMSE and the seeds without an episode.
+reports 0.53 N on its rig for its Fig. 7, with an NRMSE of 3.79 %), the length NRMSE (the calibration's
+hysteresis-aware length model, as ``ptca estimate`` uses by default; paper 11.03 %), and the decision
+episodes (|error| > 1 N for ≥ 0.1 s: a passage through the peak of L(F) decided the wrong way).  A summary
+gives each observer's mean NRMSEs and the seeds without an episode.
 
 Note: the simulator draws the drift's normals from the LDC's noise stream only when the drift is on, so a
 point with ``--drift 0`` sees another white-noise realisation than the points with drift (the drift values
@@ -72,6 +73,7 @@ def budget_params(noise_uh: float, drift_uh: float, shape: float):
 
 def _job(noise_uh: float, drift_uh: float, shape: float, seed: int) -> dict:
     from actuator.calibration import CalibrationOptions, calibrate
+    from actuator.length import estimator_for
     from actuator.observer import ObserverConfig, run_observer
     from actuator.recording import read_recording
     from sim import datasets, plant
@@ -91,10 +93,11 @@ def _job(noise_uh: float, drift_uh: float, shape: float, seed: int) -> dict:
             "gain+ob": (fits[True], ObserverConfig(offset_bounds=True))}
     out: dict = {"point": (noise_uh, drift_uh, shape), "seed": seed, "r2": fits[False].inductance.r2}
     for name, (fit, cfg) in runs.items():
-        e = run_observer(fit.params, c["t_s"], c["inductance_uH"], c["pressure_MPa"], cfg)
+        e = run_observer(fit.params, c["t_s"], c["inductance_uH"], c["pressure_MPa"], cfg,
+                         length_estimator=estimator_for(fit.params))
         err = e["force_n"] - c["true_force_N"]
         out[name] = (_nrmse(e["force_n"], c["true_force_N"]), float(np.max(np.abs(err))),
-                     episodes(err, c["t_s"])[0])
+                     episodes(err, c["t_s"])[0], _nrmse(e["length_mm"], c["true_length_mm"]))
     return out
 
 
@@ -134,12 +137,17 @@ def main(argv: list[str] | None = None) -> int:
         n, d, s = r["point"]
         cells = "".join(f"   {r[o][0]:7.2f} {r[o][1]:7.2f} {r[o][2]:4d}" for o in OBSERVERS)
         print(f"{n:8.3f} {d:9.4f} {s:6.2f} {r['seed']:5d} {r['r2']:6.3f}{cells}")
-    print("\nsummary: mean force NRMSE % (seeds without a decision episode / seeds)")
-    print("noise uH  drift uH  shape" + "".join(f"{name:>16}" for name in OBSERVERS))
+    print("\nlength NRMSE % (the calibration's hysteresis-aware length model, as ptca estimate's default):")
+    print("noise uH  drift uH  shape  seed" + "".join(f"{name:>10}" for name in OBSERVERS))
+    for r in rows:
+        n, d, s = r["point"]
+        print(f"{n:8.3f} {d:9.4f} {s:6.2f} {r['seed']:5d}" + "".join(f"{r[o][3]:10.2f}" for o in OBSERVERS))
+    print("\nsummary: mean force NRMSE % (seeds without a decision episode / seeds), mean length NRMSE %")
+    print("noise uH  drift uH  shape" + "".join(f"{name:>22}" for name in OBSERVERS))
     for point in dict.fromkeys(r["point"] for r in rows):
         sel = [r for r in rows if r["point"] == point]
-        cells = "".join(f"{np.mean([r[o][0] for r in sel]):9.2f} ({sum(r[o][2] == 0 for r in sel)}/{len(sel)})"
-                        for o in OBSERVERS)
+        cells = "".join(f"{np.mean([r[o][0] for r in sel]):9.2f} ({sum(r[o][2] == 0 for r in sel)}/{len(sel)}) "
+                        f"{np.mean([r[o][3] for r in sel]):5.2f}" for o in OBSERVERS)
         print(f"{point[0]:8.3f} {point[1]:9.4f} {point[2]:6.2f}{cells}")
     return 0
 
