@@ -46,3 +46,32 @@ def test_fig11_weight_change_does_not_send_the_estimate_to_the_far_branch(cli_pa
     after = t >= 25.0
     assert after.sum() > 100
     assert err[after].max() < 0.5, f"largest error {err[after].max():.2f} N after 25 s"
+
+
+@pytest.mark.slow
+def test_fig7_targets_hold_on_a_rig_whose_reading_does_not_drift(tmp_path):
+    """Issue 2's Fig. 7 targets where the reading's error is white noise (0.008 µH) with the simulator's full
+    model-form error but no drift — the budget under which the paper's own method reproduces its rig's
+    behaviour (docs/observer.md, *Which error budget each observer survives*): the user's path, ``ptca sim
+    dataset isobaric / fig7 --ldc`` → ``ptca calibrate --swing-gain`` → the observer's defaults.  Measured
+    over eight seeds: 1.61–1.73 % force, 3.38–3.44 % length, no wrong passage; here seed 3."""
+    from actuator.calibration import CalibrationOptions
+    from actuator.evaluation import spans
+    from actuator.length import estimator_for
+    from actuator.observer import run_observer
+
+    ldc = {"noise_uh": 0.008, "drift_sigma_uh": 0.0}
+    path = os.fspath(tmp_path / "isobaric.csv")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        datasets.write_csv(datasets.isobaric(rate_hz=50.0, seed=3, ldc=ldc), path)
+        params = calibrate([read_recording(path)], CalibrationOptions(fit_swing_gain=True)).params
+    assert params.swing_gain is not None
+    c = datasets.fig7(seed=13, ldc=ldc).columns
+    out = run_observer(params, c["t_s"], c["inductance_uH"], c["pressure_MPa"],
+                       length_estimator=estimator_for(params))
+    f, x = c["true_force_N"], c["true_length_mm"]
+    force = 100.0 * np.sqrt(np.mean((out["force_n"] - f) ** 2)) / np.ptp(f)
+    length = 100.0 * np.sqrt(np.mean((out["length_mm"] - x) ** 2)) / np.ptp(x)
+    wrong = spans(np.abs(out["force_n"] - f) > 1.0, c["t_s"], min_s=0.1, merge_s=0.5)
+    assert force <= 2.0 and length <= 5.0 and not wrong, (force, length, wrong)
