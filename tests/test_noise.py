@@ -70,6 +70,16 @@ def test_measure_noise_recovers_white_noise_drift_and_spikes(white, drift, tau_c
     assert block["spike_prob"] == pytest.approx(12 / n)
 
 
+def test_a_trend_slower_than_the_recording_is_a_lower_bound():
+    """A warm-up ramp (0.02 µH over 10 minutes) has no correlation time the recording can show."""
+    rng = np.random.default_rng(2)
+    n = 30000
+    t = np.arange(n) / 50.0
+    nb = measure_noise(t, 10.0 + 0.02 * t / t[-1] + 0.01 * rng.normal(size=n))
+    assert not nb.drift_tau_identified and nb.drift_tau_s > t[-1] / 3
+    assert nb.drift_uh > 0.002 and nb.white_uh == pytest.approx(0.01, rel=0.05)
+
+
 def test_jittered_timestamps_and_missing_samples_leave_the_white_noise_as_it_is():
     rng = np.random.default_rng(5)
     n = 30000
@@ -175,3 +185,15 @@ def test_cli_bad_input_is_one_line(tmp_path):
         r = _ptca(*args, cwd=tmp_path)
         assert r.returncode == 2, (args, r.stdout, r.stderr)
         assert msg in r.stderr and "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
+
+
+def test_cli_says_when_the_drift_is_only_a_lower_bound(tmp_path):
+    rng = np.random.default_rng(4)
+    t = np.arange(30000) / 50.0
+    x = 10.0 + 0.02 * t / t[-1] + 0.01 * rng.normal(size=t.size)
+    rec = tmp_path / "warmup.csv"
+    rows = "".join(f"{a:.3f},{b:.6f},0.3\n" for a, b in zip(t, x, strict=True))
+    rec.write_text("t_s,inductance_uH,pressure_MPa\n" + rows)
+    r = _ptca("noise", rec, cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert "at least" in r.stdout and "record longer" in r.stdout
