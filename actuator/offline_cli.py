@@ -213,7 +213,10 @@ def branch_report(params, t_s, force_est, force_meas, pressure_mpa) -> str | Non
         text = (head + f"the estimate was on the other side in {len(bc.spans_s)} span"
                 f"{'s' if len(bc.spans_s) > 1 else ''}, {bc.wrong_s:.1f} s in all ({100.0 * bc.wrong_s / span_t:.1f} % "
                 f"of the time; longest {b - a:.1f} s from t = {a:.1f} s)"
-                + (f"; force NRMSE outside them {m['nrmse_pct']:.2f} %" if m is not None else ""))
+                + (f"; force NRMSE outside them {m['nrmse_pct']:.2f} %" if m is not None else "")
+                # the usual cause, measured on the simulator (docs/observer.md): the reading's drift at the peak
+                + ". The usual cause is the reading's drift at the peak: measure it on a rest recording with "
+                "ptca noise (docs/observer.md, 'Which error budget each observer survives')")
     return textwrap.fill(text, 110, subsequent_indent="          ")
 
 

@@ -111,6 +111,7 @@ def test_estimate_reports_the_spans_on_the_wrong_side_of_the_peak(params, tmp_pa
     assert m, r.stdout
     assert float(m[1]) == pytest.approx(1.99, abs=0.011) and float(m[3]) == pytest.approx(rec.t_s[start], abs=0.011)
     assert "force NRMSE outside them" in text
+    assert "ptca noise" in text  # the wrong spans come with the usual cause and the tool that measures it
 
 
 def test_estimate_with_offset_bounds(params, tmp_path):
