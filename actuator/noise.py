@@ -75,6 +75,7 @@ class NoiseBudget:
     def ldc_block(self) -> dict:
         """The simulator's ``ldc1614`` keys (``sim/data/sensors.json``) for this budget."""
         return {"noise_uh": self.white_uh, "drift_sigma_uh": self.drift_uh, "drift_tau_s": self.drift_tau_s,
+                # without spikes the size is moot (probability 0); the simulator's default size keeps the key valid
                 "spike_prob": self.spike_prob, "spike_uh": self.spike_uh if self.spikes else 0.3}
 
 
@@ -180,7 +181,8 @@ def measure_noise(t_s, inductance_uh, spike_sigmas: float = SPIKE_SIGMAS) -> Noi
     clean = np.where(spikes, med, x)
     # The samples are taken as uniformly spaced, at the median period: timestamps jitter on the host while
     # the LDC converts on its own clock, and interpolating onto a grid would correlate neighbouring samples
-    # (measured: a ±10 % jitter made the white noise read 32 % low).  A missing sample shortens the series.
+    # (measured: ±10 % jitter with 3 % of the samples missing read the white noise 32 % low).  A missing
+    # sample shortens the series.
     taus, adev, terms = allan_deviation(clean, 1.0 / tau0)
     if duration < MIN_DURATION_S or taus.size < 3:
         raise ValueError(f"too short for an Allan deviation ({duration:.1f} s); record a few minutes at rest")
