@@ -79,27 +79,20 @@ def _spread(a):
 def peak_depth(params, pressure_mpa: float, drift_uh: float) -> tuple[float, float, float]:
     """What a reading offset of ``drift_uh`` below the model's peak means in force, at ``pressure_mpa``:
     (the peak's force F_pk N, the curvature κ = −∂²L/∂F² there µH/N², the depth δ = √(2 d/κ) N of a turnaround
-    below the peak that reads like a crossing offset by d — docs/observer.md).  On a grid over the calibrated
-    force range, with the swing gain when the file has one.  NaN where the peak is at the range's end."""
-    import numpy as np
+    below the peak that reads like a crossing offset by d — docs/observer.md).  The observer's own λ(P) (with
+    the swing gain when the file has one), peak and analytic second derivative.  NaN where the peak lies
+    outside the calibrated force range."""
+    from actuator.observer import _ind3, lams_function, peak_force_n
 
+    lam = lams_function(params)(float(pressure_mpa))
+    fpk = peak_force_n(*lam[1:4])
     lo, hi = params.ranges.force_n
-    f = np.linspace(lo, hi, 4001)
-    p = np.full_like(f, pressure_mpa)
-    lam5 = params.inductance.lambdas(pressure_mpa)[4]
-    u = params.inductance.inductance_uh(f, p) - lam5
-    if params.swing_gain is not None:
-        u = u * params.swing_gain.at(pressure_mpa)
-    k = int(np.argmax(u))
-    if k == 0 or k == f.size - 1:
+    if not lo < fpk < hi:
         return math.nan, math.nan, math.nan
-    h = f[1] - f[0]
-    j = max(int(round(0.05 / h)), 1)  # curvature over ±0.05 N: above the grid's rounding
-    j = min(j, k, f.size - 1 - k)
-    kappa = float(-(u[k + j] - 2.0 * u[k] + u[k - j]) / (j * h) ** 2)
+    kappa = -_ind3(fpk, *lam)[2]
     if not kappa > 0.0:
-        return float(f[k]), math.nan, math.nan
-    return float(f[k]), kappa, math.sqrt(2.0 * max(drift_uh, 0.0) / kappa)
+        return fpk, math.nan, math.nan
+    return fpk, kappa, math.sqrt(2.0 * max(drift_uh, 0.0) / kappa)
 
 
 def _cmd_noise(args: argparse.Namespace) -> int:
@@ -183,6 +176,8 @@ def _cmd_noise(args: argparse.Namespace) -> int:
                 fh.write("\n")
             os.replace(tmp, args.output)
         except OSError as exc:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
             raise InputError(f"cannot write budget file: {exc.strerror or exc}", path=args.output) from None
         lines.append(f"  -> {args.output} (for ptca sim dataset --ldc {args.output})")
     if not args.quiet:

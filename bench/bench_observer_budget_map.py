@@ -37,8 +37,6 @@ Deterministic.  ~15-40 s per point and seed on one CPU of this 2-vCPU VM.
 from __future__ import annotations
 
 import argparse
-import dataclasses
-import json
 import math
 import os
 import sys
@@ -53,22 +51,9 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "bench"))
 
-from bench_observer_error_budget import _floats, _nrmse, episodes  # noqa: E402
+from bench_observer_error_budget import _floats, _nrmse, budget_params, episodes  # noqa: E402
 
 OBSERVERS = ("paper", "ptca", "gain", "gain+ob")
-
-
-def budget_params(noise_uh: float, drift_uh: float, shape: float):
-    """The shipped simulator parameters with the LDC's white noise and drift set (µH rms) and the model-form
-    error scaled by ``shape``."""
-    from sim.physics import load_params
-
-    sp = load_params()
-    sensors = json.loads(json.dumps(sp.sensors))
-    sensors["ldc1614"]["noise_uh"] = noise_uh
-    sensors["ldc1614"]["drift_sigma_uh"] = drift_uh
-    ind = dataclasses.replace(sp.inductance, shape_cubic=shape * sp.inductance.shape_cubic)
-    return dataclasses.replace(sp, inductance=ind, sensors=sensors)
 
 
 def _job(noise_uh: float, drift_uh: float, shape: float, seed: int) -> dict:

@@ -65,18 +65,28 @@ def episodes(err_n, t_s, threshold_n: float = 1.0, min_s: float = 0.1, merge_s: 
     return len(found), span_mask(found, t_s)
 
 
+def budget_params(noise_uh: float, drift_uh: float, shape: float):
+    """The shipped simulator parameters with the LDC's white noise and drift set (µH rms) and the model-form
+    error scaled by ``shape`` (also used by ``bench_observer_budget_map.py``)."""
+    from sim.physics import load_params
+
+    sp = load_params()
+    sensors = json.loads(json.dumps(sp.sensors))
+    sensors["ldc1614"]["noise_uh"] = noise_uh
+    sensors["ldc1614"]["drift_sigma_uh"] = drift_uh
+    ind = dataclasses.replace(sp.inductance, shape_cubic=shape * sp.inductance.shape_cubic)
+    return dataclasses.replace(sp, inductance=ind, sensors=sensors)
+
+
 def scaled_params(alpha: float, errors: str = "both"):
     """The shipped simulator parameters with the model-form error and the drift scaled by ``alpha``
     (``errors`` "shape": the drift off, "drift": the model-form error off)."""
     from sim.physics import load_params
 
-    sp = load_params()
+    ldc = load_params().sensors["ldc1614"]
     a_shape = 0.0 if errors == "drift" else alpha
     a_drift = 0.0 if errors == "shape" else alpha
-    sensors = json.loads(json.dumps(sp.sensors))
-    sensors["ldc1614"]["drift_sigma_uh"] = a_drift * float(sensors["ldc1614"].get("drift_sigma_uh", 0.0))
-    ind = dataclasses.replace(sp.inductance, shape_cubic=a_shape * sp.inductance.shape_cubic)
-    return dataclasses.replace(sp, inductance=ind, sensors=sensors)
+    return budget_params(float(ldc["noise_uh"]), a_drift * float(ldc.get("drift_sigma_uh", 0.0)), a_shape)
 
 
 def _with_drift_log(make):

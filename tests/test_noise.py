@@ -5,8 +5,6 @@ from __future__ import annotations
 import json
 import math
 import re
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -15,6 +13,7 @@ from scipy.integrate import quad
 from scipy.signal import lfilter
 
 from actuator.noise import allan_deviation, allan_variance_model, filtered_noise_uh, find_spikes, measure_noise
+from tests.test_offline_cli import ptca  # the CLI as a user runs it (console script or python -m ptca)
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -121,19 +120,14 @@ def test_peak_depth_is_where_the_model_falls_by_the_offset():
         assert peak_depth(pr, p, 0.0)[2] == 0.0
 
 
-def _ptca(*args, cwd):
-    return subprocess.run([sys.executable, "-m", "ptca", *map(str, args)], capture_output=True, text=True,
-                          cwd=cwd, timeout=300)
-
-
 def test_cli_measures_the_simulated_rig_and_feeds_the_simulator(tmp_path):
     """The simulator's shipped LDC (white 0.015 µH, drift 0.01 µH / 60 s, spikes 2e-4) measured from its own
     rest recording; the budget written, edited, fed back with --ldc and measured again."""
     rest = tmp_path / "rest.csv"
-    r = _ptca("sim", "dataset", "rest", "-o", rest, "--rate-hz", 50, "--duration-s", 900, "--quiet", cwd=tmp_path)
+    r = ptca("sim", "dataset", "rest", "-o", rest, "--rate-hz", 50, "--duration-s", 900, "--quiet", cwd=tmp_path)
     assert r.returncode == 0, r.stderr
     budget = tmp_path / "budget.json"
-    r = _ptca("noise", rest, "-o", budget, cwd=tmp_path)
+    r = ptca("noise", rest, "-o", budget, cwd=tmp_path)
     assert r.returncode == 0, r.stderr
     assert "warning" not in r.stdout and "Allan deviation" in r.stdout
     doc = json.loads(budget.read_text())
@@ -142,9 +136,9 @@ def test_cli_measures_the_simulated_rig_and_feeds_the_simulator(tmp_path):
     assert 0.003 < ldc["drift_sigma_uh"] < 0.02 and 0 < ldc["spike_prob"] < 1e-3
     assert doc["source"]["at_rest"] and doc["source"]["samples"] == 45000
     params = tmp_path / "p.json"
-    r = _ptca("calibrate", REPO / "examples" / "data" / "fig7_calibration.csv", "-o", params, "-q", cwd=tmp_path)
+    r = ptca("calibrate", REPO / "examples" / "data" / "fig7_calibration.csv", "-o", params, "-q", cwd=tmp_path)
     assert r.returncode == 0, r.stderr
-    r = _ptca("noise", rest, "--params", params, cwd=tmp_path)
+    r = ptca("noise", rest, "--params", params, cwd=tmp_path)
     assert r.returncode == 0, r.stderr
     m = re.search(r"uH low \(one drift sigma\) looks like a turnaround ([\d.]+) N below the peak", r.stdout)
     assert m and 0.05 < float(m[1]) < 1.0, r.stdout
@@ -153,10 +147,10 @@ def test_cli_measures_the_simulated_rig_and_feeds_the_simulator(tmp_path):
     ldc.update(noise_uh=0.004, drift_sigma_uh=0.0, spike_prob=0.0)
     budget.write_text(json.dumps(doc))
     quiet = tmp_path / "quiet.csv"
-    r = _ptca("sim", "dataset", "rest", "-o", quiet, "--rate-hz", 50, "--duration-s", 300, "--ldc", budget,
+    r = ptca("sim", "dataset", "rest", "-o", quiet, "--rate-hz", 50, "--duration-s", 300, "--ldc", budget,
               "--quiet", cwd=tmp_path)
     assert r.returncode == 0, r.stderr
-    r = _ptca("noise", quiet, "-o", tmp_path / "b2.json", cwd=tmp_path)
+    r = ptca("noise", quiet, "-o", tmp_path / "b2.json", cwd=tmp_path)
     assert r.returncode == 0, r.stderr
     again = json.loads((tmp_path / "b2.json").read_text())["ldc1614"]
     assert again["noise_uh"] == pytest.approx(0.004, rel=0.05)
@@ -165,9 +159,9 @@ def test_cli_measures_the_simulated_rig_and_feeds_the_simulator(tmp_path):
 
 def test_cli_bad_input_is_one_line(tmp_path):
     fig = tmp_path / "fig7.csv"
-    r = _ptca("sim", "dataset", "fig7", "-o", fig, "--rate-hz", 20, "--quiet", cwd=tmp_path)
+    r = ptca("sim", "dataset", "fig7", "-o", fig, "--rate-hz", 20, "--quiet", cwd=tmp_path)
     assert r.returncode == 0, r.stderr
-    r = _ptca("noise", fig, cwd=tmp_path)  # not at rest: measured, but the user is told
+    r = ptca("noise", fig, cwd=tmp_path)  # not at rest: measured, but the user is told
     assert r.returncode == 0 and "warning: not at rest" in r.stdout
     short = tmp_path / "short.csv"
     short.write_text("t_s,inductance_uH,pressure_MPa\n" + "".join(f"{k * 0.01},10,0\n" for k in range(50)))
@@ -182,7 +176,7 @@ def test_cli_bad_input_is_one_line(tmp_path):
              (("sim", "dataset", "rest", "-o", tmp_path / "x.csv", "--ldc", fig), "not a JSON file"),
              (("sim", "dataset", "fig7", "-o", tmp_path / "x.csv", "--duration-s", 10), "rest and fig11")]
     for args, msg in cases:
-        r = _ptca(*args, cwd=tmp_path)
+        r = ptca(*args, cwd=tmp_path)
         assert r.returncode == 2, (args, r.stdout, r.stderr)
         assert msg in r.stderr and "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
 
@@ -194,6 +188,6 @@ def test_cli_says_when_the_drift_is_only_a_lower_bound(tmp_path):
     rec = tmp_path / "warmup.csv"
     rows = "".join(f"{a:.3f},{b:.6f},0.3\n" for a, b in zip(t, x, strict=True))
     rec.write_text("t_s,inductance_uH,pressure_MPa\n" + rows)
-    r = _ptca("noise", rec, cwd=tmp_path)
+    r = ptca("noise", rec, cwd=tmp_path)
     assert r.returncode == 0, r.stderr
     assert "at least" in r.stdout and "record longer" in r.stdout
