@@ -62,7 +62,9 @@ Method (see docs/observer.md for the derivations)
   inductance-consistent force next to the prior, on the side the estimate was on — and accepted as
   it is, with P00 ≥ its innovation² and the velocity variance reset to (|Ω_F|/4 per s)² (the
   manoeuvre that lost track is unknown).  A raw-gate re-acquisition also restarts the filter at the
-  raw sample.
+  raw sample.  (4) The step detector (beyond the paper): raw-gate rejections on the same side of the
+  prediction and within 8 σ_L of each other for ``step_after_s`` (≥ 3 samples) are a step of the force, not
+  a spike, and re-acquire at once.
 * **Start-up branch (an assumption).**  The curve L(F) has a rising and a falling side; one sample
   cannot tell them apart.  Unless ``initial_force_n`` is given, the first sample is inverted on the
   rising (low-force) side of the peak, [F_min, F_peak(P)] — the zero-force state in which the paper's
@@ -108,6 +110,10 @@ __all__ = [
 _EXP_CLIP = 700.0
 _D_CLIP = 1e300
 _SLOPE2_FLOOR = 1e-300
+#: the step detector (ObserverConfig.step_after_s): fewest samples, and how far apart (in σ_L) the raw
+#: samples of one step may lie (a fast force ramp moves them: 0.7 N in 0.1 s is 0.02 µH per 10 ms here)
+_STEP_MIN_SAMPLES = 3
+_STEP_SPREAD_SIGMAS = 8.0
 _SQRT2 = math.sqrt(2.0)
 _SQRT2PI = math.sqrt(2.0 * math.pi)
 
@@ -124,6 +130,9 @@ class ObserverConfig:
     gap_factor: an interval longer than this many nominal periods is a gap.
     spike_nis_threshold: NIS above which a sample is rejected (both gates).
     reacquire_after_s: consecutive rejections for this long → re-acquire.
+    step_after_s: raw-gate rejections that all lie on the same side of the prediction and within
+    8 σ_L of each other for this long (and at least 3 samples) are a step of the force, not a spike:
+    re-acquire then, before ``reacquire_after_s`` (beyond the paper; ``math.inf`` switches it off).
     rate_estimation_samples: intervals used to estimate the sample rate when it is not given.
     grid_cells: resolution of the global search: grid spacing ≤ |Ω_F| / grid_cells.
     newton_tol_n: stopping step of the Newton polish (N).
@@ -172,6 +181,7 @@ class ObserverConfig:
     gap_factor: float = 5.0
     spike_nis_threshold: float = 25.0
     reacquire_after_s: float = 0.1
+    step_after_s: float = 0.02
     rate_estimation_samples: int = 8
     grid_cells: int = 200
     newton_tol_n: float = 1e-7
@@ -203,6 +213,8 @@ class ObserverConfig:
                 raise ValueError(f"observer config {name} must be a finite number "
                                  f"{'>= 0' if allow_zero else '> 0'}, got {v!r}")
 
+        if self.step_after_s != math.inf:  # inf switches the step detector off
+            pos("step_after_s")
         for name in ("cutoff_hz", "spike_nis_threshold", "reacquire_after_s", "newton_tol_n", "nis_window_s",
                      "passage_band_factor", "passage_window_s", "passage_accel_fraction"):
             pos(name)
@@ -511,6 +523,7 @@ class HybridObserver:
         self.lambda_reg = float(w["lambda_reg"])
         self.gamma_per_n2 = float(w["gamma_per_n2"])
         self._sig2 = params.noise.inductance_uh ** 2
+        self._step_spread = _STEP_SPREAD_SIGMAS * params.noise.inductance_uh
         self._q2 = params.noise.force_process_n_per_s2 ** 2
         self._p_dead = 3.0 * math.sqrt(2.0) * params.noise.pressure_mpa
         self._c = params.dynamic.c_n_per_mpa
@@ -585,6 +598,8 @@ class HybridObserver:
         self._set_noise_gain(sos)
         self._filters_started = False
         self._reacq_n = max(1, int(math.ceil(cfg.reacquire_after_s * fs)))
+        st = cfg.step_after_s
+        self._step_n = max(_STEP_MIN_SAMPLES, int(math.ceil(st * fs))) if st != math.inf else 1 << 62
 
     @property
     def sample_rate_hz(self) -> float | None:
@@ -612,6 +627,9 @@ class HybridObserver:
         self._lhold = math.nan
         self._pf = math.nan
         self._run = 0
+        self._srun = 0  # consecutive raw-gate rejections consistent with a step (see step_after_s)
+        self._s_pos = False
+        self._s_lo = self._s_hi = 0.0
         self._bound_cusum = 0.0
         self._step_var = 0.0
         self._n = self._rejected = self._gaps = self._spikes = self._outliers = 0
@@ -623,6 +641,7 @@ class HybridObserver:
         self._qgain = 1.0
         if not hasattr(self, "_reacq_n"):
             self._reacq_n = 10
+            self._step_n = 1 << 62
         # record of the last prediction (for smooth_rts): dt and Q
         self._last_dt = 0.0
         self._last_q = (0.0, 0.0, 0.0)
@@ -835,7 +854,7 @@ class HybridObserver:
         self._last_pres = praw
         lo, hi = self._slo, self._shi
         thr = self._thr
-        reacquire = self._run >= self._reacq_n
+        reacquire = self._run >= self._reacq_n or self._srun >= self._step_n
 
         # ---- raw-inductance gate (before the IIR filter)
         tau = self._tau
@@ -870,8 +889,25 @@ class HybridObserver:
             self._spikes += 1
             self._rejected += 1
             self._run += 1
+            # A spike is a one-off (or an alternating burst); a step of the force moves every later sample
+            # the same way by about the same amount.  Waiting reacquire_after_s for a step held the estimate
+            # through the first 0.1 s of every weight landing in the simulated Fig. 11 (measured: the largest
+            # error, 0.7 N).
+            pos = el > 0.0
+            if self._srun and pos == self._s_pos and self._s_hi - self._step_spread <= lraw <= (
+                    self._s_lo + self._step_spread):
+                self._srun += 1
+                if lraw < self._s_lo:
+                    self._s_lo = lraw
+                elif lraw > self._s_hi:
+                    self._s_hi = lraw
+            else:
+                self._srun = 1
+                self._s_pos = pos
+                self._s_lo = self._s_hi = lraw
             self._clip_state()
             return self._estimate(t, pf, f, lf, 0.0, 0.0, True, gap, nis_l)
+        self._srun = 0
 
         # ---- pseudo-measurement: global argmin of J over Ω_F
         if reacquire:

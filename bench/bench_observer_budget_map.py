@@ -6,7 +6,8 @@ calibration (``ptca calibrate`` defaults on ``ptca sim dataset isobaric --rate-h
 ``--swing-gain``) and four observers on ``ptca sim dataset fig7 --seed S+10``:
 
 * ``paper``: the paper's method as ptca implements it, i.e. the hybrid observer with ptca's additions off
-  (``passage_check=False, manoeuvre_nis=inf, filter_pressure=False, pressure_step_inflation=False``);
+  (``passage_check=False, manoeuvre_nis=inf, filter_pressure=False, pressure_step_inflation=False,
+  step_after_s=inf``);
 * ``ptca``: the observer's defaults on the paper's model;
 * ``gain``: the defaults on the ``--swing-gain`` calibration;
 * ``gain+ob``: the same with ``offset_bounds=True`` (``ptca estimate --offset-bounds``).
@@ -73,7 +74,7 @@ def _job(noise_uh: float, drift_uh: float, shape: float, seed: int) -> dict:
         fits = {g: calibrate([rec], CalibrationOptions(fit_swing_gain=g)) for g in (False, True)}
     c = datasets.fig7(seed=seed + 10).columns
     paper = ObserverConfig(passage_check=False, manoeuvre_nis=math.inf, filter_pressure=False,
-                           pressure_step_inflation=False)
+                           pressure_step_inflation=False, step_after_s=math.inf)
     runs = {"paper": (fits[False], paper), "ptca": (fits[False], None), "gain": (fits[True], None),
             "gain+ob": (fits[True], ObserverConfig(offset_bounds=True))}
     out: dict = {"point": (noise_uh, drift_uh, shape), "seed": seed, "r2": fits[False].inductance.r2}

@@ -375,8 +375,10 @@ def test_bound_gate_reacquires_an_estimate_pinned_at_the_top_of_omega():
     mirror = float(grid[np.argmin(np.abs(inductance_uh(P_DEMO, grid, np.full_like(grid, p)) - l16))])
     assert fpk + 0.5 < mirror < hi
     res = {}
+    # the step detector off: it re-acquires on these samples too (gate off: 0.65 s pinned instead of 1.4 s),
+    # and this test is about the bound gate
     for gate in (3.0, 1e6, math.inf):  # 1e6: only the persistent (CUSUM) part of the gate can fire
-        obs = HybridObserver(pr, ObserverConfig(bound_gate_sigma=gate), initial_force_n=mirror)
+        obs = HybridObserver(pr, ObserverConfig(bound_gate_sigma=gate, step_after_s=math.inf), initial_force_n=mirror)
         rows = [obs.step(a, b, c) for a, b, c in zip(ind.tolist(), pres.tolist(), t.tolist(), strict=True)]
         fe = np.array([r.force_n for r in rows])
         rising = np.array([r.branch for r in rows]) == 1
@@ -396,3 +398,50 @@ def test_bound_gate_config_is_validated():
     with pytest.raises(ValueError, match="bound_gate_sigma"):
         ObserverConfig(bound_gate_sigma=-1.0)
     ObserverConfig(bound_gate_sigma=math.inf)  # off
+
+
+def _step_trace(rate_hz=100.0, seed=0):
+    t = np.arange(0.0, 4.0, 1.0 / rate_hz)
+    f = np.where(t < 2.0, 1.0, 1.6)  # a weight lands: the force jumps by 0.6 N between two samples
+    pres = np.full_like(t, 0.3)
+    ind = inductance_uh(P_DEMO, f, pres) + np.random.default_rng(seed).normal(0.0, 0.005, t.size)
+    return t, f, pres, ind
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_a_step_of_the_force_is_followed_without_waiting_for_reacquire_after_s(seed):
+    """A step moves every later sample the same way; the raw gate rejects the first ones as spikes, and the
+    step detector re-acquires after 3 consistent samples instead of ``reacquire_after_s`` (0.1 s).  Measured
+    before it (the simulated Fig. 11): the estimate held at the old force for the first 0.1 s of each weight
+    landing, the run's largest error (0.7 N)."""
+    t, f, pres, ind = _step_trace(seed=seed)
+    late = {}
+    for step in (0.02, math.inf):
+        out = run_observer(demo_params(), t, ind, pres, ObserverConfig(step_after_s=step), initial_force_n=1.0)
+        err = np.abs(out["force_n"] - f)
+        after = t >= 2.0
+        late[step] = float(t[after][np.argmax(err[after] < 0.1)] - 2.0)  # first sample within 0.1 N
+        assert np.all(err[t > 2.5] < 0.05), step
+        assert np.all(err[t < 2.0] < 0.05), step
+    assert late[0.02] <= 0.06 < late[math.inf]
+
+
+def test_the_step_detector_leaves_spikes_alone():
+    """Single-sample spikes, and pairs of them on the same side (shorter than the detector's 3 samples), are
+    still rejected at 100 Hz: the estimate does not move."""
+    t, f, pres, ind = _step_trace()
+    f = np.full_like(t, 1.0)
+    ind = inductance_uh(P_DEMO, f, pres) + np.random.default_rng(3).normal(0.0, 0.005, t.size)
+    for k, i in enumerate(range(50, 380, 30)):
+        ind[i:i + 1 + k % 2] += 0.3 if k % 3 else -0.3
+    out = run_observer(demo_params(), t, ind, pres, initial_force_n=1.0)
+    assert np.abs(out["force_n"] - 1.0).max() < 0.05
+    assert out["rejected"].sum() >= 16
+
+
+def test_step_after_s_is_validated():
+    with pytest.raises(ValueError, match="step_after_s"):
+        ObserverConfig(step_after_s=0.0)
+    with pytest.raises(ValueError, match="step_after_s"):
+        ObserverConfig(step_after_s=-1.0)
+    assert ObserverConfig(step_after_s=math.inf).step_after_s == math.inf
