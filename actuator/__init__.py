@@ -80,6 +80,7 @@ _EXPORTS: dict[str, str] = {
     "ObserverConfig": "actuator.observer",
     "Estimate": "actuator.observer",
     "ObserverStats": "actuator.observer",
+    "Passage": "actuator.passage",
     "run_observer": "actuator.observer",
     "smooth_rts": "actuator.observer",
     # control

@@ -299,7 +299,9 @@ class ObserverStats:
     spikes: raw-inductance gate rejections.  outliers: force-innovation gate rejections.
     invalid: non-finite inputs.  reacquisitions: forced re-acquisitions after long rejection runs.
     consecutive_rejected: the current run of rejections.  splits: passage checks started (the mirror
-    hypothesis forked).  branch_switches: passage checks that kept the mirror.
+    hypothesis forked).  branch_switches: passage checks that kept the mirror.  passage_checks: passage
+    checks that ended; close_passages: those decided by less than :data:`actuator.passage.CLOSE_MARGIN_NATS`
+    (the last 1000: :attr:`HybridObserver.passages`).
     """
 
     n: int
@@ -314,6 +316,8 @@ class ObserverStats:
     consecutive_rejected: int = 0
     splits: int = 0
     branch_switches: int = 0
+    passage_checks: int = 0
+    close_passages: int = 0
 
 
 class LengthEstimator(Protocol):
@@ -663,7 +667,13 @@ class HybridObserver:
             mean_nis=self._nis_sum / self._nis_n if self._nis_n else 0.0,
             recent_nis=self._nis_recent, spikes=self._spikes, outliers=self._outliers,
             invalid=self._invalid, reacquisitions=self._reacq, consecutive_rejected=self._run,
-            splits=self._splits, branch_switches=self._switches)
+            splits=self._splits, branch_switches=self._switches, passage_checks=self._ended, close_passages=self._close)
+
+    @property
+    def passages(self) -> tuple:
+        """The passage checks that ended, oldest first (the last 1000): :class:`actuator.passage.Passage`
+        records with the decision's margin in nats."""
+        return tuple(self._passages)
 
     @property
     def state(self) -> tuple[np.ndarray, np.ndarray]:

@@ -220,6 +220,21 @@ def branch_report(params, t_s, force_est, force_meas, pressure_mpa) -> str | Non
     return textwrap.fill(text, 110, subsequent_indent="          ")
 
 
+def _print_passages(stats, passages) -> None:
+    """The observer's passage checks (docs/observer.md): how many, and when the close calls were."""
+    from actuator.passage import CLOSE_MARGIN_NATS
+
+    if not stats.passage_checks:
+        return
+    close = [p for p in passages if p.margin_nats < CLOSE_MARGIN_NATS]
+    when = ", ".join(f"{p.t_s:.1f}" for p in close[:8]) + (" ..." if len(close) > 8 else "")
+    print(f"  passages through the peak of L(F): {stats.passage_checks} checked, {stats.branch_switches} switched "
+          f"to the other side; {stats.close_passages} close (decided by < {CLOSE_MARGIN_NATS:g} nat"
+          + (f", at t = {when} s" if close else "") + ")"
+          + ("; on the simulated Fig. 7, 22 % of the close calls were wrong and 5 % of the clear ones "
+             "(docs/observer.md, Diagnostics)" if close else ""))
+
+
 def _cmd_estimate(args: argparse.Namespace) -> int:
     _single_threaded_blas()
 
@@ -281,6 +296,7 @@ def _cmd_estimate(args: argparse.Namespace) -> int:
         cols = {name: np.array([getattr(r, name) for r in rows]) for name in names}
         if args.offset_bounds:
             cols["offset_uh"] = np.array(offsets)
+        checks = (obs.stats, obs.passages)
     if length_model == "pi":  # Eq. 1 on the same force estimate, for comparison
         cols["length_dynamic_mm"] = np.asarray(params.dynamic.length_mm(cols["force_n"], rec.pressure_mpa), float)
     bar.done()
@@ -305,6 +321,8 @@ def _cmd_estimate(args: argparse.Namespace) -> int:
         name = "Prandtl-Ishlinskii" if kind == "pi-length" else "forward stop operators"
         print("  length model: " + (f"{name} (the parameter file's hysteresis section)"
                                     if length_model == "pi" else "dynamic, x = x0 + (F - cP)/k (Eq. 1)"))
+        if not args.smooth:
+            _print_passages(*checks)
         if "offset_uh" in cols:
             off = cols["offset_uh"]
             print(f"  offset bounds: the reading's offset estimate went {off.min():+.4f} .. {off.max():+.4f} uH "

@@ -37,10 +37,38 @@ calls them from ``step``.  Pure maths, no I/O.
 
 from __future__ import annotations
 
+import collections
 import copy
 import math
+from typing import NamedTuple
 
-__all__ = ["reset_passage", "passage_watch", "passage_window"]
+__all__ = ["Passage", "CLOSE_MARGIN_NATS", "reset_passage", "passage_watch", "passage_window"]
+
+#: a passage decided by less than this many nats (odds e:1) is a close call.  Measured on the simulated
+#: Fig. 7 (5 error budgets × 4 seeds, 545 passages judged against the true side): decisions with a margin
+#: below 1 nat were wrong 38 times in 170, those above 18 times in 375 (docs/observer.md, Diagnostics).
+CLOSE_MARGIN_NATS = 1.0
+#: the observer keeps the last this many passages (a live process runs for days)
+_LOG_LEN = 1000
+
+
+class Passage(NamedTuple):
+    """One passage check, at its end.
+
+    t_fork_s: when the mirror hypothesis was forked (s).  t_s: when the check ended (s).
+    pressure_mpa: the filtered pressure then.  force_n: the kept estimate then (N).  branch: its side of
+    the peak (+1 rising, −1 falling).  switched: the mirror was kept.  margin_nats: the losing hypothesis's
+    cost minus the winner's (nats; ``inf`` when the loser was pinned at a bound of its side) — how clear the
+    decision was; below :data:`CLOSE_MARGIN_NATS` it is a close call.
+    """
+
+    t_fork_s: float
+    t_s: float
+    pressure_mpa: float
+    force_n: float
+    branch: int
+    switched: bool
+    margin_nats: float
 
 #: during the window the reported hypothesis changes when the other one's running cost is lower by more
 #: than this (nats): a small hysteresis against flicker.  (Until 2026-12-14 the report followed the kink
@@ -63,8 +91,9 @@ def reset_passage(obs) -> None:
     obs._pc_k = 0.0  # kink cost of this hypothesis (nats)
     obs._pc_v0 = 0.0  # its velocity at the fork
     obs._pc_rep = 0
-    obs._splits = obs._switches = 0
+    obs._splits = obs._switches = obs._close = obs._ended = 0
     obs._nh = 1
+    obs._passages = collections.deque(maxlen=_LOG_LEN)
 
 
 def _band(obs) -> tuple[float, float]:
@@ -187,8 +216,10 @@ def passage_window(obs, ea, eb):
     # the mirror then hit the top of Ω_F, its cost fell to ≈ 50, it won, and the estimate stayed at 4.85 N
     # for the remaining 95 s while the true force was 1 N.  Measured; tests/test_observer_sim.py.)
     switch = pa if pa != pb else cb < ca
+    margin = math.inf if pa != pb else abs(cb - ca)
+    t_fork = obs._pc_tfork
     if switch:
-        keep = {k: obs.__dict__[k] for k in ("_pc_on", "_splits", "_switches")}
+        keep = {k: obs.__dict__[k] for k in ("_pc_on", "_splits", "_switches", "_close", "_ended", "_passages")}
         obs.__dict__.update(b.__dict__)
         obs.__dict__.update(keep)
         obs._switches += 1
@@ -198,4 +229,8 @@ def passage_window(obs, ea, eb):
     obs._pc_in = abs(obs._F - fpk) < w
     if obs._pc_in:
         obs._pc_vin, obs._pc_tin = obs._v, t
+    obs._ended += 1
+    if margin < CLOSE_MARGIN_NATS:
+        obs._close += 1
+    obs._passages.append(Passage(t_fork, t, obs._pf, obs._F, 1 if obs._F < fpk else -1, bool(switch), margin))
     return eb if switch else ea

@@ -445,3 +445,34 @@ def test_step_after_s_is_validated():
     with pytest.raises(ValueError, match="step_after_s"):
         ObserverConfig(step_after_s=-1.0)
     assert ObserverConfig(step_after_s=math.inf).step_after_s == math.inf
+
+
+@pytest.mark.slow
+def test_passage_checks_are_logged_with_their_margin(fig7):
+    """Every passage check that ends leaves a record: when, at which pressure, the kept side (that of the
+    estimate), whether the mirror won, and the decision's margin in nats; the counts in the stats agree.
+    On this trace every check keeps the true side, and the margins spread over both sides of 1 nat (a
+    constant or a sentinel would not)."""
+    from actuator.passage import CLOSE_MARGIN_NATS, Passage
+
+    tr = fig7
+    obs = HybridObserver(demo_params())
+    rows = [obs.step(a, b, c) for a, b, c in zip(tr.inductance_uh.tolist(), tr.pressure_mpa.tolist(),
+                                                  tr.t_s.tolist(), strict=True)]
+    ps = obs.passages
+    st = obs.stats
+    assert len(ps) == st.passage_checks == st.splits >= 8
+    assert st.close_passages == sum(p.margin_nats < CLOSE_MARGIN_NATS for p in ps)
+    assert st.branch_switches == sum(p.switched for p in ps)
+    t = np.array([r.t_s for r in rows])
+    _, fpk = truth_branch(tr.force_n, tr.pressure_mpa)
+    for p in ps:
+        assert isinstance(p, Passage) and p.t_fork_s <= p.t_s and p.margin_nats >= 0.0
+        k = int(np.searchsorted(t, p.t_s))
+        assert rows[k].force_n == pytest.approx(p.force_n) and rows[k].branch == p.branch
+        if abs(tr.force_n[k] - fpk[k]) > FLIP_MARGIN_N:
+            assert p.branch == (1 if tr.force_n[k] < fpk[k] else -1)
+    m = np.array([p.margin_nats for p in ps])
+    assert (m < CLOSE_MARGIN_NATS).any() and (m > CLOSE_MARGIN_NATS).any()
+    obs.reset()
+    assert obs.passages == () and obs.stats.passage_checks == 0

@@ -265,3 +265,23 @@ def test_actuator_public_api_is_complete_and_lazy():
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=60)
     assert r.returncode == 0, r.stderr
     assert int(r.stdout) >= 40
+
+
+def test_estimate_prints_the_passage_checks(params, tmp_path):
+    """The causal estimate names how many passage checks ran and which were close calls; the numbers are the
+    library's (the same observer over the same recording)."""
+    from actuator import ActuatorParams, HybridObserver, estimator_for
+
+    r = ptca("estimate", VAL, "--params", params[0], "-o", tmp_path / "e.csv")
+    assert r.returncode == 0, r.stderr
+    m = re.search(r"passages through the peak of L\(F\): (\d+) checked, (\d+) switched to the other side; (\d+) close",
+                  r.stdout)
+    assert m, r.stdout
+    p = ActuatorParams.load(params[0])
+    rec = read_recording(VAL)
+    obs = HybridObserver(p, length_estimator=estimator_for(p))
+    for a, b, c in zip(rec.inductance_uh.tolist(), rec.pressure_mpa.tolist(), rec.t_s.tolist(), strict=True):
+        obs.step(a, b, c)
+    assert (int(m[1]), int(m[2]), int(m[3])) == (obs.stats.passage_checks, obs.stats.branch_switches,
+                                                 obs.stats.close_passages)
+    assert int(m[1]) >= 14  # the example goes through the peak at least once per level
