@@ -61,10 +61,10 @@ _U32 = 0xFFFFFFFF
 _NAN_EST = (math.nan,) * 4
 _S_HOST_SEEN, _S_WATCHDOG = int(proto.SampleStatus.HOST_SEEN), int(proto.SampleStatus.WATCHDOG_TRIPPED)
 (_H_SEQ_GAP, _H_RIG_WATCHDOG, _H_OBSERVER_REJECTED, _H_OBSERVER_LOW_CONFIDENCE, _H_CROSSTALK_STALE,
- _H_COMMAND_TIMEOUT, _H_STOPPED, _H_PRESSURE_LIMITED, _H_RECORDING_ERROR) = (int(h) for h in (
+ _H_COMMAND_TIMEOUT, _H_STOPPED, _H_PRESSURE_LIMITED, _H_RECORDING_ERROR, _H_BRANCH_UNCERTAIN) = (int(h) for h in (
     Health.SEQ_GAP, Health.RIG_WATCHDOG, Health.OBSERVER_REJECTED, Health.OBSERVER_LOW_CONFIDENCE,
     Health.CROSSTALK_STALE, Health.COMMAND_TIMEOUT, Health.STOPPED, Health.PRESSURE_LIMITED,
-    Health.RECORDING_ERROR))
+    Health.RECORDING_ERROR, Health.BRANCH_UNCERTAIN))
 
 
 @dataclass(frozen=True)
@@ -636,6 +636,8 @@ class ActuatorNode:
             health |= _H_OBSERVER_REJECTED
         if est is not None and est.confidence < 0.2:
             health |= _H_OBSERVER_LOW_CONFIDENCE
+        if est is not None and self.observer.side_uncertain:
+            health |= _H_BRANCH_UNCERTAIN
         if xt_stale:
             health |= _H_CROSSTALK_STALE
         # command timeout → safe mode

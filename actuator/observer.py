@@ -670,6 +670,14 @@ class HybridObserver:
             splits=self._splits, branch_switches=self._switches, passage_checks=self._ended, close_passages=self._close)
 
     @property
+    def side_uncertain(self) -> bool:
+        """True while a passage check runs, and after one that was a close call (decided by less than
+        :data:`actuator.passage.CLOSE_MARGIN_NATS`) until the next check or a re-acquisition: the estimate's
+        side of the peak of L(F) is then a coin toss weighted e : 1 at best (the live process's health flag
+        ``BRANCH_UNCERTAIN``)."""
+        return self._pc_shadow is not None or self._side_close
+
+    @property
     def passages(self) -> tuple:
         """The passage checks that ended, oldest first (the last 1000): :class:`actuator.passage.Passage`
         records with the decision's margin in nats."""
@@ -989,6 +997,7 @@ class HybridObserver:
             # explains L with a weak prior and no branch barrier, i.e. the L-consistent root nearest the
             # prior, and let the velocity re-learn.
             self._reacq += 1
+            self._side_close = False
             pw = max(p00, (0.25 * (hi - lo)) ** 2)  # a weak prior (rare path: max() is fine)
             fs, _, tri = _global_argmin(lo, hi, f, lf, lam, self.lambda_fit, 1.0 / pw, 0.0, gam,
                                         self._h_max, self._tol)
@@ -1003,6 +1012,7 @@ class HybridObserver:
             s = p00 + r
         elif reacquire:
             self._reacq += 1
+            self._side_close = False
         self._run = 0
 
         # ---- EKF update, H = [1, 0]

@@ -50,6 +50,8 @@ __all__ = ["Passage", "CLOSE_MARGIN_NATS", "reset_passage", "passage_watch", "pa
 CLOSE_MARGIN_NATS = 1.0
 #: the observer keeps the last this many passages (a live process runs for days)
 _LOG_LEN = 1000
+#: what the primary keeps when it takes the mirror's state: the check's switch and its bookkeeping
+_OWN = ("_pc_on", "_splits", "_switches", "_close", "_ended", "_passages", "_side_close")
 
 
 class Passage(NamedTuple):
@@ -94,6 +96,7 @@ def reset_passage(obs) -> None:
     obs._splits = obs._switches = obs._close = obs._ended = 0
     obs._nh = 1
     obs._passages = collections.deque(maxlen=_LOG_LEN)
+    obs._side_close = False  # the last check was a close call (cleared by a re-acquisition)
 
 
 def _band(obs) -> tuple[float, float]:
@@ -219,7 +222,7 @@ def passage_window(obs, ea, eb):
     margin = math.inf if pa != pb else abs(cb - ca)
     t_fork = obs._pc_tfork
     if switch:
-        keep = {k: obs.__dict__[k] for k in ("_pc_on", "_splits", "_switches", "_close", "_ended", "_passages")}
+        keep = {k: obs.__dict__[k] for k in _OWN}
         obs.__dict__.update(b.__dict__)
         obs.__dict__.update(keep)
         obs._switches += 1
@@ -230,7 +233,8 @@ def passage_window(obs, ea, eb):
     if obs._pc_in:
         obs._pc_vin, obs._pc_tin = obs._v, t
     obs._ended += 1
-    if margin < CLOSE_MARGIN_NATS:
+    obs._side_close = margin < CLOSE_MARGIN_NATS
+    if obs._side_close:
         obs._close += 1
     obs._passages.append(Passage(t_fork, t, obs._pf, obs._F, 1 if obs._F < fpk else -1, bool(switch), margin))
     return eb if switch else ea

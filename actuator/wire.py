@@ -136,6 +136,7 @@ class Health(IntFlag):
     CROSSTALK_STALE = 1 << 9
     PRESSURE_LIMITED = 1 << 10  # the controller's output was clamped at the limit
     LENGTH_DISAGREES = 1 << 11
+    BRANCH_UNCERTAIN = 1 << 12  # a passage check runs, or the estimate's side of the peak was a close call
 
 
 class ReplyCode(IntEnum):

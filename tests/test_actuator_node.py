@@ -121,6 +121,21 @@ def test_sensor_feedback_force_control_reaches_the_setpoint(stack):
     assert max(x.command_mpa for x in cmd.all_states if x.mode == Mode.FORCE) > 0.05
 
 
+def test_a_passage_through_the_peak_raises_branch_uncertain(stack):
+    """At 150 mm the force goes from 2.0 N (0 MPa) to 3.0 N (0.6 MPa), through the peak of L(F) (2.2-2.6 N):
+    the observer runs a passage check, and the published health says so (BRANCH_UNCERTAIN).  (Seen once while
+    writing this: the flag up at 1.5 s with the estimate at 2.24 N on the falling side and the load cell at
+    1.77 N — a check deciding, and the flag telling the truth.)"""
+    cmd = stack["cmd"]
+    cmd.state_where(lambda s: s.rig_seq > 0 and math.isfinite(s.force_est_n), what="estimates")
+    seq = cmd.send(kind=CommandKind.SETPOINT, mode=Mode.PRESSURE, feedback=Feedback.OPEN_LOOP, setpoint=0.6)
+    assert cmd.reply_to(seq).code == ReplyCode.OK
+    st = cmd.state_where(lambda s: s.health & Health.BRANCH_UNCERTAIN and s.pressure_mpa > 0.05, 20,
+                         "a passage check under pressure")
+    assert math.isfinite(st.force_est_n) and st.branch in (1, -1)
+    assert "BRANCH_UNCERTAIN" in wire.Health(st.health).name
+
+
 def _raw_command(kind=CommandKind.SETPOINT, mode=Mode.PRESSURE, fb=Feedback.OPEN_LOOP, setpoint=0.1,
                  shape=0, freq=0.0, amp=0.0) -> bytes:
     body = struct.pack("<IBBBdBdd", 999, kind, mode, fb, setpoint, shape, freq, amp) + b"\x00"

@@ -476,3 +476,29 @@ def test_passage_checks_are_logged_with_their_margin(fig7):
     assert (m < CLOSE_MARGIN_NATS).any() and (m > CLOSE_MARGIN_NATS).any()
     obs.reset()
     assert obs.passages == () and obs.stats.passage_checks == 0
+
+
+@pytest.mark.slow
+def test_side_uncertain_while_a_check_runs_and_after_a_close_call(fig7):
+    """``side_uncertain`` (the live process's BRANCH_UNCERTAIN flag): on during every passage check, and after
+    one that ended by less than 1 nat until the next check starts; off after a clear one."""
+    from actuator.passage import CLOSE_MARGIN_NATS
+
+    tr = fig7
+    obs = HybridObserver(demo_params())
+    flags, hyp = [], []
+    for a, b, c in zip(tr.inductance_uh.tolist(), tr.pressure_mpa.tolist(), tr.t_s.tolist(), strict=True):
+        e = obs.step(a, b, c)
+        flags.append(obs.side_uncertain)
+        hyp.append(e.hypotheses)
+    flags, hyp = np.array(flags), np.array(hyp)
+    ps = obs.passages
+    ends = np.isin(tr.t_s, [p.t_s for p in ps])  # the sample that ends a check still reports two hypotheses
+    assert (hyp == 2).sum() > 100 and flags[(hyp == 2) & ~ends].all()
+    close = [p.margin_nats < CLOSE_MARGIN_NATS for p in ps]
+    assert any(close) and not all(close)
+    t = tr.t_s
+    for p, q, c in zip(ps, [*ps[1:], None], close, strict=True):
+        after = (t > p.t_s) & (t < (q.t_fork_s if q is not None else t[-1] + 1.0))
+        assert after.any()
+        assert (flags[after] == c).all(), (p, c)
