@@ -678,6 +678,11 @@ class HybridObserver:
         return self._pc_shadow is not None or self._side_close
 
     @property
+    def last_passage(self):
+        """The last passage check that ended (:class:`actuator.passage.Passage`), or None."""
+        return self._passages[-1] if self._passages else None
+
+    @property
     def passages(self) -> tuple:
         """The passage checks that ended, oldest first (the last 1000): :class:`actuator.passage.Passage`
         records with the decision's margin in nats."""

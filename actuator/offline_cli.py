@@ -220,6 +220,10 @@ def branch_report(params, t_s, force_est, force_meas, pressure_mpa) -> str | Non
     return textwrap.fill(text, 110, subsequent_indent="          ")
 
 
+#: the estimate CSV's passage_margin_nats saturates here (a decision by pinning: inf in HybridObserver.passages)
+_MARGIN_CAP_NATS = 100.0
+
+
 def _print_passages(stats, passages) -> None:
     """The observer's passage checks (docs/observer.md): how many, and when the close calls were."""
     from actuator.passage import CLOSE_MARGIN_NATS
@@ -286,16 +290,24 @@ def _cmd_estimate(args: argparse.Namespace) -> int:
         n = rec.n_rows
         chunk = max(n // 100, 1)
         step = obs.step
+        margins = np.full(n, np.nan)  # the decision margin on the row where a passage check ended
+        last = None
         for k, (li, pi, ti) in enumerate(zip(rec.inductance_uh.tolist(), rec.pressure_mpa.tolist(),
                                              rec.t_s.tolist(), strict=True)):
             rows.append(step(li, pi, ti))
             if args.offset_bounds:
                 offsets.append(obs.offset_uh)
+            p = obs.last_passage
+            if p is not last:
+                # capped: a recording's cells are finite (a decision by pinning is inf in the library)
+                margins[k] = min(p.margin_nats, _MARGIN_CAP_NATS)
+                last = p
             if k % chunk == 0:
                 bar(k / n, f"{k}/{n} samples")
         cols = {name: np.array([getattr(r, name) for r in rows]) for name in names}
         if args.offset_bounds:
             cols["offset_uh"] = np.array(offsets)
+        cols["passage_margin_nats"] = margins
         checks = (obs.stats, obs.passages)
     if length_model == "pi":  # Eq. 1 on the same force estimate, for comparison
         cols["length_dynamic_mm"] = np.asarray(params.dynamic.length_mm(cols["force_n"], rec.pressure_mpa), float)

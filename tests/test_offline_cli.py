@@ -285,3 +285,10 @@ def test_estimate_prints_the_passage_checks(params, tmp_path):
     assert (int(m[1]), int(m[2]), int(m[3])) == (obs.stats.passage_checks, obs.stats.branch_switches,
                                                  obs.stats.close_passages)
     assert int(m[1]) >= 14  # the example goes through the peak at least once per level
+    # the column: each check's margin on the row where it ended (capped at 100 nats), empty elsewhere
+    margin = read_recording(tmp_path / "e.csv").extra["passage_margin_nats"]
+    ended = ~np.isnan(margin)
+    assert ended.sum() == obs.stats.passage_checks and (margin[ended] <= 100.0).all()
+    assert (margin[ended] < 1.0).sum() == obs.stats.close_passages
+    ends = np.isin(rec.t_s, [p.t_s for p in obs.passages])
+    assert (ends == ended).all()
