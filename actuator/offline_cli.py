@@ -235,8 +235,7 @@ def _print_passages(stats, passages) -> None:
     print(f"  passages through the peak of L(F): {stats.passage_checks} checked, {stats.branch_switches} switched "
           f"to the other side; {stats.close_passages} close (decided by < {CLOSE_MARGIN_NATS:g} nat"
           + (f", at t = {when} s" if close else "") + ")"
-          + ("; on the simulated Fig. 7, 22 % of the close calls were wrong and 5 % of the clear ones "
-             "(docs/observer.md, Diagnostics)" if close else ""))
+          + ("; how often close calls were wrong on the simulator: docs/observer.md, Diagnostics" if close else ""))
 
 
 def _cmd_estimate(args: argparse.Namespace) -> int:
