@@ -74,8 +74,7 @@ def budget_params(noise_uh: float, drift_uh: float, shape: float):
     sensors = json.loads(json.dumps(sp.sensors))
     sensors["ldc1614"]["noise_uh"] = noise_uh
     sensors["ldc1614"]["drift_sigma_uh"] = drift_uh
-    ind = dataclasses.replace(sp.inductance, shape_cubic=shape * sp.inductance.shape_cubic)
-    return dataclasses.replace(sp, inductance=ind, sensors=sensors)
+    return dataclasses.replace(sp, sensors=sensors).with_model_form(shape)
 
 
 def scaled_params(alpha: float, errors: str = "both"):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -27,6 +28,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     ds.add_argument("--ldc", default=None, metavar="BUDGET.json",
                     help="the LDC's white noise, drift and spikes from this budget file (ptca noise -o) instead of "
                     "sim/data/sensors.json")
+    ds.add_argument("--model-form", type=float, default=None, metavar="SCALE",
+                    help="scale of the simulated sample's model-form error, the part of its L(F, P) that the "
+                    "paper's model cannot follow (sim/data/actuator.json shape_cubic x SCALE; 0 = the paper's "
+                    "model exact, default 1 = as shipped)")
     ds.add_argument("--duration-s", type=float, default=None, metavar="S",
                     help="length of the rest (default 600 s) and fig11 (default 120 s) data sets")
     ds.add_argument("--continuous", action="store_true",
@@ -75,6 +80,16 @@ def _dataset(args: argparse.Namespace) -> int:
         raise PtcaError("--duration-s applies to the rest and fig11 data sets only")
     if args.duration_s is not None and not 1.0 <= args.duration_s <= 86400.0:
         raise PtcaError(f"--duration-s must be in 1..86400, got {args.duration_s}")
+    if args.model_form is not None:
+        from sim.physics import load_params
+
+        if not (math.isfinite(args.model_form) and args.model_form >= 0):
+            raise PtcaError(f"--model-form must be a finite number >= 0, got {args.model_form}")
+
+        try:
+            load_params().with_model_form(args.model_form, rig="ds")
+        except ValueError as exc:
+            raise PtcaError(f"--model-form: {str(exc).removeprefix('rig ds: ')}") from None
     ldc = None
     if args.ldc is not None:
         from actuator.noise_cli import read_budget
@@ -84,7 +99,8 @@ def _dataset(args: argparse.Namespace) -> int:
 
     show = not args.quiet and sys.stderr.isatty()
     progress = datasets.stderr_progress(f"sim {args.name}") if show else None
-    kw = {"x0_mm": args.x0_mm, "seed": args.seed, "rate_hz": args.rate_hz, "progress": progress, "ldc": ldc}
+    kw = {"x0_mm": args.x0_mm, "seed": args.seed, "rate_hz": args.rate_hz, "progress": progress, "ldc": ldc,
+          "model_form": args.model_form}
     if args.continuous:
         kw["continuous"] = True
     if args.duration_s is not None:

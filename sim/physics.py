@@ -185,6 +185,16 @@ class SimParams:
         """Copy with another true inductance parameter vector."""
         return replace(self, inductance=replace(self.inductance, p=tuple(float(v) for v in p)))
 
+    def with_model_form(self, scale: float, rig: str = "") -> SimParams:
+        """Copy with the model-form error scaled: ``shape_cubic`` × ``scale`` (0: the paper's L(F, P) exact).
+        ``ValueError`` naming the rig when the result is outside ``|shape_cubic| <= SHAPE_MAX``."""
+        a3 = scale * self.inductance.shape_cubic
+        if not (math.isfinite(a3) and abs(a3) <= SHAPE_MAX):
+            top = SHAPE_MAX / abs(self.inductance.shape_cubic) if self.inductance.shape_cubic else math.inf
+            raise ValueError(f"rig {rig}: model_form {scale:g} puts shape_cubic at {a3:g}; it must be in "
+                             f"0..{top:.3g} (|shape_cubic| <= {SHAPE_MAX})")
+        return replace(self, inductance=replace(self.inductance, shape_cubic=a3))
+
 
 def load_params(data_dir: str | Path | None = None) -> SimParams:
     """Read ``actuator.json``, ``itv1050.json`` and ``sensors.json`` from ``data_dir`` (default: the

@@ -56,6 +56,9 @@ class RigConfig:
     ldc_spike_uh: float | None = None
     ldc_drift_uh: float | None = None
     ldc_drift_tau_s: float | None = None
+    #: scale of the model-form error (``actuator.json`` ``inductance.shape_cubic`` × this; 0 = none, the paper's
+    #: L(F, P) exact; None or 1 = as shipped)
+    model_form: float | None = None
     params_dir: str | None = None
 
     def __post_init__(self) -> None:
@@ -77,6 +80,8 @@ class RigConfig:
             raise ValueError(f"rig {self.id}: ldc_spike_prob must be in [0, 1], got {self.ldc_spike_prob}")
         if self.ldc_drift_tau_s is not None and not (math.isfinite(self.ldc_drift_tau_s) and self.ldc_drift_tau_s > 0):
             raise ValueError(f"rig {self.id}: ldc_drift_tau_s must be a finite number > 0, got {self.ldc_drift_tau_s}")
+        if self.model_form is not None and not (math.isfinite(self.model_form) and self.model_form >= 0):
+            raise ValueError(f"rig {self.id}: model_form must be a finite number >= 0, got {self.model_form}")
 
     @classmethod
     def from_dict(cls, d: dict) -> RigConfig:
@@ -143,6 +148,8 @@ class RigPlant:
             params = load_params(cfg.params_dir)
         if cfg.inductance_p is not None:
             params = params.with_inductance_p(cfg.inductance_p)
+        if cfg.model_form is not None:
+            params = params.with_model_form(cfg.model_form, rig=cfg.id)
         self.params = params
         self.dt_s = 1.0 / cfg.sample_rate_hz
         self.rng = np.random.default_rng(cfg.seed)

@@ -863,7 +863,10 @@ def main_rig(config: str, speed: float | None = None, duration_s: float | None =
         raise PtcaError(f"--spin-us must be in 0..1000, got {spin_us}")
     if not 0 <= realtime_priority <= 99:
         raise PtcaError(f"--realtime-priority must be in 0..99, got {realtime_priority}")
-    benches = cfg.benches()
+    try:
+        benches = cfg.benches()
+    except ValueError as exc:  # a rig's parameters that only the physics can check (e.g. model_form)
+        raise PtcaError(f"{config}: {exc}") from None
     writers = []
     if truth_dir is not None:
         d = Path(truth_dir)

@@ -55,6 +55,35 @@ def test_cli_rejects_bad_options(tmp_path, capsys):
                  "--rate-hz", "2"]) == 2
 
 
+def test_model_form_scales_the_error_the_papers_model_cannot_follow(tmp_path, capsys):
+    """``--model-form 0`` makes the paper's L(F, P) exact for the simulated sample (the same noise otherwise):
+    the reading then differs from the shipped sample's only by the model-form error, which is zero at
+    0 and 0.65 MPa and largest in between (sim/physics.py)."""
+    from sim.physics import load_params
+    from sim.plant import RigConfig, RigPlant
+
+    shipped = load_params().inductance.shape_cubic
+    assert shipped > 0
+    assert RigPlant(RigConfig(model_form=0.0)).params.inductance.shape_cubic == 0.0
+    assert RigPlant(RigConfig(model_form=0.5)).params.inductance.shape_cubic == pytest.approx(0.5 * shipped)
+    a, b = tmp_path / "a.csv", tmp_path / "b.csv"
+    assert main(["sim", "dataset", "fig7", "-o", str(a), "--rate-hz", "10", "--quiet"]) == 0
+    assert main(["sim", "dataset", "fig7", "-o", str(b), "--rate-hz", "10", "--quiet", "--model-form", "0"]) == 0
+    (ha, da), (_, db) = _read(a), _read(b)
+    p, la, lb = da[:, ha.index("pressure_MPa")], da[:, ha.index("inductance_uH")], db[:, ha.index("inductance_uH")]
+    np.testing.assert_array_equal(da[:, ha.index("true_force_N")], db[:, ha.index("true_force_N")])
+    mid = (p > 0.1) & (p < 0.55)
+    assert np.max(np.abs(la - lb)[mid]) > 0.01  # µH: the error the swing gain exists for
+    assert np.max(np.abs(la - lb)[p < 0.005]) < 1e-6  # none at 0 MPa
+    for bad, says in (("-1", ">= 0"), ("nan", ">= 0"), ("5", "shape_cubic")):
+        assert main(["sim", "dataset", "fig7", "-o", str(tmp_path / "x.csv"), "--model-form", bad]) == 2
+        assert says in capsys.readouterr().err
+    with pytest.raises(ValueError, match="model_form"):
+        RigConfig(model_form=-0.1)
+    with pytest.raises(ValueError, match="rig a1: model_form 5"):
+        RigPlant(RigConfig(model_form=5.0))
+
+
 def test_isobaric_protocol_shape():
     ds = isobaric(rate_hz=10.0)
     c = ds.columns
