@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -26,10 +27,11 @@ def _ptca_launcher(tmp_path: Path) -> str:
 @pytest.mark.parametrize("script,outputs", [
     ("01_calibrate_and_estimate.sh", ["params.json", "estimate.csv"]),
     ("02_rig_budget.sh", ["rest.csv", "budget.json", "params.json", "estimate.csv"]),
+    ("03_paper_budget.sh", ["budget.json", "iso.csv", "fig7.csv", "params.json", "estimate.csv"]),
 ])
 def test_example_runs(script, outputs, tmp_path):
     out = tmp_path / "out"
-    args = [str(out)] if script.startswith("01") else ["", str(out)]
+    args = ["", str(out)] if script.startswith("02") else [str(out)]
     env = dict(os.environ, PTCA=_ptca_launcher(tmp_path))
     r = subprocess.run(["sh", str(REPO / "examples" / script), *args], cwd=REPO, env=env, capture_output=True,
                        text=True, timeout=600)
@@ -39,3 +41,7 @@ def test_example_runs(script, outputs, tmp_path):
     assert "force" in r.stdout and "NRMSE" in r.stdout
     if script.startswith("02"):
         assert "white noise" in r.stdout and "branch:" in r.stdout
+    if script.startswith("03"):  # the Fig. 7 targets, through the CLI (docs/observer.md)
+        assert "the estimate was on its side throughout" in " ".join(r.stdout.split())
+        m = re.search(r"^\s*force\s+\d+\s+\S+\s+\S+\s+\S+\s+([\d.]+)%", r.stdout, re.MULTILINE)
+        assert m and float(m.group(1)) <= 2.0, r.stdout

@@ -75,3 +75,40 @@ def test_fig7_targets_hold_on_a_rig_whose_reading_does_not_drift(tmp_path):
     length = 100.0 * np.sqrt(np.mean((out["length_mm"] - x) ** 2)) / np.ptp(x)
     wrong = spans(np.abs(out["force_n"] - f) > 1.0, c["t_s"], min_s=0.1, merge_s=0.5)
     assert force <= 2.0 and length <= 5.0 and not wrong, (force, length, wrong)
+
+
+@pytest.mark.slow
+def test_fig7_targets_hold_where_the_papers_method_scores_the_papers_figure(tmp_path):
+    """Issue 2's Fig. 7 targets on the simulated sample whose reading makes the paper's *own* method score the
+    paper's published figure: white noise 0.010 µH, no drift, no model-form error (the paper's method over
+    eight seeds 3.82 %, the paper 3.79 %; docs/observer.md, *Which budgets reproduce the paper's own Fig. 7*).
+    The user's path: ``ptca sim dataset isobaric / fig7 --ldc … --model-form 0`` → ``ptca calibrate``
+    defaults → the observer's defaults.  Measured over eight seeds: 1.47–1.61 % force, length 3.40 % mean, no
+    wrong passage.  Seed 1 here, where the paper's method (ptca's additions off) loses the branch once
+    (6.19 %)."""
+    import math
+
+    from actuator.evaluation import spans
+    from actuator.length import estimator_for
+    from actuator.observer import ObserverConfig, run_observer
+
+    ldc = {"noise_uh": 0.010, "drift_sigma_uh": 0.0}
+    path = os.fspath(tmp_path / "isobaric.csv")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        datasets.write_csv(datasets.isobaric(rate_hz=50.0, seed=1, ldc=ldc, model_form=0.0), path)
+        params = calibrate([read_recording(path)]).params
+    c = datasets.fig7(seed=11, ldc=ldc, model_form=0.0).columns
+    f, x = c["true_force_N"], c["true_length_mm"]
+    paper = ObserverConfig(passage_check=False, manoeuvre_nis=math.inf, filter_pressure=False,
+                           pressure_step_inflation=False, step_after_s=math.inf)
+    result = {}
+    for name, cfg in (("paper", paper), ("ptca", None)):
+        out = run_observer(params, c["t_s"], c["inductance_uH"], c["pressure_MPa"], cfg,
+                           length_estimator=estimator_for(params))
+        result[name] = (100.0 * np.sqrt(np.mean((out["force_n"] - f) ** 2)) / np.ptp(f),
+                        100.0 * np.sqrt(np.mean((out["length_mm"] - x) ** 2)) / np.ptp(x),
+                        spans(np.abs(out["force_n"] - f) > 1.0, c["t_s"], min_s=0.1, merge_s=0.5))
+    assert result["paper"][2], result["paper"]  # the case the passage check is for
+    force, length, wrong = result["ptca"]
+    assert force <= 2.0 and length <= 5.0 and not wrong, result
