@@ -629,6 +629,7 @@ class HybridObserver:
         self._p00 = self._p01 = self._p11 = 0.0
         self._last_pres: float | None = None
         self._lhold = math.nan
+        self._lr1 = self._lr2 = math.nan  # the last two valid raw readings (µH), newest first
         self._pf = math.nan
         self._run = 0
         self._srun = 0  # consecutive raw-gate rejections consistent with a step (see step_after_s)
@@ -765,6 +766,7 @@ class HybridObserver:
                 self._fp.reset(praw)
             self._filters_started = True
         self._lhold = lraw
+        self._lr1 = self._lr2 = lraw
         self._pf = praw
         lam = self._lams_of(praw)
         if self._initial_force is not None:
@@ -892,12 +894,26 @@ class HybridObserver:
         nis_l = el * el / (self._sig2 + sr * sr * var_f)
         spike = nis_l > thr and not (reacquire or gap)
         lin = self._lhold if spike else lraw
+        r1 = self._lr1
+        restart = reacquire and nis_l > thr and not gap
+        if restart and r1 == r1:
+            # Re-acquisition restarts the low-pass at this sample, which the gate does not judge then; if it is an
+            # EMI spike the filter restarts 0.3 µH off and the estimate goes over the peak.  The median of the last
+            # three raw readings drops a single spike.  (Measured: simulated Fig. 11 (b), white 0.010 µH, drift
+            # 0.001 µH, seed 2 — a spike on the sample where a weight landing was re-acquired sent the estimate
+            # to 4.2 N for 3 s while the force was 1.5 N and the self-sensed length loop drove the valve to its
+            # top; docs/observer.md, step 6.)
+            r2 = self._lr2
+            lin = lraw if lraw < r1 else r1
+            hi2 = r1 if lraw < r1 else lraw
+            lin = lin if lin > (hi2 if hi2 < r2 else r2) else (hi2 if hi2 < r2 else r2)
+        self._lr2, self._lr1 = r1, lraw
 
         # ---- low-pass (gap → restart at the current sample)
         fl = self._fl
         if fl is not None:
             fp = self._fp
-            if gap or not self._filters_started or (reacquire and nis_l > thr):
+            if gap or not self._filters_started or restart:
                 fl.reset(lin)
                 if fp is not None:
                     fp.reset(praw)

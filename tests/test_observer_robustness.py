@@ -439,6 +439,28 @@ def test_the_step_detector_leaves_spikes_alone():
     assert out["rejected"].sum() >= 16
 
 
+@pytest.mark.parametrize("step_after_s", [0.02, math.inf])
+@pytest.mark.parametrize("spike_uh", [0.3, -0.3])
+def test_a_spike_on_the_sample_that_reacquires_is_not_followed(step_after_s, spike_uh):
+    """Re-acquisition (by the step detector, or after ``reacquire_after_s``) restarts the low-pass at the
+    current sample, which the raw gate does not judge then.  An EMI spike on exactly that sample used to
+    restart the filter at the spike: measured on the simulated Fig. 11 (b) (white 0.010 µH, drift 0.001 µH,
+    seed 2) the estimate went over the peak to 4.2 N for 3 s while the force was 1.5 N.  The restart now
+    takes the median of the last three raw readings."""
+    t, f, pres, ind = _step_trace()
+    cfg = ObserverConfig(step_after_s=step_after_s)
+    clean = run_observer(demo_params(), t, ind, pres, cfg, initial_force_n=1.0)
+    k = int(np.argmax((t >= 2.0) & ~clean["rejected"]))  # the sample that re-acquires the step
+    assert 2.0 < t[k] < 2.2
+    ind = ind.copy()
+    ind[k] += spike_uh
+    out = run_observer(demo_params(), t, ind, pres, cfg, initial_force_n=1.0)
+    err = np.abs(out["force_n"] - f)
+    assert np.all(err[t < 2.0] < 0.05)
+    assert err[k:].max() < 0.2, f"{err[k:].max():.2f} N after re-acquisition at t = {t[k]:.2f} s"
+    assert np.all(err[t > 2.5] < 0.05)
+
+
 def test_step_after_s_is_validated():
     with pytest.raises(ValueError, match="step_after_s"):
         ObserverConfig(step_after_s=0.0)
