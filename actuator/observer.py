@@ -246,6 +246,16 @@ class ObserverConfig:
         if self.grid_cells < 2:
             raise ValueError(f"observer config grid_cells must be >= 2, got {self.grid_cells}")
 
+    @classmethod
+    def paper_method(cls, **overrides) -> ObserverConfig:
+        """The paper's method as ptca implements it, for comparisons: the hybrid observer with ptca's
+        additions off — no passage check, no manoeuvre-adaptive q, no pressure low-pass, no pressure-step
+        inflation, no step detector (``overrides`` set other fields)."""
+        kw = dict(passage_check=False, manoeuvre_nis=math.inf, filter_pressure=False,
+                  pressure_step_inflation=False, step_after_s=math.inf)
+        kw.update(overrides)
+        return cls(**kw)
+
 
 # ---------------------------------------------------------------------------------------- outputs
 class Estimate(NamedTuple):
@@ -896,17 +906,14 @@ class HybridObserver:
         lin = self._lhold if spike else lraw
         r1 = self._lr1
         restart = reacquire and nis_l > thr and not gap
-        if restart and r1 == r1:
+        if restart:
             # Re-acquisition restarts the low-pass at this sample, which the gate does not judge then; if it is an
             # EMI spike the filter restarts 0.3 µH off and the estimate goes over the peak.  The median of the last
             # three raw readings drops a single spike.  (Measured: simulated Fig. 11 (b), white 0.010 µH, drift
             # 0.001 µH, seed 2 — a spike on the sample where a weight landing was re-acquired sent the estimate
             # to 4.2 N for 3 s while the force was 1.5 N and the self-sensed length loop drove the valve to its
             # top; docs/observer.md, step 6.)
-            r2 = self._lr2
-            lin = lraw if lraw < r1 else r1
-            hi2 = r1 if lraw < r1 else lraw
-            lin = lin if lin > (hi2 if hi2 < r2 else r2) else (hi2 if hi2 < r2 else r2)
+            lin = max(min(lraw, r1), min(max(lraw, r1), self._lr2))  # the median (a rare path: builtins are fine)
         self._lr2, self._lr1 = r1, lraw
 
         # ---- low-pass (gap → restart at the current sample)

@@ -17,7 +17,6 @@ Deterministic.  ~20 s per point and seed on one CPU of this 2-vCPU VM.
 from __future__ import annotations
 
 import argparse
-import math
 import os
 import sys
 import tempfile
@@ -50,8 +49,7 @@ def _job(noise_uh: float, drift_uh: float, shape: float, seed: int) -> dict:
         path = os.path.join(d, "iso.csv")
         datasets.write_csv(datasets.isobaric(rate_hz=50.0, seed=seed), path)
         fit = calibrate([read_recording(path)])
-    paper = ObserverConfig(passage_check=False, manoeuvre_nis=math.inf, filter_pressure=False,
-                           pressure_step_inflation=False, step_after_s=math.inf)
+    paper = ObserverConfig.paper_method()
     out: dict = {"point": (noise_uh, drift_uh, shape), "seed": seed}
     for name, cfg in (("paper", paper), ("ptca", None)):
         # the closed loop builds its observer from the parameters only; give it this configuration

@@ -38,7 +38,6 @@ Deterministic.  ~15-40 s per point and seed on one CPU of this 2-vCPU VM.
 from __future__ import annotations
 
 import argparse
-import math
 import os
 import sys
 import tempfile
@@ -73,8 +72,7 @@ def _job(noise_uh: float, drift_uh: float, shape: float, seed: int) -> dict:
         rec = read_recording(path)
         fits = {g: calibrate([rec], CalibrationOptions(fit_swing_gain=g)) for g in (False, True)}
     c = datasets.fig7(seed=seed + 10).columns
-    paper = ObserverConfig(passage_check=False, manoeuvre_nis=math.inf, filter_pressure=False,
-                           pressure_step_inflation=False, step_after_s=math.inf)
+    paper = ObserverConfig.paper_method()
     runs = {"paper": (fits[False], paper), "ptca": (fits[False], None), "gain": (fits[True], None),
             "gain+ob": (fits[True], ObserverConfig(offset_bounds=True))}
     out: dict = {"point": (noise_uh, drift_uh, shape), "seed": seed, "r2": fits[False].inductance.r2}

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import math
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -80,11 +79,8 @@ def _dataset(args: argparse.Namespace) -> int:
         raise PtcaError("--duration-s applies to the rest and fig11 data sets only")
     if args.duration_s is not None and not 1.0 <= args.duration_s <= 86400.0:
         raise PtcaError(f"--duration-s must be in 1..86400, got {args.duration_s}")
-    if args.model_form is not None:
+    if args.model_form is not None:  # checked here, before the data set's work
         from sim.physics import load_params
-
-        if not (math.isfinite(args.model_form) and args.model_form >= 0):
-            raise PtcaError(f"--model-form must be a finite number >= 0, got {args.model_form}")
 
         try:
             load_params().with_model_form(args.model_form, rig="ds")

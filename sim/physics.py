@@ -187,9 +187,12 @@ class SimParams:
 
     def with_model_form(self, scale: float, rig: str = "") -> SimParams:
         """Copy with the model-form error scaled: ``shape_cubic`` × ``scale`` (0: the paper's L(F, P) exact).
-        ``ValueError`` naming the rig when the result is outside ``|shape_cubic| <= SHAPE_MAX``."""
+        ``ValueError`` naming the rig for a negative or non-finite scale, or one that puts ``|shape_cubic|`` above
+        ``SHAPE_MAX``."""
+        if not (math.isfinite(scale) and scale >= 0):
+            raise ValueError(f"rig {rig}: model_form must be a finite number >= 0, got {scale}")
         a3 = scale * self.inductance.shape_cubic
-        if not (math.isfinite(a3) and abs(a3) <= SHAPE_MAX):
+        if not abs(a3) <= SHAPE_MAX:
             top = SHAPE_MAX / abs(self.inductance.shape_cubic) if self.inductance.shape_cubic else math.inf
             raise ValueError(f"rig {rig}: model_form {scale:g} puts shape_cubic at {a3:g}; it must be in "
                              f"0..{top:.3g} (|shape_cubic| <= {SHAPE_MAX})")

@@ -86,7 +86,6 @@ def test_fig7_targets_hold_where_the_papers_method_scores_the_papers_figure(tmp_
     defaults → the observer's defaults.  Measured over eight seeds: 1.47–1.60 % force, length 3.40 % mean, no
     wrong passage.  Seed 1 here, where the paper's method (ptca's additions off) loses the branch once
     (6.19 %)."""
-    import math
 
     from actuator.evaluation import spans
     from actuator.length import estimator_for
@@ -100,8 +99,7 @@ def test_fig7_targets_hold_where_the_papers_method_scores_the_papers_figure(tmp_
         params = calibrate([read_recording(path)]).params
     c = datasets.fig7(seed=11, ldc=ldc, model_form=0.0).columns
     f, x = c["true_force_N"], c["true_length_mm"]
-    paper = ObserverConfig(passage_check=False, manoeuvre_nis=math.inf, filter_pressure=False,
-                           pressure_step_inflation=False, step_after_s=math.inf)
+    paper = ObserverConfig.paper_method()
     result = {}
     for name, cfg in (("paper", paper), ("ptca", None)):
         out = run_observer(params, c["t_s"], c["inductance_uH"], c["pressure_MPa"], cfg,
