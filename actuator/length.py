@@ -182,7 +182,9 @@ class PILengthEstimator:
 
     def __init__(self, model: PILengthModel) -> None:
         self.model = model
-        self._ops = tuple(zip(model.thresholds_n, model.weights_mm_per_n, strict=True))
+        # plays of weight 0 (the fit's non-negative least squares zeroes most of them) cannot change the length:
+        # they are not run (same output to the bit; 5 of the 8 plays of examples/params/a1.json)
+        self._ops = tuple((r, w) for r, w in zip(model.thresholds_n, model.weights_mm_per_n, strict=True) if w != 0.0)
         self._b, self._a2, self._a3 = model.offset_mm, model.quad_mm_per_n2, model.cubic_mm_per_n3
         self._c = model.c_n_per_mpa
         self._z: list[float] | None = None
@@ -192,7 +194,7 @@ class PILengthEstimator:
 
     @property
     def state(self) -> tuple[float, ...] | None:
-        """The play states (None before the first sample)."""
+        """The states of the plays of non-zero weight, in threshold order (None before the first sample)."""
         return None if self._z is None else tuple(self._z)
 
     def update(self, force_n: float, pressure_mpa: float) -> float:

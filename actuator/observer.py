@@ -31,9 +31,12 @@ Method (see docs/observer.md for the derivations)
   The minimisation is **global**: since J_fit, J_reg ≥ 0, any F with J(F) ≤ J(F̂_c) (F̂_c = the prior
   clipped to Ω_F) satisfies λ2 (F − F̂)² ≤ J(F̂_c), so the global minimiser lies in the interval
   F̂ ± sqrt(J(F̂_c)/λ2).  That interval (∩ Ω_F) is scanned with a grid of spacing ≤ |Ω_F|/grid_cells,
-  the best cell is polished by safeguarded Newton (bisection on the sign of J′ as the fallback).  In
-  steady tracking the interval is a few hundredths of a newton wide (3–4 grid points); after a gap,
-  a spike or at start-up it widens by itself up to all of Ω_F.
+  the best cell is polished by safeguarded Newton (bisection on the sign of J′ as the fallback; a last step
+  shorter than 1000·``newton_tol_n`` is taken without evaluating the model, away from F → 0).  In steady
+  tracking the interval is a few hundredths of a newton wide (no grid in two samples of three on the
+  simulated Fig. 7); near the peak of L(F), after a gap, a spike or at start-up it widens by itself up to all
+  of Ω_F (on the simulated Fig. 7, 9 % of the samples scan ≥ 20 grid points, most of them near the peak: the
+  mean cost per sample is 1.3–1.4× the median's).
 * **Defaults (no hand tuning).**  λ1 = 1/σ_L² (σ_L = ``noise.inductance_uh``), λ2 = 1/P_{k|k−1}[0,0]:
   J_fit + J_dyn is then −2·log of the posterior of F given the prior and the inductance sample, so F*
   is the MAP force.  γ = 1/δF², δF = sqrt(2σ_L/|∂²L/∂F²|) at the peak (mid pressure range): the
@@ -81,10 +84,10 @@ The per-sample path is plain Python floats and :mod:`math` (numpy scalars cost ~
 
 from __future__ import annotations
 
+import bisect
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from functools import partial
 from typing import NamedTuple, Protocol
 
 import numpy as np
@@ -337,23 +340,39 @@ class LengthEstimator(Protocol):
 
 
 # ------------------------------------------------------------------------------------ model maths
-def _lams(p: tuple[float, ...], pres: float) -> tuple[float, float, float, float, float]:
-    return (p[0] * pres + p[1], p[2] * pres + p[3], p[4] * pres + p[5], p[6] * pres + p[7],
-            p[8] * pres + p[9])
-
-
 def lams_function(params: ActuatorParams) -> Callable[[float], tuple[float, float, float, float, float]]:
     """P (MPa) → (λ1, …, λ5) of ``params``: the paper's linear-in-P λi, with λ1 scaled by the swing gain
-    g(P) and o(P) added to λ5 when the parameter file has them (:class:`actuator.model.SwingGain`)."""
-    p = tuple(float(v) for v in params.inductance.p)
+    g(P) and o(P) added to λ5 when the parameter file has them (:class:`actuator.model.SwingGain`).
+
+    λi = p(2i−1)·P + p(2i), with ``SwingGain.at`` / ``offset_at``'s arithmetic (bit-identical results),
+    written for the hot path: with a noisy pressure reading every sample is a new pressure, and the observer
+    calls this twice per sample (raw and low-passed pressure) — the coefficients are closure cells instead of
+    tuple items, and g and o share one bisection (measured on the simulated Fig. 7 at 100 Hz: bench_observer)."""
+    a1, b1, a2, b2, a3, b3, a4, b4, a5, b5 = (float(v) for v in params.inductance.p)
     gain = params.swing_gain
     if gain is None:
-        return partial(_lams, p)
-    at, off = gain.at, gain.offset_at
+        def lams0(pres: float) -> tuple[float, float, float, float, float]:
+            return (a1 * pres + b1, a2 * pres + b2, a3 * pres + b3, a4 * pres + b4, a5 * pres + b5)
+
+        return lams0
+    ps, gs = gain.pressure_mpa, gain.gain
+    os_ = gain.offset_uh or (0.0,) * len(ps)
+    p_first, p_last, g_first, g_last, o_first, o_last = ps[0], ps[-1], gs[0], gs[-1], os_[0], os_[-1]
+    bisect_right = bisect.bisect_right
 
     def lams(pres: float) -> tuple[float, float, float, float, float]:
-        l1, l2, l3, l4, l5 = _lams(p, pres)
-        return (l1 * at(pres), l2, l3, l4, l5 + off(pres))
+        if not pres > p_first:  # also NaN → the first values (SwingGain's rule, np.interp's)
+            g, o = g_first, o_first
+        elif pres >= p_last:
+            g, o = g_last, o_last
+        else:
+            i = bisect_right(ps, pres)
+            p0 = ps[i - 1]
+            w = (pres - p0) / (ps[i] - p0)
+            g0, o0 = gs[i - 1], os_[i - 1]
+            g = g0 + w * (gs[i] - g0)
+            o = o0 + w * (os_[i] - o0)
+        return ((a1 * pres + b1) * g, a2 * pres + b2, a3 * pres + b3, a4 * pres + b4, a5 * pres + b5 + o)
 
     return lams
 
@@ -403,9 +422,10 @@ def _ind3(f: float, l1: float, l2: float, l3: float, l4: float, l5: float) -> tu
 def _global_argmin(lo: float, hi: float, fhat: float, ell: float, lam: tuple[float, ...], w1: float,
                    w2: float, w3: float, gam: float, h_max: float, tol: float):
     """Global minimiser over [lo, hi] of J (see the module docstring); returns (F*, J(F*), d) where d is
-    (L, ∂L/∂F, ∂²L/∂F²) at F* when the Newton polish evaluated them there, else None."""
+    (L, ∂L/∂F, ∂²L/∂F²) at F* when the Newton polish evaluated them there (or, for a last step shorter than
+    1000·tol, expanded them there to second order in the step: J(F*) then too), else None."""
     l1, l2, l3, l4, l5 = lam
-    ind = _ind
+    log, exp, floor, clip = math.log, math.exp, FORCE_FLOOR_N, _EXP_CLIP
     fc = lo if fhat < lo else (hi if fhat > hi else fhat)
     d = fc - fhat
     tri_c = _ind3(fc, l1, l2, l3, l4, l5)  # reused by the Newton polish when it starts at fc
@@ -437,10 +457,16 @@ def _global_argmin(lo: float, hi: float, fhat: float, ell: float, lam: tuple[flo
         best_j = math.inf
         best_i = 0
         js = [0.0] * (n + 1)
+        # L(x) is _ind's arithmetic written out: a call per grid point cost ~15 % of the step (measured)
         for i in range(n + 1):
             x = a + i * h if i < n else b
             d = x - fhat
-            r = ind(x, l1, l2, l3, l4, l5) - ell
+            lf = log(x if x > floor else floor)
+            r = l4 * lf
+            r = clip if r > clip else (-clip if r < -clip else r)
+            r = l2 * lf + l3 * exp(r)
+            r = clip if r > clip else (-clip if r < -clip else r)
+            r = l1 * exp(r) + l5 - ell
             gd = gam * d * d
             jx = w1 * r * r + w2 * d * d + w3 * gd / (1.0 + gd)
             js[i] = jx
@@ -461,8 +487,27 @@ def _global_argmin(lo: float, hi: float, fhat: float, ell: float, lam: tuple[flo
     # ---- safeguarded Newton on J' inside [xa, xb]
     best_x = xg
     best_d = tri_c if xg == fc else None
+    dclip = _D_CLIP
+    tol_q = 1000.0 * tol
     for _ in range(30):
-        lv, d1, d2 = tri_c if x == fc else _ind3(x, l1, l2, l3, l4, l5)
+        if x == fc:
+            lv, d1, d2 = tri_c
+        else:  # _ind3's arithmetic written out (see the grid)
+            fx = x if x > floor else floor
+            lf = log(fx)
+            a = l4 * lf
+            a = clip if a > clip else (-clip if a < -clip else a)
+            fl4 = exp(a)
+            a = l2 * lf + l3 * fl4
+            a = clip if a > clip else (-clip if a < -clip else a)
+            e = l1 * exp(a)
+            u1 = (l2 + l3 * l4 * fl4) / fx
+            u2 = (-l2 + l3 * l4 * (l4 - 1.0) * fl4) / (fx * fx)
+            d1 = e * u1
+            d2 = e * (u1 * u1 + u2)
+            d1 = dclip if d1 > dclip else (-dclip if d1 < -dclip else d1)
+            d2 = dclip if d2 > dclip else (-dclip if d2 < -dclip else d2)
+            lv = e + l5
         r = lv - ell
         d = x - fhat
         gd = gam * d * d
@@ -484,6 +529,17 @@ def _global_argmin(lo: float, hi: float, fhat: float, ell: float, lam: tuple[flo
             xn = x - g / hs
             if not xa < xn < xb:
                 xn = 0.5 * (xa + xb)
+            elif best_x == x:
+                st = xn - x
+                sa = st if st > 0.0 else -st
+                if tol <= sa < tol_q and sa < 1e-3 * x:
+                    # A Newton step shorter than 1000·tol from the best point so far is taken without evaluating
+                    # the model there: in the quadratic regime the error after it is C·step² (C = J‴/2J″, a few
+                    # per newton: < 1e-7 N), and L, L′, L″ there follow from the expansion about x to O(step³).
+                    # Not near F = 0, where F^λ2 (λ2 < 1) makes L″ change on the scale of F itself (there the step
+                    # from 1e-9 N stopped at 2.4e-7 N, 7.7 mN short of the minimum, measured).  Saves the last model
+                    # evaluation in ~40 % of samples (bench_observer's rig case).
+                    return xn, jx + g * st, (lv + st * (d1 + 0.5 * st * d2), d1 + st * d2, d2)
         else:
             xn = 0.5 * (xa + xb)
         if abs(xn - x) < tol or xb - xa < tol:
@@ -898,7 +954,8 @@ class HybridObserver:
         if praw != self._lam_p:  # λ(P) cached per exact pressure value (readings are quantised)
             self._lam_p = praw
             self._lam = self._lams_of(praw)
-        lr, sr, _ = _ind3(fr, *self._lam)
+        l1, l2, l3, l4, l5 = self._lam
+        lr, sr, _ = _ind3(fr, l1, l2, l3, l4, l5)
         el = lraw - lr
         var_f = p00 + 2.0 * tau * p01 + tau * tau * p11
         nis_l = el * el / (self._sig2 + sr * sr * var_f)

@@ -1,13 +1,17 @@
 """Benchmark of the hybrid observer: speed per sample and accuracy on the Fig.-7 synthetic trace.
 
-    .venv/bin/python bench/bench_observer.py [--samples N] [--noise UH]
+    .venv/bin/python bench/bench_observer.py [--samples N] [--noise UH] [--rig-samples N]
 
 Prints side by side, in one run:
-* µs per sample (median, p99) of HybridObserver.step, of a plain scipy reference (dense 2000-point grid
+* µs per sample (median, p99, mean) of HybridObserver.step, of a plain scipy reference (dense 2000-point grid
   over Ω_F + scipy.optimize.minimize_scalar, filterpy EKF) and of the same observer with a filterpy
   KalmanFilter doing predict/update — both wall-clock (perf_counter, what a loop sees, includes
   preemption on a loaded machine) and CPU time (thread_time over blocks of samples);
 * the speed ratio reference / HybridObserver (target ≥ 8×);
+* the same for HybridObserver and the reference on the simulator's Fig. 7 (100 Hz, seed 1) with the demo
+  parameter file ``examples/params/a1.json`` and its length model — the input the actuator process sees: the
+  pressure reading is noisy, so λ(P) is new every sample, and the grid search runs on the samples whose
+  prior misfits (the mean is what a host's CPU pays for, the median what the 15 µs target is on);
 * accuracy of HybridObserver on the full Fig.-7 trace: force and length RMSE, MAE, NRMSE, max error,
   branch flips, rejected samples.
 """
@@ -15,6 +19,7 @@ Prints side by side, in one run:
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 from pathlib import Path
@@ -33,6 +38,8 @@ from actuator.params import ActuatorParams, NoiseLevels  # noqa: E402
 from tests.synthetic import DYN_DEMO, P_DEMO, fig7_trace  # noqa: E402
 
 RATE = 500.0
+RIG_RATE = 100.0
+RIG_PARAMS = Path(__file__).resolve().parents[1] / "examples" / "params" / "a1.json"  # calibrated on sim seed 1
 
 
 def params() -> ActuatorParams:
@@ -66,7 +73,7 @@ class FilterpyObserver(om.HybridObserver):
 class ScipyReference:
     """Plain reference: per step a 2000-point grid over Ω_F + minimize_scalar, filterpy EKF."""
 
-    def __init__(self, pr: ActuatorParams):
+    def __init__(self, pr: ActuatorParams, rate_hz: float = RATE):
         self.p = pr.inductance.array
         self.lo, self.hi = pr.ranges.force_n
         self.sig2 = pr.noise.inductance_uh ** 2
@@ -80,7 +87,7 @@ class ScipyReference:
         self.kf.P = np.diag([0.01, 1.0])
         self.t = None
         from scipy.signal import butter, sosfilt, sosfilt_zi
-        self.sos = butter(3, 10.0, fs=RATE, output="sos")
+        self.sos = butter(3, 10.0, fs=rate_hz, output="sos")
         self.sosfilt = sosfilt
         self.zi = None
         self.zi0 = sosfilt_zi(self.sos)
@@ -156,11 +163,33 @@ def metrics(est, truth):
     return rmse, float(np.mean(np.abs(e))), rmse / float(truth.max() - truth.min()), float(np.abs(e).max())
 
 
+def time_table(impls, ind, pres, t):
+    """[(name, wall median, wall p99, wall mean, cpu median, cpu p99)] in µs per sample, one row per impl."""
+    rows = []
+    for name, make in impls:
+        wall, cpu = time_per_sample(make(), ind, pres, t)
+        rows.append((name, np.median(wall), np.percentile(wall, 99), np.mean(wall), np.median(cpu),
+                     np.percentile(cpu, 99)))
+    return rows
+
+
+def print_table(rows) -> None:
+    print(f"{'implementation':26s} {'wall med':>9s} {'wall p99':>9s} {'wall mean':>9s} {'cpu med':>9s} "
+          f"{'cpu p99':>9s}  µs/sample")
+    for name, a, b, m, c, d in rows:
+        print(f"{name:26s} {a:9.1f} {b:9.1f} {m:9.1f} {c:9.1f} {d:9.1f}")
+    ref = rows[-1]
+    print(f"ratio reference / HybridObserver: wall median {ref[1] / rows[0][1]:.1f}x, "
+          f"cpu median {ref[4] / rows[0][4]:.1f}x  (target >= 8x; HybridObserver median target <= 15 µs)")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--samples", type=int, default=3000, help="samples timed per implementation")
     ap.add_argument("--noise", type=float, default=0.005, help="inductance noise of the trace (µH)")
     ap.add_argument("--seed", type=int, default=11)
+    ap.add_argument("--rig-samples", type=int, default=6000,
+                    help="samples of the simulated rig recording timed (0 = skip that table)")
     args = ap.parse_args()
     pr = params()
     tr = fig7_trace(rate_hz=RATE, noise_uh=args.noise, spike_prob=0.01, spike_uh=0.3, seed=args.seed)
@@ -168,22 +197,34 @@ def main() -> None:
     # time a stretch that crosses the peak (the second half of the first cycle)
     sl = slice(0, n)
     ind, pres, t = tr.inductance_uh.tolist(), tr.pressure_mpa.tolist(), tr.t_s.tolist()
-    rows = []
     impls = [("HybridObserver.step", lambda: om.HybridObserver(pr, sample_rate_hz=RATE).step),
              ("filterpy-EKF observer", lambda: FilterpyObserver(pr, sample_rate_hz=RATE).step),
              ("plain scipy reference", lambda: ScipyReference(pr).step)]
-    for name, make in impls:
-        step = make()
-        wall, cpu = time_per_sample(step, ind[sl], pres[sl], t[sl])
-        rows.append((name, np.median(wall), np.percentile(wall, 99), np.median(cpu), np.percentile(cpu, 99)))
+    rows = time_table(impls, ind[sl], pres[sl], t[sl])
     print(f"speed over {n} samples of the Fig.-7 trace at {RATE:g} Hz (load average "
-          f"{open('/proc/loadavg').read().split()[0]} on {__import__('os').cpu_count()} CPUs)")
-    print(f"{'implementation':26s} {'wall med':>9s} {'wall p99':>9s} {'cpu med':>9s} {'cpu p99':>9s}  µs/sample")
-    for name, a, b, c, d in rows:
-        print(f"{name:26s} {a:9.1f} {b:9.1f} {c:9.1f} {d:9.1f}")
-    ref = rows[2]
-    print(f"ratio reference / HybridObserver: wall median {ref[1] / rows[0][1]:.1f}x, "
-          f"cpu median {ref[3] / rows[0][3]:.1f}x  (target >= 8x)")
+          f"{open('/proc/loadavg').read().split()[0]} on {os.cpu_count()} CPUs)")
+    print_table(rows)
+
+    if args.rig_samples > 0:
+        # The synthetic trace's pressure is exact, so λ(P) is computed once per level; a rig's pressure reading
+        # is noisy, so every sample is a new pressure (λ twice per sample: raw and low-passed), and the live
+        # process also runs the parameter file's length model.  Time that case too.
+        from actuator.length import estimator_for
+        from sim.datasets import fig7 as sim_fig7
+
+        rp = ActuatorParams.load(RIG_PARAMS)
+        ds = sim_fig7(seed=1, rate_hz=RIG_RATE, levels_mpa=[0.0, 0.3, 0.6])
+        c = ds.columns
+        m = min(args.rig_samples, c["t_s"].size)
+        rind, rpres, rt = (c[k][:m].tolist() for k in ("inductance_uH", "pressure_MPa", "t_s"))
+        rig = [("HybridObserver.step", lambda: om.HybridObserver(
+                    rp, sample_rate_hz=RIG_RATE, length_estimator=estimator_for(rp)).step),
+               ("plain scipy reference", lambda: ScipyReference(rp, RIG_RATE).step)]
+        rrows = time_table(rig, rind, rpres, rt)
+        print(f"\nspeed over {m} samples of the simulator's Fig. 7 at {RIG_RATE:g} Hz as the actuator process runs "
+              f"it (noisy pressure, {RIG_PARAMS.name} with its {type(estimator_for(rp)).__name__}; load average "
+              f"{open('/proc/loadavg').read().split()[0]})")
+        print_table(rrows)
 
     t0 = time.perf_counter()
     out = om.run_observer(pr, tr.t_s, tr.inductance_uh, tr.pressure_mpa, sample_rate_hz=RATE)

@@ -92,13 +92,15 @@ def test_identify_length_model_reports_eq1_on_the_same_samples_and_never_raises(
 
 
 # ------------------------------------------------------------------------------ streaming = batch
-@pytest.mark.parametrize("seed", [0, 1, 2])
-def test_streaming_estimator_equals_the_batch_pi_reference(seed):
+@pytest.mark.parametrize(("seed", "zeros"), [(0, False), (1, False), (2, False), (3, True), (4, True)])
+def test_streaming_estimator_equals_the_batch_pi_reference(seed, zeros):
     rng = np.random.default_rng(seed)
-    n_op = int(rng.integers(1, 12))
+    n_op = int(rng.integers(1, 12)) if not zeros else 8
     r = np.sort(rng.uniform(0, 1.5, n_op))
     r[0] = 0.0
     w = rng.uniform(0, 10, n_op)
+    if zeros:  # the fit's BVLS zeroes most weights (5 of 8 in examples/params/a1.json); the estimator skips them
+        w[[1, 2, 4, 5, 7]] = 0.0
     m = PILengthModel(tuple(r), tuple(w), 100.0 + rng.normal(), quad_mm_per_n2=rng.normal(),
                       cubic_mm_per_n3=0.1 * rng.normal(), c_n_per_mpa=1.6)
     f = np.abs(np.cumsum(rng.normal(0, 0.05, 3000))) + rng.uniform(0, 0.01, 3000)
@@ -113,6 +115,8 @@ def test_streaming_estimator_equals_the_batch_pi_reference(seed):
     est.reset()  # relaxed again at the next sample: the same sequence gives the same output
     again = np.array([est.update(a, b) for a, b in zip(f.tolist(), p.tolist(), strict=True)])
     np.testing.assert_array_equal(again, out)
+    if zeros:
+        assert len(est.state) == 3  # only the weighted plays run
 
 
 # ----------------------------------------------------------------------------- simulated Fig. 7

@@ -281,3 +281,80 @@ def test_swing_gain_is_lambda1_scaled_by_g_of_p():
     table = SwingGain((0.05, 0.15, 0.3, 0.45, 0.65), (1.07, 0.92, 0.95, 1.09, 0.89))
     xs = np.random.default_rng(0).uniform(-0.1, 0.8, 500)
     np.testing.assert_allclose([table.at(float(x)) for x in xs], table.array(xs), rtol=0, atol=1e-12)
+
+
+def test_lams_function_is_the_plain_formula_to_the_bit():
+    # the hot-path λ(P) (closure cells, one bisection shared by g and o) against the definition written plainly
+    from dataclasses import replace
+
+    from actuator.model import SwingGain
+    from actuator.observer import lams_function
+
+    p = P_DEMO
+    table = SwingGain((0.05, 0.15, 0.3, 0.45, 0.65), (1.07, 0.92, 0.95, 1.09, 0.89), (0.01, -0.02, 0.0, 0.03, -0.01))
+    xs = [*np.random.default_rng(1).uniform(-0.1, 0.8, 400).tolist(), 0.05, 0.15, 0.3, 0.65, 0.0, -1.0, 2.0]
+    for gain in (None, table, SwingGain((0.3,), (1.05,)), SwingGain((0.0, 0.65), (0.9, 1.1))):
+        got = lams_function(replace(demo_params(), swing_gain=gain))
+        for x in xs:
+            lam = [p[2 * i] * x + p[2 * i + 1] for i in range(5)]
+            if gain is not None:
+                lam[0] *= gain.at(x)
+                lam[4] += gain.offset_at(x)
+            assert got(x) == tuple(lam), (gain, x)
+    assert lams_function(replace(demo_params(), swing_gain=table))(math.nan)[0] != 0.0  # NaN → the first gain
+
+
+def test_global_argmin_equals_a_dense_search():
+    # the pseudo-measurement's minimiser (trust interval, grid, safeguarded Newton, a last short Newton step taken
+    # without evaluating the model) against a dense grid over all of Ω_F + a bounded scalar minimisation, on a
+    # model with λ2 < 1 (L″ unbounded at F → 0, where a Newton step is not quadratic: measured 8 mN off before
+    # that was excluded), from priors on both sides of the peak, near 0 N and beyond Ω_F
+    from actuator.observer import _global_argmin, _ind
+
+    rng = np.random.default_rng(3)
+    lam0 = (0.51, 0.93, -0.434, 0.976, 9.99)  # a fitted-looking sample (λ2 < 1)
+    w1, w3, gam = 1.0 / 0.035**2, 9.0, 1.2  # λ1 from a 0.035 µH fit residual, λ3 and γ as derived_weights
+    lo, hi = 0.0, 4.8
+    grid = np.linspace(lo, hi, 48001)
+    worst_f = worst_j = 0.0
+    corner = []
+    for k in range(400):
+        lam = tuple(v * (1.0 + 0.02 * rng.standard_normal()) for v in lam0)
+        f_true = float(rng.choice([rng.uniform(0.0, 0.05), rng.uniform(lo, hi)]))
+        fhat = min(max(f_true + 0.05 * rng.standard_normal(), -0.05), hi + 0.05)
+        ell = _ind(f_true, *lam) + 0.02 * rng.standard_normal()
+        w2 = float(10 ** rng.uniform(0.5, 4.0))
+
+        def cost(f, lam=lam, ell=ell, fhat=fhat, w2=w2):
+            f = np.asarray(f, dtype=float)
+            l1, l2, l3, l4, l5 = lam
+            ff = np.maximum(f, 1e-9)
+            r = l1 * ff**l2 * np.exp(l3 * ff**l4) + l5 - ell
+            d = f - fhat
+            return w1 * r * r + w2 * d * d + w3 * gam * d * d / (1.0 + gam * d * d)
+
+        ref = _ref_argmin(cost, lo, hi, n=grid.size)
+        fs, js, tri = _global_argmin(lo, hi, fhat, ell, lam, w1, w2, w3, gam, (hi - lo) / 200, 1e-7)
+        jr, jo = float(cost(ref)), float(cost(fs))
+        if ref > 0.05:
+            worst_f = max(worst_f, abs(fs - ref))
+            worst_j = max(worst_j, (jo - jr) / max(jr, 1.0))
+        else:
+            # Within a few mN of 0 N, F^λ2 (λ2 < 1) puts a cusp in J (L′ → ∞): a local minimum at 0 N and one a few
+            # mN above, in one grid cell, where the Newton polish from 0 N stops at once.  Measured: their costs
+            # differ by ≤ 0.042 (J is −2 log posterior: a likelihood ratio ≤ 1.02), so either is the data's
+            # answer; a wrong branch costs ≫ 1.
+            corner.append((jo - jr, abs(fs - ref)))
+        if tri is not None:  # L, L′, L″ reported at F* are the model's there
+            lv = _ind(fs, *lam)
+            assert abs(tri[0] - lv) < 1e-9, k
+    assert worst_j < 1e-9  # never a worse minimum than the dense search
+    assert worst_f < 1e-5
+    # a prior just below 0 N on a fitted model (a call recorded on the simulated Fig. 7): from the clipped prior
+    # (1e-9 N) the Newton step is not quadratic; taken without evaluating the model it stopped at 2.4e-7 N, 7.7 mN
+    # short of the minimum (measured; the dense search's minimum is 7.740 mN)
+    lam = (0.5098004713687285, 0.9957548717124611, -0.4342507581622379, 0.9759428491041958, 9.990337787040124)
+    fs, _, _ = _global_argmin(0.0, 4.84638, -3.681421583152542e-07, 10.019132770428609, lam, 811.7625029182,
+                              1325.6999957853163, 9.0, 1.2309118743823593, 0.0242319, 1e-07)
+    assert abs(fs - 0.0077401) < 1e-6
+    assert len(corner) > 50 and max(j for j, _ in corner) < 0.1 and max(f for _, f in corner) < 0.02
