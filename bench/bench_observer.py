@@ -183,6 +183,17 @@ def print_table(rows) -> None:
           f"cpu median {ref[4] / rows[0][4]:.1f}x  (target >= 8x; HybridObserver median target <= 15 µs)")
 
 
+def python_loop_ns(n: int = 2_000_000) -> float:
+    """ns per iteration of a bare ``s += i`` loop: this machine's pure-Python speed at this moment, printed
+    before and after the tables so that figures from different machines (or from one VM whose speed moves,
+    as this project's did by 1.7x within minutes) can be compared."""
+    t0 = time.perf_counter_ns()
+    s = 0
+    for i in range(n):
+        s += i
+    return (time.perf_counter_ns() - t0) / n
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--samples", type=int, default=3000, help="samples timed per implementation")
@@ -191,6 +202,7 @@ def main() -> None:
     ap.add_argument("--rig-samples", type=int, default=6000,
                     help="samples of the simulated rig recording timed (0 = skip that table)")
     args = ap.parse_args()
+    loop0 = python_loop_ns()
     pr = params()
     tr = fig7_trace(rate_hz=RATE, noise_uh=args.noise, spike_prob=0.01, spike_uh=0.3, seed=args.seed)
     n = min(args.samples, tr.t_s.size)
@@ -225,6 +237,8 @@ def main() -> None:
               f"it (noisy pressure, {RIG_PARAMS.name} with its {type(estimator_for(rp)).__name__}; load average "
               f"{open('/proc/loadavg').read().split()[0]})")
         print_table(rrows)
+    print(f"\npure-Python speed of this machine: {loop0:.0f} ns per loop iteration before the tables, "
+          f"{python_loop_ns():.0f} ns after (compare figures across machines with it)")
 
     t0 = time.perf_counter()
     out = om.run_observer(pr, tr.t_s, tr.inductance_uh, tr.pressure_mpa, sample_rate_hz=RATE)
