@@ -202,6 +202,8 @@ def main() -> None:
     ap.add_argument("--rig-samples", type=int, default=6000,
                     help="samples of the simulated rig recording timed (0 = skip that table)")
     args = ap.parse_args()
+    if args.samples < 10 or args.rig_samples < 0 or not args.noise >= 0.0:
+        ap.error("--samples must be >= 10, --rig-samples >= 0 and --noise >= 0")
     loop0 = python_loop_ns()
     pr = params()
     tr = fig7_trace(rate_hz=RATE, noise_uh=args.noise, spike_prob=0.01, spike_uh=0.3, seed=args.seed)
