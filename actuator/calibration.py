@@ -645,11 +645,14 @@ def fit_inductance_model(force_n, pressure_mpa, inductance, options: Calibration
 
 # ---------------------------------------------------------------------------------------- dynamics
 def fit_dynamic_model(force_n, length_mm, pressure_mpa, *, slack_fraction: float = 0.02,
-                      default: DynamicModel | None = None) -> DynamicFit:
+                      default: DynamicModel | None = None, level_tolerance_mpa: float = 0.01) -> DynamicFit:
     """F = k (x − x0) + c P by linear least squares on samples with force and length.
 
     Regresses F on [x, 1, P]: k = slope (N/mm → ×1000 N/m), x0 = −intercept / slope, c.  With a single
-    pressure level c is not identifiable and is kept at ``default``'s value.
+    pressure level (:func:`pressure_levels` with ``level_tolerance_mpa``: a reading's noise is not a second
+    level) c is not identifiable and is kept at ``default``'s value.  (Until 2026-12-14 "single" meant an
+    exactly constant reading, so a recording at one pressure with a noisy sensor fitted c to the noise:
+    5.2 N/MPa from the simulated isobaric set's 0 MPa level alone, the paper's 1.631.)
     """
     default = default or DynamicModel()
     f, x, p = (np.asarray(a, float) for a in (force_n, length_mm, pressure_mpa))
@@ -662,7 +665,7 @@ def fit_dynamic_model(force_n, length_mm, pressure_mpa, *, slack_fraction: float
     if f.size < 10 or np.ptp(x) <= 0:
         return DynamicFit(default, False, int(f.size), math.nan, math.nan,
                           "fewer than 10 taut samples or no length variation")
-    vary_p = np.ptp(p) > 1e-6
+    vary_p = pressure_levels(p, tolerance_mpa=level_tolerance_mpa).size >= 2
     if vary_p:
         a = np.column_stack([x, np.ones_like(x), p])
         coef, *_ = np.linalg.lstsq(a, f, rcond=None)
@@ -677,9 +680,10 @@ def fit_dynamic_model(force_n, length_mm, pressure_mpa, *, slack_fraction: float
     model = DynamicModel(k_n_per_m=float(1000 * slope), x0_mm=float(-icpt / slope), c_n_per_mpa=float(c))
     res = model.force_n(x, p) - f
     ss_tot = float(np.sum((f - f.mean()) ** 2))
+    note = "" if vary_p else (f"one pressure level (about {float(np.median(p)):.3f} MPa): c kept at its default "
+                              f"{c:g} N/MPa; calibrate over the working pressures to fit it")
     return DynamicFit(model, True, int(f.size), float(np.sqrt(np.mean(res**2))),
-                      1.0 - float(np.sum(res**2)) / ss_tot if ss_tot > 0 else math.nan,
-                      "" if vary_p else "one pressure level: c kept at its default")
+                      1.0 - float(np.sum(res**2)) / ss_tot if ss_tot > 0 else math.nan, note)
 
 
 # -------------------------------------------------------------------------------------------- noise
@@ -930,7 +934,8 @@ def calibrate(recordings: Sequence[Recording], options: CalibrationOptions | Non
         dyn = fit_dynamic_model(np.concatenate([r.force_n for r in recs]),
                                 np.concatenate([r.length_mm for r in recs]),
                                 np.concatenate([r.pressure_mpa for r in recs]),
-                                slack_fraction=opt.slack_fraction, default=default_dyn)
+                                slack_fraction=opt.slack_fraction, default=default_dyn,
+                                level_tolerance_mpa=opt.level_tolerance_mpa)
     else:
         note = "fit disabled" if not opt.fit_dynamic else "no length_mm in the recordings"
         dyn = DynamicFit(default_dyn, False, 0, math.nan, math.nan, note)
@@ -951,8 +956,12 @@ def calibrate(recordings: Sequence[Recording], options: CalibrationOptions | Non
         if opt.length_model == "stop":
             length = _identify_stop_length(recs, dyn.model, opt.slack_fraction)
         else:
+            # one pressure level: c is not identifiable, the length model's c grid collapses to the dynamic model's
+            levels = pressure_levels(np.concatenate([r.pressure_mpa for r in recs if r.has_length]),
+                                     tolerance_mpa=opt.level_tolerance_mpa)
+            grid = {} if levels.size >= 2 else {"c_grid": (1.0,)}
             length = identify_length_model(recs, dyn.model, n_operators=opt.length_operators,
-                                           slack_fraction=opt.slack_fraction)
+                                           slack_fraction=opt.slack_fraction, **grid)
         if not length.fitted:
             warnings.append(f"length model: not identified ({length.note})")
         elif not dyn.fitted:

@@ -18,7 +18,7 @@ from actuator.calibration import (
     robust_std,
 )
 from actuator.errors import InputError
-from actuator.model import inductance_uh
+from actuator.model import DynamicModel, inductance_uh
 from actuator.params import ActuatorParams
 from actuator.recording import read_recording, write_recording
 from tests.synthetic import DYN_DEMO, P_DEMO, fig7_trace
@@ -189,6 +189,15 @@ def test_dynamic_fit_single_level_keeps_c_and_rejects_bad_stiffness():
     assert not bad.fitted and "not positive" in bad.note
     none = fit_dynamic_model(np.full(5, np.nan), x[:5], p[:5])
     assert not none.fitted
+    # a noisy reading of one pressure is one level too: before, c was fitted to the noise (5.2 N/MPa from the
+    # simulated isobaric set's 0 MPa level, measured)
+    rng = np.random.default_rng(0)
+    pn = 0.3 + 0.002 * rng.standard_normal(200)
+    fn = DYN_DEMO.force_n(x, 0.3) + 0.05 * rng.standard_normal(200)
+    noisy = fit_dynamic_model(fn, x, pn)
+    assert noisy.fitted and noisy.model.c_n_per_mpa == DYN_DEMO.c_n_per_mpa and "0.300 MPa" in noisy.note
+    two = fit_dynamic_model(np.r_[fn, DYN_DEMO.force_n(x, 0.5)], np.r_[x, x], np.r_[pn, np.full(200, 0.5)])
+    assert two.model.c_n_per_mpa == pytest.approx(DYN_DEMO.c_n_per_mpa, rel=0.05) and not two.note
 
 
 def test_without_length_defaults_are_kept_and_said(tmp_path):
@@ -197,6 +206,20 @@ def test_without_length_defaults_are_kept_and_said(tmp_path):
     assert not res.dynamic.fitted
     assert any("defaults kept" in w for w in res.warnings)
     assert "defaults kept" in res.report()
+
+
+def test_one_noisy_pressure_level_keeps_c_in_the_dynamic_and_length_models(tmp_path):
+    # a first calibration at one pressure (a rig without its valve yet): c is not identifiable, so neither the
+    # dynamic model nor the PI length model may fit it to the pressure reading's noise
+    from dataclasses import replace
+
+    tr = fig7_trace(rate_hz=50.0, cycle_s=10.0, levels_mpa=[0.2, 0.2, 0.2], noise_uh=0.01, seed=5)
+    noisy = replace(tr, pressure_mpa=tr.pressure_mpa + 0.002 * np.random.default_rng(5).standard_normal(tr.t_s.size))
+    res = calibrate([to_csv(tmp_path, noisy)], CalibrationOptions(n_starts=2))
+    c0 = DynamicModel().c_n_per_mpa
+    assert res.params.dynamic.c_n_per_mpa == c0
+    assert res.params.hysteresis is not None and res.params.hysteresis.c_n_per_mpa == c0
+    assert any("one pressure level (about 0.200 MPa)" in w for w in res.warnings)
 
 
 def test_without_force_is_an_input_error(tmp_path):
