@@ -9,7 +9,8 @@ Modules: :mod:`actuator.model` (L(F,P), dynamic model), :mod:`actuator.params` (
 :mod:`actuator.observer` (hybrid EKF-optimisation observer), :mod:`actuator.length`
 (hysteresis-aware length estimator), :mod:`actuator.stop_length` (the opt-in forward length model),
 :mod:`actuator.control` (PID + feedforward), :mod:`actuator.evaluation` (scoring against a
-recording's sensors), :mod:`actuator.errors` (user-facing errors).
+recording's sensors), :mod:`actuator.ranges` (the input against the calibration), :mod:`actuator.errors`
+(user-facing errors).
 """
 
 from __future__ import annotations
@@ -73,6 +74,10 @@ _EXPORTS: dict[str, str] = {
     "branch_check": "actuator.evaluation",
     "BranchCheck": "actuator.evaluation",
     "peak_forces": "actuator.evaluation",
+    # the sample against the parameter file's calibration (OUT_OF_RANGE, ptca estimate's warnings)
+    "RangeCheck": "actuator.ranges",
+    "OutOfRange": "actuator.ranges",
+    "range_warnings": "actuator.ranges",
     # the opt-in offset front-end of the observer
     "OffsetBounds": "actuator.offset",
     # observer
@@ -168,6 +173,7 @@ if TYPE_CHECKING:  # for type checkers and IDEs: the same names, eagerly
     )
     from actuator.offset import OffsetBounds  # noqa: F401
     from actuator.params import PARAMS_FORMAT, PARAMS_VERSION, ActuatorParams, NoiseLevels, Ranges  # noqa: F401
+    from actuator.ranges import OutOfRange, RangeCheck, range_warnings  # noqa: F401
     from actuator.recording import (  # noqa: F401
         OPTIONAL_COLUMNS,
         REQUIRED_COLUMNS,

@@ -41,6 +41,7 @@ from actuator.length import estimator_for
 from actuator.model import DynamicModel
 from actuator.observer import Estimate, HybridObserver
 from actuator.params import ActuatorParams
+from actuator.ranges import RangeCheck
 from actuator.realtime import GcPauses, enter_realtime, freeze_heap
 from actuator.recording import RecordingWriter
 from actuator.session import open_session
@@ -61,10 +62,11 @@ _U32 = 0xFFFFFFFF
 _NAN_EST = (math.nan,) * 4
 _S_HOST_SEEN, _S_WATCHDOG = int(proto.SampleStatus.HOST_SEEN), int(proto.SampleStatus.WATCHDOG_TRIPPED)
 (_H_SEQ_GAP, _H_RIG_WATCHDOG, _H_OBSERVER_REJECTED, _H_OBSERVER_LOW_CONFIDENCE, _H_CROSSTALK_STALE,
- _H_COMMAND_TIMEOUT, _H_STOPPED, _H_PRESSURE_LIMITED, _H_RECORDING_ERROR, _H_BRANCH_UNCERTAIN) = (int(h) for h in (
+ _H_COMMAND_TIMEOUT, _H_STOPPED, _H_PRESSURE_LIMITED, _H_RECORDING_ERROR, _H_BRANCH_UNCERTAIN,
+ _H_OUT_OF_RANGE) = (int(h) for h in (
     Health.SEQ_GAP, Health.RIG_WATCHDOG, Health.OBSERVER_REJECTED, Health.OBSERVER_LOW_CONFIDENCE,
     Health.CROSSTALK_STALE, Health.COMMAND_TIMEOUT, Health.STOPPED, Health.PRESSURE_LIMITED,
-    Health.RECORDING_ERROR, Health.BRANCH_UNCERTAIN))
+    Health.RECORDING_ERROR, Health.BRANCH_UNCERTAIN, Health.OUT_OF_RANGE))
 
 
 @dataclass(frozen=True)
@@ -221,6 +223,8 @@ class ActuatorNode:
         # connected would overflow the port's buffer), for the asked rate or 500 Hz; the handshake
         # rebuilds it (milliseconds) only if the rig's rate differs.
         self.observer: HybridObserver | None = None
+        # OUT_OF_RANGE: the sample against the parameter file's calibration (actuator.ranges: a table lookup)
+        self.range_check = RangeCheck(self.params) if self.params is not None else None
         # No reader thread: the loop reads the port itself, every byte available at each wake-up (one
         # thread hand-off less per sample; the loop never blocks on anything but the port).
         self.transport = transport or SerialTransport(config.port, reader_thread=False)
@@ -638,6 +642,8 @@ class ActuatorNode:
             health |= _H_OBSERVER_LOW_CONFIDENCE
         if est is not None and self.observer.side_uncertain:
             health |= _H_BRANCH_UNCERTAIN
+        if est is not None and self.range_check(est.filtered_inductance_uh, s.pressure_mpa, est.force_n):
+            health |= _H_OUT_OF_RANGE
         if xt_stale:
             health |= _H_CROSSTALK_STALE
         # command timeout → safe mode

@@ -235,6 +235,37 @@ def test_command_timeout_goes_safe(tmp_path):
         session.close()
 
 
+def test_another_actuators_parameter_file_raises_out_of_range(tmp_path):
+    """The rig read against a parameter file whose L(F) sits 1 µH higher (another actuator's file, a drifted
+    sensor): no calibrated force explains the reading, and the published health says OUT_OF_RANGE; the right
+    file at the same rest point does not."""
+    doc = json.loads(PARAMS.read_text())
+    doc["inductance_model"]["p"][9] += 1.0  # λ5 at 0 MPa: the whole curve 1 µH up
+    other = tmp_path / "other.json"
+    other.write_text(json.dumps(doc))
+    hub, spokes = hub_and_spoke(tmp_path, 2)
+    cfg = tmp_path / "rig.toml"
+    cfg.write_text('[[rig]]\nid = "a1"\nfixture = "isometric"\nlength_mm = 130.0\nseed = 2\n'
+                   '[[rig]]\nid = "a2"\nfixture = "isometric"\nlength_mm = 130.0\nseed = 2\n')
+    session = zenoh.open(load_config(hub))
+    rig = ptca("sim", "rig", str(cfg))
+    ports = [rig.wait_line(rf"^{a} (\S+)").group(1) for a in ("a1", "a2")]
+    acts = [ptca("actuator", "--port", port, "--id", a, "--params", str(pf), "--robot", ROBOT,
+                 "--zenoh-config", str(z), "--command-timeout", "0")
+            for port, a, pf, z in zip(ports, ("a1", "a2"), (PARAMS, other), spokes, strict=True)]
+    try:
+        right, wrong = Commander(session, "a1"), Commander(session, "a2")
+        st = wrong.state_where(lambda s: s.rig_seq > 500 and s.health & Health.OUT_OF_RANGE, 20, "OUT_OF_RANGE")
+        assert "OUT_OF_RANGE" in wire.Health(st.health).name
+        right.state_where(lambda s: s.rig_seq > 500, 20, "500 samples with the right file")
+        assert not any(s.health & Health.OUT_OF_RANGE for s in right.all_states if s.rig_seq > 100)
+    finally:
+        for act in acts:
+            act.stop()
+        rig.stop()
+        session.close()
+
+
 def test_realtime_priority_is_validated_and_reported_scheduling_is_real():
     """``--realtime-priority`` takes 0..99; what the loop obtained is what the kernel reports."""
     import os

@@ -1,0 +1,146 @@
+"""Is the input within what the parameter file was calibrated for?  (pure maths, numpy only)
+
+A parameter file describes one actuator over the force and pressure ranges it was calibrated on (``ranges``);
+outside them the model extrapolates.  Some mistakes look like that from the first sample — another actuator's
+parameter file, the inductance in nH or the pressure in kPa, a sensor that drifted since the calibration — and
+the observer cannot tell them from a strange force: it pins the estimate at a bound of Ω_F and gates the
+samples out, and the error figures (when there is a load cell) are all a user sees.
+
+:class:`RangeCheck` answers per sample and cheaply (a table lookup), for the live process's ``OUT_OF_RANGE``
+health flag (:mod:`actuator.node`); :meth:`RangeCheck.masks` does a whole recording and :func:`range_warnings`
+turns that into the lines ``ptca estimate`` prints, with a units hint when the values are a unit factor off.
+
+* ``PRESSURE``: the pressure reading outside ``ranges.pressure_mpa`` by more than 0.01 MPa + 5 σ_P.
+* ``INDUCTANCE``: the low-passed reading outside [min, max] over Ω_F of the model's L(F, P) at its pressure by
+  more than 5 σ_L (σ_L = ``noise.inductance_uh``, the calibration's residual, model error included): no
+  calibrated force explains it.  Judged only where the pressure is in range (the model extrapolates beyond).
+* ``FORCE``: the force estimate at the top of Ω_F — a load beyond the calibration (or an estimate that rode
+  the falling side of L(F) up to the bound, docs/observer.md).
+"""
+
+from __future__ import annotations
+
+import math
+from enum import IntFlag
+
+import numpy as np
+
+__all__ = ["OutOfRange", "RangeCheck", "range_warnings"]
+
+_SIGMAS = 5.0
+_P_TOL_MPA = 0.01
+_P_BIN_MPA = 0.0025
+_N_FORCE = 401
+
+
+class OutOfRange(IntFlag):
+    """Why a sample is outside the parameter file's calibration (0: it is not)."""
+
+    NONE = 0
+    PRESSURE = 1
+    INDUCTANCE = 2
+    FORCE = 4
+
+
+class RangeCheck:
+    """Per-sample check of (low-passed inductance µH, pressure MPa, force estimate N) against a parameter file.
+
+    The model's inductance range over Ω_F is tabulated at construction in pressure bins of 2.5 kPa (each bin
+    holds the extremes at both its edges), so a sample costs a few comparisons."""
+
+    __slots__ = ("p_lo", "p_hi", "p_tol", "l_tol", "f_top", "_p0", "_lmin", "_lmax", "_nb")
+
+    def __init__(self, params) -> None:
+        from actuator.observer import lams_function  # the observer's λ(P), swing gain included
+
+        lo, hi = params.ranges.force_n
+        self.p_lo, self.p_hi = (float(v) for v in params.ranges.pressure_mpa)
+        sig_p = params.noise.pressure_mpa
+        self.p_tol = _P_TOL_MPA + _SIGMAS * (sig_p if math.isfinite(sig_p) else 0.0)
+        self.l_tol = _SIGMAS * params.noise.inductance_uh
+        self.f_top = hi - 1e-6 * (hi - lo)
+        edges = np.arange(self.p_lo - self.p_tol, self.p_hi + self.p_tol + _P_BIN_MPA, _P_BIN_MPA)
+        lams = lams_function(params)
+        f = np.maximum(np.linspace(lo, hi, _N_FORCE), 1e-9)
+        lo_e, hi_e = np.empty(edges.size), np.empty(edges.size)
+        with np.errstate(all="ignore"):
+            for i, p in enumerate(edges):
+                l1, l2, l3, l4, l5 = lams(float(p))
+                ell = l1 * np.exp(l2 * np.log(f) + l3 * np.exp(l4 * np.log(f))) + l5
+                lo_e[i], hi_e[i] = np.nanmin(ell), np.nanmax(ell)
+        self._p0 = float(edges[0])
+        self._lmin = np.minimum(lo_e[:-1], lo_e[1:]).tolist()
+        self._lmax = np.maximum(hi_e[:-1], hi_e[1:]).tolist()
+        self._nb = len(self._lmin)
+
+    def __call__(self, inductance_uh: float, pressure_mpa: float, force_n: float) -> int:
+        """:class:`OutOfRange` bits of one sample (an int: 0 when within the calibration)."""
+        out = 0
+        p = pressure_mpa
+        if not (self.p_lo - self.p_tol <= p <= self.p_hi + self.p_tol):
+            out = 1  # PRESSURE (NaN too)
+        else:
+            i = int((p - self._p0) / _P_BIN_MPA)
+            i = 0 if i < 0 else (self._nb - 1 if i >= self._nb else i)
+            ell = inductance_uh
+            if not (self._lmin[i] - self.l_tol <= ell <= self._lmax[i] + self.l_tol) and ell == ell:
+                out = 2  # INDUCTANCE
+        if force_n >= self.f_top:
+            out |= 4  # FORCE
+        return out
+
+    def model_range_uh(self, pressure_mpa: float) -> tuple[float, float]:
+        """[min, max] of the model's L over Ω_F in the pressure's bin (µH)."""
+        i = min(max(int((pressure_mpa - self._p0) / _P_BIN_MPA), 0), self._nb - 1)
+        return self._lmin[i], self._lmax[i]
+
+    def masks(self, inductance_uh, pressure_mpa, force_n) -> dict[str, np.ndarray]:
+        """Boolean arrays ``pressure``, ``inductance``, ``force`` over a recording (same rules as a call)."""
+        ell, p, f = (np.asarray(a, dtype=float) for a in (inductance_uh, pressure_mpa, force_n))
+        p_ok = (p >= self.p_lo - self.p_tol) & (p <= self.p_hi + self.p_tol)
+        idx = np.clip(((np.where(p_ok, p, self.p_lo) - self._p0) / _P_BIN_MPA).astype(np.int64), 0, self._nb - 1)
+        lmin, lmax = np.asarray(self._lmin)[idx], np.asarray(self._lmax)[idx]
+        ind_out = p_ok & np.isfinite(ell) & ((ell < lmin - self.l_tol) | (ell > lmax + self.l_tol))
+        return {"pressure": ~p_ok & np.isfinite(p), "inductance": ind_out, "force": f >= self.f_top}
+
+
+def _unit_hint(ratio: float, hints: tuple[tuple[float, str], ...]) -> str:
+    for factor, text in hints:
+        if 0.7 * factor <= ratio <= 1.4 * factor:
+            return f" ({ratio:.3g}x: {text}?)"
+    return ""
+
+
+def range_warnings(check: RangeCheck, inductance_uh, pressure_mpa, force_n, *, min_fraction: float = 0.005,
+                   ) -> list[str]:
+    """Warning lines for a recording (no line for a check that fails in fewer than ``min_fraction`` of the
+    samples): which check, in how many samples, the values against the calibration, and a unit hint."""
+    ell, p = np.asarray(inductance_uh, dtype=float), np.asarray(pressure_mpa, dtype=float)
+    m = check.masks(ell, p, force_n)
+    n = max(ell.size, 1)
+    out = []
+    k = int(m["pressure"].sum())
+    if k > min_fraction * n:
+        top = float(np.nanmax(np.abs(p[m["pressure"]])))
+        # a recording need not reach the calibrated top, so the factor does not name the unit; far beyond it
+        # the values are not MPa at all
+        hint = (" (over 5x the calibrated top: a reading in kPa, bar or psi instead of MPa?)"
+                if top > 5.0 * max(check.p_hi, 0.01) else "")
+        out.append(f"pressure outside the calibrated {check.p_lo:.3g}..{check.p_hi:.3g} MPa in {k} of {n} samples "
+                   f"(|P| up to {top:.4g}){hint}: the model extrapolates there")
+    k = int(m["inductance"].sum())
+    if k > min_fraction * n:
+        sel = m["inductance"]
+        med = float(np.median(ell[sel]))
+        lo, hi = check.model_range_uh(float(np.median(p[sel])))
+        hint = _unit_hint(med / (0.5 * (lo + hi)), ((1e3, "nH instead of uH"), (1e-3, "mH instead of uH")))
+        out.append(f"the low-passed inductance is outside what the parameter file's model gives at its pressure "
+                   f"in {k} of {n} samples (median there {med:.5g} uH; the model {lo:.4g}..{hi:.4g} uH, "
+                   f"+-{check.l_tol:.3g} uH allowed){hint}: another actuator's parameter file, a sensor that "
+                   f"drifted since the calibration, or another unit — no calibrated force explains it")
+    k = int(m["force"].sum())
+    if k > min_fraction * n:
+        out.append(f"the force estimate sat at the top of the calibrated range in {k} of {n} samples: a load beyond "
+                   f"the calibration (calibrate up to the highest working force), or an estimate on the falling "
+                   f"side of L(F) (docs/observer.md)")
+    return out

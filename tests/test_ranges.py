@@ -1,0 +1,81 @@
+"""actuator.ranges: the sample against the parameter file's calibration (OUT_OF_RANGE, ptca estimate's warnings)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+
+from actuator.model import InductanceModel, inductance_uh
+from actuator.params import ActuatorParams, NoiseLevels, Ranges
+from actuator.ranges import OutOfRange, RangeCheck, range_warnings
+from tests.synthetic import DYN_DEMO, P_DEMO
+
+SIG = 0.01
+
+
+def params() -> ActuatorParams:
+    return ActuatorParams(InductanceModel(tuple(P_DEMO)), DYN_DEMO,
+                          NoiseLevels(inductance_uh=SIG, pressure_mpa=0.001, force_process_n_per_s2=3.0))
+
+
+def test_the_models_own_readings_are_in_range_and_each_check_fires_on_its_own():
+    pr = params()
+    chk = RangeCheck(pr)
+    lo, hi = pr.ranges.force_n
+    plo, phi = pr.ranges.pressure_mpa
+    rng = np.random.default_rng(0)
+    for _ in range(500):
+        f, p = rng.uniform(lo, 0.999 * hi), rng.uniform(plo, phi)
+        ell = float(inductance_uh(P_DEMO, f, p))
+        assert chk(ell, p, f) == 0
+        assert chk(ell + 4 * SIG, p, f) == 0 and chk(ell - 4 * SIG, p, f) == 0  # within 5 σ: never flagged
+    p = 0.3
+    lmin, lmax = chk.model_range_uh(p)
+    assert chk(lmax + 4 * SIG, p, 1.0) == 0 and chk(lmin - 4 * SIG, p, 1.0) == 0
+    assert chk(lmax + 6 * SIG, p, 1.0) == OutOfRange.INDUCTANCE
+    assert chk(lmin - 6 * SIG, p, 1.0) == OutOfRange.INDUCTANCE
+    assert chk(1000 * lmax, p, 1.0) == OutOfRange.INDUCTANCE  # nH read as µH
+    assert chk(lmax, phi + 0.05, 1.0) == OutOfRange.PRESSURE  # the model is not judged beyond the range
+    assert chk(lmax, phi + 0.005, 1.0) == 0  # within the tolerance (0.01 MPa + 5 σ_P)
+    assert chk(lmax, math.nan, 1.0) == OutOfRange.PRESSURE
+    assert chk(lmax, p, hi) == OutOfRange.FORCE
+    assert chk(1000 * lmax, p, hi) == OutOfRange.INDUCTANCE | OutOfRange.FORCE
+
+
+def test_masks_agree_with_the_per_sample_check_and_the_swing_gain_is_the_observers():
+    from actuator.model import SwingGain
+
+    pr = replace(params(), swing_gain=SwingGain((0.0, 0.3, 0.65), (1.0, 1.3, 1.0)))
+    chk = RangeCheck(pr)
+    lmax_plain = RangeCheck(params()).model_range_uh(0.3)[1]
+    assert chk.model_range_uh(0.3)[1] > lmax_plain + 0.05  # a 30 % larger swing at 0.3 MPa
+    rng = np.random.default_rng(1)
+    n = 3000
+    p = rng.uniform(-0.1, 0.8, n)
+    ell = rng.uniform(9.5, 10.8, n)
+    f = rng.choice([1.0, pr.ranges.force_n[1]], n)
+    m = chk.masks(ell, p, f)
+    bits = np.array([chk(float(a), float(b), float(c)) for a, b, c in zip(ell, p, f, strict=True)])
+    np.testing.assert_array_equal(m["pressure"], bits & 1 > 0)
+    np.testing.assert_array_equal(m["inductance"], bits & 2 > 0)
+    np.testing.assert_array_equal(m["force"], bits & 4 > 0)
+    assert m["pressure"].any() and m["inductance"].any() and m["force"].any() and (bits == 0).any()
+
+
+def test_warnings_name_the_check_and_hint_at_units():
+    pr = replace(params(), ranges=Ranges((0.0, 4.6), (0.0, 0.65), (60.0, 170.0)))
+    chk = RangeCheck(pr)
+    f = np.linspace(0.5, 2.0, 400)
+    p = np.full(400, 0.3)
+    ell = inductance_uh(P_DEMO, f, p)
+    assert range_warnings(chk, ell, p, f) == []
+    nh = range_warnings(chk, 1000 * ell, p, f)
+    assert len(nh) == 1 and "inductance" in nh[0] and "nH instead of uH" in nh[0] and "400 of 400" in nh[0]
+    kpa = range_warnings(chk, ell, 1000 * p, f)
+    assert len(kpa) == 1 and "pressure outside" in kpa[0] and "kPa, bar or psi" in kpa[0]
+    top = range_warnings(chk, ell, p, np.r_[f[:300], np.full(100, 4.6)])
+    assert len(top) == 1 and "top of the calibrated range in 100 of 400" in top[0]
+    # a few stray samples (under 0.5 %) are not worth a line
+    assert range_warnings(chk, np.r_[ell[:-1], 1000.0], p, f) == []
