@@ -225,6 +225,7 @@ class ActuatorNode:
         self.observer: HybridObserver | None = None
         # OUT_OF_RANGE: the sample against the parameter file's calibration (actuator.ranges: a table lookup)
         self.range_check = RangeCheck(self.params) if self.params is not None else None
+        self.out_of_range = [0, 0, 0]
         # No reader thread: the loop reads the port itself, every byte available at each wake-up (one
         # thread hand-off less per sample; the loop never blocks on anything but the port).
         self.transport = transport or SerialTransport(config.port, reader_thread=False)
@@ -500,7 +501,8 @@ class ActuatorNode:
                 "commands_dropped_by_rate_limit": self.cmd_dropped,
                 "max_loop_gap_ms": round(self.max_pass_gap_s * 1e3, 3), "loop_stalls_50ms": self.loop_stalls,
                 "worst_loop_gap": self.worst_gap, "loop_passes": self.loop_passes,
-                "observer_rejected": self.observer.stats.rejected if self.observer else 0},
+                "observer_rejected": self.observer.stats.rejected if self.observer else 0,
+                "out_of_range": dict(zip(("pressure", "inductance", "force"), self.out_of_range, strict=True))},
             "crosstalk": self.crosstalk.info() if self.crosstalk is not None else None,
             "gc": None if self.gc_pauses is None else {**self.gc_pauses.info(), "frozen": self.frozen_objects},
         }
@@ -642,8 +644,14 @@ class ActuatorNode:
             health |= _H_OBSERVER_LOW_CONFIDENCE
         if est is not None and self.observer.side_uncertain:
             health |= _H_BRANCH_UNCERTAIN
-        if est is not None and self.range_check(est.filtered_inductance_uh, s.pressure_mpa, est.force_n):
-            health |= _H_OUT_OF_RANGE
+        if est is not None:
+            oor = self.range_check(est.filtered_inductance_uh, s.pressure_mpa, est.force_n)
+            if oor:
+                health |= _H_OUT_OF_RANGE
+                c = self.out_of_range
+                for i in range(3):  # samples per reason: pressure, inductance, force (info "counters")
+                    if oor >> i & 1:
+                        c[i] += 1
         if xt_stale:
             health |= _H_CROSSTALK_STALE
         # command timeout → safe mode

@@ -257,8 +257,19 @@ def test_another_actuators_parameter_file_raises_out_of_range(tmp_path):
         right, wrong = Commander(session, "a1"), Commander(session, "a2")
         st = wrong.state_where(lambda s: s.rig_seq > 500 and s.health & Health.OUT_OF_RANGE, 20, "OUT_OF_RANGE")
         assert "OUT_OF_RANGE" in wire.Health(st.health).name
-        right.state_where(lambda s: s.rig_seq > 500, 20, "500 samples with the right file")
-        assert not any(s.health & Health.OUT_OF_RANGE for s in right.all_states if s.rig_seq > 100)
+
+        def counters(a):
+            replies = [r.ok for r in session.get(Keys(ROBOT).info(a), timeout=5.0) if r.ok]
+            c = json.loads(replies[0].payload.to_bytes())["counters"] if replies else None
+            return c if c is not None and c["samples"] > 200 else None
+
+        c = poll(lambda: counters("a2"), 20, what="200 samples processed by a2")  # rig_seq counts from the rig's boot
+        oor = c["out_of_range"]
+        assert oor["inductance"] >= 0.9 * c["samples"] and oor["pressure"] == 0, (c["samples"], oor)  # the reason
+        c = poll(lambda: counters("a1"), 20, what="200 samples processed by a1")
+        assert c["out_of_range"] == {"pressure": 0, "inductance": 0, "force": 0}, c
+        right.state_where(lambda s: math.isfinite(s.force_est_n), 20, "a1's estimates")
+        assert not any(s.health & Health.OUT_OF_RANGE for s in right.all_states)
     finally:
         for act in acts:
             act.stop()
