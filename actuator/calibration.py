@@ -360,8 +360,8 @@ def pressure_levels(pressure_mpa: np.ndarray, *, tolerance_mpa: float = 0.01,
     edge = np.diff(np.concatenate(([0], dense.astype(np.int8), [0])))
     starts, ends = np.flatnonzero(edge == 1), np.flatnonzero(edge == -1)
     dwelling = int(counts[dense].sum())
-    if (starts.size > max_levels or int((ends - starts).max()) > _DWELL_MAX_BINS
-            or dwelling < 0.5 * p.size):
+    if (starts.size == 0 or starts.size > max_levels or int((ends - starts).max()) > _DWELL_MAX_BINS
+            or dwelling < 0.5 * p.size):  # (no dwell bin at all: fewer than _DWELL_MIN samples in every bin)
         width = max(span / max_levels, tolerance_mpa)
         edges = p[0] + width * np.arange(max_levels + 1)
         bidx = np.clip(np.searchsorted(edges, p, side="right") - 1, 0, max_levels - 1)
@@ -644,6 +644,10 @@ def fit_inductance_model(force_n, pressure_mpa, inductance, options: Calibration
 
 
 # ---------------------------------------------------------------------------------------- dynamics
+#: pressures above this (MPa) are flagged as a probable unit mistake in the calibration's warnings
+PLAUSIBLE_PRESSURE_MPA = 1.5
+
+
 def fit_dynamic_model(force_n, length_mm, pressure_mpa, *, slack_fraction: float = 0.02,
                       default: DynamicModel | None = None, level_tolerance_mpa: float = 0.01) -> DynamicFit:
     """F = k (x − x0) + c P by linear least squares on samples with force and length.
@@ -905,13 +909,28 @@ def calibrate(recordings: Sequence[Recording], options: CalibrationOptions | Non
                          path=recs[0].path, column=FORCE_COL)
     if (force < -0.05 * np.ptp(force)).any():
         warnings.append(f"{int((force < 0).sum())} negative forces (load cell offset?) are treated as 0 N")
+    p_top = float(np.nanmax(np.abs(pres))) if pres.size else 0.0
+    if p_top > PLAUSIBLE_PRESSURE_MPA:
+        # an FR-PTCA runs below 1 MPa (the paper's 0.65 MPa, the ITV1050 valve's 0.9 MPa): a column in kPa, bar or
+        # psi fits just as well, but its parameter file then reads a live MPa reading as ~0 pressure
+        warnings.append(f"pressure_MPa reaches {p_top:.4g}, above {PLAUSIBLE_PRESSURE_MPA:g} MPa: is the column in "
+                        "kPa, bar or psi instead of MPa?")
 
     def sub_progress(lo: float, hi: float):
         if progress is None:
             return None
         return lambda frac, msg: progress(lo + (hi - lo) * frac, msg)
 
-    fit = fit_inductance_model(force, pres, ind, opt, progress=sub_progress(0.0, 0.9))
+    # Floating-point overflow inside the least-squares steps (far starts, or a pressure column in other units) is
+    # handled by the fit — trust region, multi-start, the report's statistics — so numpy's RuntimeWarnings would
+    # only be noise on the user's terminal.
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore", under="ignore"):
+        try:
+            fit = fit_inductance_model(force, pres, ind, opt, progress=sub_progress(0.0, 0.9))
+        except ValueError as exc:  # the data cannot be fitted (the library's reason): a user's input error
+            raise InputError(f"{exc}: calibration needs the force swept over its range at each of the pressure "
+                             "levels it dwells at (docs/calibration.md)",
+                             path=recs[0].path if len(recs) == 1 else None) from None
     swing = (fit_swing_gain(fit.model, force, pres, ind, tolerance_mpa=opt.level_tolerance_mpa,
                             max_levels=opt.max_levels) if opt.fit_swing_gain else None)
     # The residual at the top of L(F) per level, of the model the observer will use (with the gain if any).

@@ -222,6 +222,30 @@ def test_one_noisy_pressure_level_keeps_c_in_the_dynamic_and_length_models(tmp_p
     assert any("one pressure level (about 0.200 MPa)" in w for w in res.warnings)
 
 
+def test_a_pressure_column_in_kpa_is_named_as_a_probable_unit_mistake(tmp_path):
+    from dataclasses import replace
+
+    tr = fig7_trace(rate_hz=20.0, noise_uh=0.01, seed=1)
+    res = calibrate([to_csv(tmp_path, replace(tr, pressure_mpa=1000.0 * tr.pressure_mpa))],
+                    CalibrationOptions(n_starts=2))
+    assert any("is the column in kPa, bar or psi" in w for w in res.warnings)
+    ok = calibrate([to_csv(tmp_path, tr, "ok.csv")], CalibrationOptions(n_starts=2))
+    assert not any("kPa" in w for w in ok.warnings)
+
+
+def test_a_short_sweep_is_one_line_not_a_traceback(tmp_path):
+    # 60 rows with force and pressure ramping together: no pressure bin holds the 5 samples of a dwell
+    # (pressure_levels crashed on an empty reduction), and no level has force variation (a bare ValueError)
+    assert pressure_levels(np.linspace(0.0, 0.6, 30)).size == 30  # binned, as a sweep
+    i = np.arange(60)
+    f, p = 0.05 * i, 0.01 * i
+    rec_path = tmp_path / "sweep.csv"
+    write_recording(rec_path, {"t_s": 0.01 * i, "inductance_uH": inductance_uh(P_DEMO, f, p), "pressure_MPa": p,
+                               "force_N": f, "length_mm": 100 + f / 0.0386})
+    with pytest.raises(InputError, match="sweep.csv: not enough force variation.*at each of the pressure"):
+        calibrate([read_recording(rec_path)], CalibrationOptions(n_starts=2))
+
+
 def test_without_force_is_an_input_error(tmp_path):
     tr = fig7_trace(rate_hz=5.0, noise_uh=0.01, seed=1)
     rec = to_csv(tmp_path, tr, force=False)
