@@ -43,6 +43,7 @@ from actuator.errors import InputError
 from actuator.length import LengthFit, identify_length_model
 from actuator.model import FORCE_FLOOR_N, N_PARAMS, DynamicModel, InductanceModel, SwingGain, inductance_uh, lambdas
 from actuator.params import ActuatorParams, NoiseLevels, Ranges
+from actuator.ranges import sample_rate_warning
 from actuator.recording import FORCE_COL, Recording
 from actuator.stop_length import StopLengthModel, fit_stop_length
 
@@ -909,6 +910,10 @@ def calibrate(recordings: Sequence[Recording], options: CalibrationOptions | Non
                          path=recs[0].path, column=FORCE_COL)
     if (force < -0.05 * np.ptp(force)).any():
         warnings.append(f"{int((force < 0).sum())} negative forces (load cell offset?) are treated as 0 N")
+    for r in recs:
+        rate_w = sample_rate_warning(r.t_s, str(r.path))
+        if rate_w:
+            warnings.append(rate_w)
     p_top = float(np.nanmax(np.abs(pres))) if pres.size else 0.0
     if p_top > PLAUSIBLE_PRESSURE_MPA:
         # an FR-PTCA runs below 1 MPa (the paper's 0.65 MPa, the ITV1050 valve's 0.9 MPa): a column in kPa, bar or

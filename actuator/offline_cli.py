@@ -248,7 +248,7 @@ def _cmd_estimate(args: argparse.Namespace) -> int:
     from actuator.length import estimator_for
     from actuator.observer import Estimate, HybridObserver, ObserverConfig, smooth_rts
     from actuator.params import ActuatorParams
-    from actuator.ranges import RangeCheck, range_warnings
+    from actuator.ranges import RangeCheck, range_warnings, sample_rate_warning
     from actuator.recording import read_recording, write_recording
 
     _check_output(args.output, [args.recording, args.params])
@@ -333,7 +333,9 @@ def _cmd_estimate(args: argparse.Namespace) -> int:
         name = "Prandtl-Ishlinskii" if kind == "pi-length" else "forward stop operators"
         print("  length model: " + (f"{name} (the parameter file's hysteresis section)"
                                     if length_model == "pi" else "dynamic, x = x0 + (F - cP)/k (Eq. 1)"))
-        for w in range_warnings(RangeCheck(params), cols["filtered_inductance_uh"], rec.pressure_mpa, cols["force_n"]):
+        rate_w = sample_rate_warning(rec.t_s, str(rec.path))
+        for w in ([rate_w] if rate_w else []) + range_warnings(RangeCheck(params), cols["filtered_inductance_uh"],
+                                                              rec.pressure_mpa, cols["force_n"]):
             print(f"  warning: {w}")
         if not args.smooth:
             _print_passages(*checks)

@@ -25,7 +25,11 @@ from enum import IntFlag
 
 import numpy as np
 
-__all__ = ["OutOfRange", "RangeCheck", "range_warnings"]
+__all__ = ["OutOfRange", "RangeCheck", "range_warnings", "sample_rate_warning", "PLAUSIBLE_RATE_HZ"]
+
+#: sample rates outside this range (Hz) are named as a probable unit mistake of ``t_s`` (the paper's rig and
+#: the simulator run at 50–500 Hz; the LDC1614 converts at up to a few kHz)
+PLAUSIBLE_RATE_HZ = (5.0, 20000.0)
 
 _SIGMAS = 5.0
 _P_TOL_MPA = 0.01
@@ -144,3 +148,22 @@ def range_warnings(check: RangeCheck, inductance_uh, pressure_mpa, force_n, *, m
                    f"the calibration (calibrate up to the highest working force), or an estimate on the falling "
                    f"side of L(F) (docs/observer.md)")
     return out
+
+
+def sample_rate_warning(t_s, label: str) -> str | None:
+    """A warning when a recording's rate (1 / median positive interval of ``t_s``) is outside
+    :data:`PLAUSIBLE_RATE_HZ` — the observer's filter, process noise and gates are per second, so a time
+    column in ms makes every figure wrong without an error — else None.  ``label`` names the recording."""
+    d = np.diff(np.asarray(t_s, dtype=float))
+    d = d[np.isfinite(d) & (d > 0)]
+    if d.size < 2:
+        return None
+    rate = 1.0 / float(np.median(d))
+    lo, hi = PLAUSIBLE_RATE_HZ
+    if rate < lo:
+        return (f"{label}: the samples are {1.0 / rate:.4g} s apart ({rate:.3g} Hz): is t_s in ms or us instead of "
+                "seconds? (the low-pass, the process noise and the gates are per second)")
+    if rate > hi:
+        return (f"{label}: the samples are {1.0 / rate:.3g} s apart ({rate:.4g} Hz): is t_s in minutes instead of "
+                "seconds? (the low-pass, the process noise and the gates are per second)")
+    return None

@@ -229,6 +229,8 @@ def test_a_pressure_column_in_kpa_is_named_as_a_probable_unit_mistake(tmp_path):
     res = calibrate([to_csv(tmp_path, replace(tr, pressure_mpa=1000.0 * tr.pressure_mpa))],
                     CalibrationOptions(n_starts=2))
     assert any("is the column in kPa, bar or psi" in w for w in res.warnings)
+    ms = calibrate([to_csv(tmp_path, replace(tr, t_s=1000.0 * tr.t_s), "ms.csv")], CalibrationOptions(n_starts=2))
+    assert any("ms.csv: the samples are 50 s apart" in w and "t_s in ms" in w for w in ms.warnings)
     ok = calibrate([to_csv(tmp_path, tr, "ok.csv")], CalibrationOptions(n_starts=2))
     assert not any("kPa" in w for w in ok.warnings)
 

@@ -79,3 +79,17 @@ def test_warnings_name_the_check_and_hint_at_units():
     assert len(top) == 1 and "top of the calibrated range in 100 of 400" in top[0]
     # a few stray samples (under 0.5 %) are not worth a line
     assert range_warnings(chk, np.r_[ell[:-1], 1000.0], p, f) == []
+
+
+def test_a_time_column_in_other_units_is_named():
+    from actuator.ranges import sample_rate_warning
+
+    t = np.arange(2000) / 100.0  # 100 Hz
+    assert sample_rate_warning(t, "r.csv") is None
+    ms = sample_rate_warning(1000.0 * t, "r.csv")
+    assert ms is not None and ms.startswith("r.csv: the samples are 10 s apart (0.1 Hz)") and "in ms" in ms
+    minutes = sample_rate_warning(t / 300.0, "r.csv")  # 500 Hz with t_s in minutes: 30 kHz
+    assert minutes is not None and "in minutes" in minutes
+    jittered = t + np.random.default_rng(0).uniform(0, 0.002, t.size)  # jitter and a gap are fine
+    assert sample_rate_warning(np.r_[jittered[:1000], jittered[1000:] + 5.0], "r.csv") is None
+    assert sample_rate_warning(np.array([0.0]), "r.csv") is None
