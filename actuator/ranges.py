@@ -99,13 +99,16 @@ class RangeCheck:
         return self._lmin[i], self._lmax[i]
 
     def masks(self, inductance_uh, pressure_mpa, force_n) -> dict[str, np.ndarray]:
-        """Boolean arrays ``pressure``, ``inductance``, ``force`` over a recording (same rules as a call)."""
-        ell, p, f = (np.asarray(a, dtype=float) for a in (inductance_uh, pressure_mpa, force_n))
-        p_ok = (p >= self.p_lo - self.p_tol) & (p <= self.p_hi + self.p_tol)
-        idx = np.clip(((np.where(p_ok, p, self.p_lo) - self._p0) / _P_BIN_MPA).astype(np.int64), 0, self._nb - 1)
-        lmin, lmax = np.asarray(self._lmin)[idx], np.asarray(self._lmax)[idx]
-        ind_out = p_ok & np.isfinite(ell) & ((ell < lmin - self.l_tol) | (ell > lmax + self.l_tol))
-        return {"pressure": ~p_ok & np.isfinite(p), "inductance": ind_out, "force": f >= self.f_top}
+        """Boolean arrays ``pressure``, ``inductance``, ``force`` over a recording: the per-sample check on every
+        row (one set of rules; ~2 µs a row, offline only), except that a missing pressure is not counted as one
+        outside the range."""
+        p = np.asarray(pressure_mpa, dtype=float)
+        bits = np.array([self(a, b, c) for a, b, c in zip(np.asarray(inductance_uh, dtype=float).tolist(),
+                                                          p.tolist(), np.asarray(force_n, dtype=float).tolist(),
+                                                          strict=True)], dtype=np.int64).reshape(-1)
+        return {"pressure": (bits & OutOfRange.PRESSURE > 0) & np.isfinite(p),
+                "inductance": bits & OutOfRange.INDUCTANCE > 0,
+                "force": bits & OutOfRange.FORCE > 0}
 
 
 def _unit_hint(ratio: float, hints: tuple[tuple[float, str], ...]) -> str:
