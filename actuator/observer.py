@@ -86,6 +86,7 @@ from __future__ import annotations
 
 import bisect
 import math
+import os
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import NamedTuple, Protocol
@@ -400,8 +401,9 @@ def _ind(f: float, l1: float, l2: float, l3: float, l4: float, l5: float) -> flo
     return l1 * math.exp(a) + l5
 
 
-def _ind3(f: float, l1: float, l2: float, l3: float, l4: float, l5: float) -> tuple[float, float, float]:
-    """(L, ∂L/∂F, ∂²L/∂F²).  L = λ1 e^u + λ5, u = λ2 ln F + λ3 F^λ4."""
+def _ind3_py(f: float, l1: float, l2: float, l3: float, l4: float, l5: float) -> tuple[float, float, float]:
+    """(L, ∂L/∂F, ∂²L/∂F²).  L = λ1 e^u + λ5, u = λ2 ln F + λ3 F^λ4.  (The reference of the compiled
+    ``actuator._kernels.ind3``; :data:`_ind3` is whichever runs.)"""
     f = f if f > FORCE_FLOOR_N else FORCE_FLOOR_N
     lf = math.log(f)
     a = l4 * lf
@@ -419,8 +421,8 @@ def _ind3(f: float, l1: float, l2: float, l3: float, l4: float, l5: float) -> tu
     return e + l5, d1, d2
 
 
-def _global_argmin(lo: float, hi: float, fhat: float, ell: float, lam: tuple[float, ...], w1: float,
-                   w2: float, w3: float, gam: float, h_max: float, tol: float):
+def _global_argmin_py(lo: float, hi: float, fhat: float, ell: float, lam: tuple[float, ...], w1: float,
+                      w2: float, w3: float, gam: float, h_max: float, tol: float):
     """Global minimiser over [lo, hi] of J (see the module docstring); returns (F*, J(F*), d) where d is
     (L, ∂L/∂F, ∂²L/∂F²) at F* when the Newton polish evaluated them there (or, for a last step shorter than
     1000·tol, expanded them there to second order in the step: J(F*) then too), else None."""
@@ -428,7 +430,7 @@ def _global_argmin(lo: float, hi: float, fhat: float, ell: float, lam: tuple[flo
     log, exp, floor, clip = math.log, math.exp, FORCE_FLOOR_N, _EXP_CLIP
     fc = lo if fhat < lo else (hi if fhat > hi else fhat)
     d = fc - fhat
-    tri_c = _ind3(fc, l1, l2, l3, l4, l5)  # reused by the Newton polish when it starts at fc
+    tri_c = _ind3_py(fc, l1, l2, l3, l4, l5)  # reused by the Newton polish when it starts at fc
     r = tri_c[0] - ell
     gd = gam * d * d
     j0 = w1 * r * r + w2 * d * d + w3 * gd / (1.0 + gd)
@@ -546,6 +548,28 @@ def _global_argmin(lo: float, hi: float, fhat: float, ell: float, lam: tuple[flo
             break  # converged: the next step is below tol (its L, L', L'' would differ by < tol·L')
         x = xn
     return best_x, best_j, best_d
+
+
+def _compiled_kernels():
+    """``actuator._kernels`` (the two functions above compiled, bit-identical: tests/test_kernels.py), or None
+    when it was not built (no C compiler at install time) or ``PTCA_PURE_PYTHON=1`` asks for the reference."""
+    if os.environ.get("PTCA_PURE_PYTHON", "") not in ("", "0"):
+        return None
+    try:
+        from actuator import _kernels
+    except ImportError:
+        return None
+    return _kernels
+
+
+_KERNELS = _compiled_kernels()
+#: Which implementation of the hot path runs: "compiled" (actuator/_kernels.c) or "python".
+KERNELS = "compiled" if _KERNELS is not None else "python"
+# The grid and Newton polish cost 7-8 µs a sample in Python on the simulated rig's input, about half the 15 µs
+# budget; compiled ~0.5 µs (bench/bench_observer.py).  Module globals, looked up at each call, so a test can
+# still monkeypatch them.
+_global_argmin = _KERNELS.global_argmin if _KERNELS is not None else _global_argmin_py
+_ind3 = _KERNELS.ind3 if _KERNELS is not None else _ind3_py
 
 
 def derived_weights(params: ActuatorParams, config: ObserverConfig | None = None) -> dict[str, float | None]:

@@ -7,6 +7,8 @@ Prints side by side, in one run:
   over Ω_F + scipy.optimize.minimize_scalar, filterpy EKF) and of the same observer with a filterpy
   KalmanFilter doing predict/update — both wall-clock (perf_counter, what a loop sees, includes
   preemption on a loaded machine) and CPU time (thread_time over blocks of samples);
+* the same observer with its pure-Python hot path (``_global_argmin_py``/``_ind3_py``, what runs where
+  ``actuator._kernels`` was not built), next to the compiled one (actuator/_kernels.c), on the same samples;
 * the speed ratio reference / HybridObserver (target ≥ 8×);
 * the same for HybridObserver and the reference on the simulator's Fig. 7 (100 Hz, seed 1) with the demo
   parameter file ``examples/params/a1.json`` and its length model — the input the actuator process sees: the
@@ -127,6 +129,29 @@ class ScipyReference:
         return float(kf.x[0])
 
 
+def pure_python(make):
+    """``make`` with the observer's hot path switched to its pure-Python reference while it steps."""
+    def factory():
+        step = make()
+
+        def stepped(a, b, c):
+            saved = om._global_argmin, om._ind3
+            om._global_argmin, om._ind3 = om._global_argmin_py, om._ind3_py
+            try:
+                return step(a, b, c)
+            finally:
+                om._global_argmin, om._ind3 = saved
+        return stepped
+    return factory
+
+
+def with_python_row(impls):
+    """Insert "HybridObserver.step, pure Python" after the first row when the compiled hot path is what runs."""
+    if om.KERNELS != "compiled":
+        return impls
+    return [impls[0], ("  … pure-Python hot path", pure_python(impls[0][1])), *impls[1:]]
+
+
 def time_per_sample(step, ind, pres, t, block: int = 50):
     wall = np.empty(len(t))
     cpu_blocks = []
@@ -181,6 +206,9 @@ def print_table(rows) -> None:
     ref = rows[-1]
     print(f"ratio reference / HybridObserver: wall median {ref[1] / rows[0][1]:.1f}x, "
           f"cpu median {ref[4] / rows[0][4]:.1f}x  (target >= 8x; HybridObserver median target <= 15 µs)")
+    if len(rows) > 2 and rows[1][0].startswith("  … pure"):
+        print(f"pure-Python hot path / compiled: wall median {rows[1][1] / rows[0][1]:.2f}x, "
+              f"mean {rows[1][3] / rows[0][3]:.2f}x")
 
 
 def python_loop_ns(n: int = 2_000_000) -> float:
@@ -214,7 +242,9 @@ def main() -> None:
     impls = [("HybridObserver.step", lambda: om.HybridObserver(pr, sample_rate_hz=RATE).step),
              ("filterpy-EKF observer", lambda: FilterpyObserver(pr, sample_rate_hz=RATE).step),
              ("plain scipy reference", lambda: ScipyReference(pr).step)]
-    rows = time_table(impls, ind[sl], pres[sl], t[sl])
+    rows = time_table(with_python_row(impls), ind[sl], pres[sl], t[sl])
+    why = "" if om.KERNELS == "compiled" else " not built, or PTCA_PURE_PYTHON=1"
+    print(f"hot path: {om.KERNELS} (actuator/_kernels.c{why})")
     print(f"speed over {n} samples of the Fig.-7 trace at {RATE:g} Hz (load average "
           f"{open('/proc/loadavg').read().split()[0]} on {os.cpu_count()} CPUs)")
     print_table(rows)
@@ -234,7 +264,7 @@ def main() -> None:
         rig = [("HybridObserver.step", lambda: om.HybridObserver(
                     rp, sample_rate_hz=RIG_RATE, length_estimator=estimator_for(rp)).step),
                ("plain scipy reference", lambda: ScipyReference(rp, RIG_RATE).step)]
-        rrows = time_table(rig, rind, rpres, rt)
+        rrows = time_table(with_python_row(rig), rind, rpres, rt)
         print(f"\nspeed over {m} samples of the simulator's Fig. 7 at {RIG_RATE:g} Hz as the actuator process runs "
               f"it (noisy pressure, {RIG_PARAMS.name} with its {type(estimator_for(rp)).__name__}; load average "
               f"{open('/proc/loadavg').read().split()[0]})")
