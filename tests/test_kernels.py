@@ -154,3 +154,52 @@ def test_whole_runs_are_identical(config, monkeypatch):
     assert compiled.keys() == python.keys()
     for k in compiled:
         assert np.array_equal(compiled[k], python[k], equal_nan=True), k
+
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_an_install_without_a_c_compiler_still_succeeds(tmp_path):
+    # setup.py marks the extension optional: a machine without a compiler (CC pointing at a program that fails,
+    # as a missing gcc or Python.h does) gets a warning and the pure-Python path, not a failed install
+    pytest.importorskip("setuptools")
+    import subprocess
+    import sys
+
+    for rel in ("setup.py", "pyproject.toml", "README.md", "actuator/_kernels.c"):
+        (tmp_path / rel).parent.mkdir(parents=True, exist_ok=True)
+        (tmp_path / rel).write_bytes((ROOT / rel).read_bytes())
+    env = {**os.environ, "CC": "/bin/false"}
+    r = subprocess.run([sys.executable, "setup.py", "build_ext", "--inplace"], cwd=tmp_path, env=env,
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert 'building extension "actuator._kernels" failed' in r.stdout + r.stderr
+    assert not list((tmp_path / "actuator").glob("_kernels*"))[1:]  # only the .c: nothing was built
+
+
+@pytest.mark.parametrize("how", ["not built", "PTCA_PURE_PYTHON=1"])
+def test_without_the_compiled_module_the_observer_runs_the_python_path(how):
+    # "not built" is produced by making the import fail (sys.modules[name] = None is Python's own way to say
+    # a module cannot be imported): an editable install finds the built module wherever the sources are copied
+    import subprocess
+    import sys
+
+    code = ("import sys\n"
+            + ("sys.modules['actuator._kernels'] = None\n" if how == "not built" else "")
+            + "import actuator.observer as om\n"
+            "from actuator.params import ActuatorParams\n"
+            "from sim.datasets import fig7\n"
+            f"c = fig7(seed=1, rate_hz=100.0, levels_mpa=[0.0, 0.3]).columns\n"
+            f"out = om.run_observer(ActuatorParams.load({str(A1)!r}), c['t_s'], c['inductance_uH'], "
+            "c['pressure_MPa'])\n"
+            "print(om.KERNELS, om._global_argmin is om._global_argmin_py, om._ind3 is om._ind3_py, "
+            "repr(float(abs(out['force_n'] - c['true_force_N']).mean())))\n")
+    env = {**os.environ, "PTCA_PURE_PYTHON": "1" if how != "not built" else "0"}
+    r = subprocess.run([sys.executable, "-c", code], cwd=ROOT, env=env, capture_output=True, text=True,
+                       timeout=120)
+    assert r.returncode == 0, r.stderr
+    kind, argmin_py, ind3_py, mae = r.stdout.split()
+    assert (kind, argmin_py, ind3_py) == ("python", "True", "True")
+    c = fig7(seed=1, rate_hz=100.0, levels_mpa=[0.0, 0.3]).columns
+    out = om.run_observer(ActuatorParams.load(A1), c["t_s"], c["inductance_uH"], c["pressure_MPa"])
+    assert mae == repr(float(abs(out["force_n"] - c["true_force_N"]).mean()))  # this process's path: the same
