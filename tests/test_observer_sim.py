@@ -54,7 +54,8 @@ def test_fig7_targets_hold_on_a_rig_whose_reading_does_not_drift(tmp_path):
     model-form error but no drift — the budget under which the paper's own method reproduces its rig's
     behaviour (docs/observer.md, *Which error budget each observer survives*): the user's path, ``ptca sim
     dataset isobaric / fig7 --ldc`` → ``ptca calibrate --swing-gain`` → the observer's defaults.  Measured
-    over eight seeds: 1.61–1.73 % force, 3.38–3.44 % length, no wrong passage; here seed 3."""
+    over eight seeds: 1.61–1.73 % force, 3.38–3.44 % length, no wrong passage (held-out seeds 8–15, 2026-12-15:
+    1.64–1.77 %, none either); here seed 3."""
     from actuator.calibration import CalibrationOptions
     from actuator.evaluation import spans
     from actuator.length import estimator_for
@@ -84,7 +85,8 @@ def test_fig7_targets_hold_where_the_papers_method_scores_the_papers_figure(tmp_
     eight seeds 3.82 %, the paper 3.79 %; docs/observer.md, *Which budgets reproduce the paper's own Fig. 7*).
     The user's path: ``ptca sim dataset isobaric / fig7 --ldc … --model-form 0`` → ``ptca calibrate``
     defaults → the observer's defaults.  Measured over eight seeds: 1.47–1.60 % force, length 3.40 % mean, no
-    wrong passage.  Seed 1 here, where the paper's method (ptca's additions off) loses the branch once
+    wrong passage — but on held-out seeds 8–15 three of eight decide passages the wrong way (3.97 % mean;
+    docs/observer.md, *Held-out seeds*), so this is a regression test of one good seed, not the target.  Seed 1 here, where the paper's method (ptca's additions off) loses the branch once
     (6.19 %)."""
 
     from actuator.evaluation import spans
