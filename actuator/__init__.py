@@ -86,8 +86,15 @@ _EXPORTS: dict[str, str] = {
     "Estimate": "actuator.observer",
     "ObserverStats": "actuator.observer",
     "Passage": "actuator.passage",
+    "KERNELS": "actuator.observer",
     "run_observer": "actuator.observer",
     "smooth_rts": "actuator.observer",
+    # recording protocols on a rig (ptca record)
+    "Isobaric": "actuator.rig_protocols",
+    "Fig7": "actuator.rig_protocols",
+    "Rest": "actuator.rig_protocols",
+    "ProtocolRunner": "actuator.rig_protocols",
+    "ProtocolError": "actuator.rig_protocols",
     # control
     "Controller": "actuator.control",
     "ControllerConfig": "actuator.control",

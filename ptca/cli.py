@@ -20,6 +20,7 @@ from actuator.errors import PtcaError
 REGISTRARS = (
     "actuator.offline_cli",  # calibrate, estimate
     "actuator.noise_cli",  # noise
+    "actuator.record_cli",  # record
     "actuator.node_cli",  # actuator
     "actuator.crosstalk_cli",  # crosstalk identify, crosstalk monitor
     "sim.cli",  # sim ...

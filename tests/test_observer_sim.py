@@ -86,7 +86,8 @@ def test_fig7_targets_hold_where_the_papers_method_scores_the_papers_figure(tmp_
     The user's path: ``ptca sim dataset isobaric / fig7 --ldc … --model-form 0`` → ``ptca calibrate``
     defaults → the observer's defaults.  Measured over eight seeds: 1.47–1.60 % force, length 3.40 % mean, no
     wrong passage — but on held-out seeds 8–15 three of eight decide passages the wrong way (3.97 % mean;
-    docs/observer.md, *Held-out seeds*), so this is a regression test of one good seed, not the target.  Seed 1 here, where the paper's method (ptca's additions off) loses the branch once
+    docs/observer.md, *Held-out seeds*), so this is a regression test of one good seed, not the target.
+    Seed 1 here, where the paper's method (ptca's additions off) loses the branch once
     (6.19 %)."""
 
     from actuator.evaluation import spans

@@ -1,0 +1,156 @@
+"""``ptca record``: run one of the paper's recording protocols on a rig over its serial port
+(:mod:`actuator.rig_protocols`) and write the recording CSV that ``ptca calibrate`` / ``estimate`` / ``noise``
+read.  Registered by :mod:`ptca.cli`."""
+
+from __future__ import annotations
+
+import argparse
+import os
+
+_EPILOG = """\
+protocols:
+  isobaric  the calibration set (paper Sec. III-B, IV-B): per pressure level, stretch from the zero-force
+            length to --top-frac x x0 and back in steps of --step-frac x x0, --cycles times, dwelling
+            --dwell-s at each step.  About 15 min with the defaults at 20 mm/s.  Then:
+              ptca calibrate REC.csv -o params.json
+  fig7      the validation run (Sec. V-A): one continuous cycle to --top-frac x x0 per level, the
+            pressure stepped after each cycle (default 10 mm/s).  Then:
+              ptca estimate REC.csv --params params.json -o est.csv
+  rest      pressure and stage held for --duration-s (default 120 s at 0.3 MPa).  Then:
+              ptca noise REC.csv -o budget.json
+
+The rig needs a stage, a load cell and the LDC for isobaric / fig7 (its HELLO_REPLY says what it has).
+The zero-force length of each level is found on the rig: the stage steps down until the load cell reads
+below --zero-force-n.  Every sample is written as it arrives; whatever ends the run (its end, an error,
+Ctrl-C), the valve is commanded to 0 MPa before the port is closed.  Only one program may use the port:
+stop 'ptca actuator' on it first.  On a simulated rig: 'ptca sim rig' with fixture = "isobaric"."""
+
+
+def _levels(text: str) -> tuple[float, ...]:
+    try:
+        vals = tuple(float(v) for v in text.split(",") if v.strip())
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a comma-separated list of MPa values: {text!r}") from None
+    if not vals:
+        raise argparse.ArgumentTypeError("needs at least one pressure level")
+    return vals
+
+
+def register(sub) -> None:
+    p = sub.add_parser("record", help="run a recording protocol (isobaric, fig7, rest) on a rig over serial",
+                       description="Run one of the paper's recording protocols on a rig over its serial port "
+                       "and write the recording CSV that 'ptca calibrate', 'ptca estimate' and 'ptca noise' "
+                       "read (docs/calibration.md, section 0).", epilog=_EPILOG,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("protocol", choices=("isobaric", "fig7", "rest"), help="which protocol (below)")
+    p.add_argument("--port", required=True, help="serial device (/dev/ttyACM0) or a path printed by 'ptca sim rig'")
+    p.add_argument("-o", "--output", required=True, metavar="REC.csv", help="recording to write")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing output file")
+    p.add_argument("--sample-rate", dest="sample_rate_hz", type=int, default=100,
+                   help="SAMPLE rate asked of the rig, Hz (default 100; the firmware takes 10-500)")
+    g = p.add_argument_group("isobaric / fig7")
+    g.add_argument("--x0-mm", type=float, default=100.0, help="the actuator's initial length (default 100)")
+    g.add_argument("--levels", type=_levels, default=None, metavar="MPA,MPA,...",
+                   help="pressure levels (default the paper's 0, 0.05, ..., 0.65)")
+    g.add_argument("--cycles", type=int, default=None, help="cycles per level (default isobaric 3, fig7 1)")
+    g.add_argument("--step-frac", type=float, default=0.02, help="isobaric stretch step, fraction of x0")
+    g.add_argument("--top-frac", type=float, default=1.70, help="top of the stretch, fraction of x0")
+    g.add_argument("--dwell-s", type=float, default=0.2, help="isobaric dwell at each step (s)")
+    g.add_argument("--speed-mm-s", type=float, default=None, help="stage speed (default isobaric 20, fig7 10)")
+    g.add_argument("--zero-force-n", type=float, default=0.02,
+                   help="load-cell reading taken as zero force when finding a level's start (N)")
+    r = p.add_argument_group("rest")
+    r.add_argument("--pressure-mpa", type=float, default=0.3, help="held pressure (default 0.3)")
+    r.add_argument("--duration-s", type=float, default=120.0, help="recorded time at rest (default 120)")
+    r.add_argument("--length-mm", type=float, default=None, help="stage position (default: where it is)")
+    p.add_argument("--progress", action="store_true", help="show a progress bar on stderr even if not a terminal")
+    p.add_argument("-q", "--quiet", action="store_true", help="print nothing but errors")
+    p.set_defaults(func=main)
+
+
+def _protocol(args):
+    from actuator import rig_protocols as rp
+
+    try:
+        if args.protocol == "rest":
+            return rp.Rest(pressure_mpa=args.pressure_mpa, duration_s=args.duration_s, length_mm=args.length_mm)
+        cls = rp.Isobaric if args.protocol == "isobaric" else rp.Fig7
+        kw = {k: v for k, v in (("levels_mpa", args.levels), ("cycles", args.cycles),
+                                ("speed_mm_s", args.speed_mm_s)) if v is not None}
+        return cls(x0_mm=args.x0_mm, step_frac=args.step_frac, top_frac=args.top_frac, dwell_s=args.dwell_s,
+                   zero_force_n=args.zero_force_n, **kw)
+    except ValueError as exc:
+        from actuator.errors import PtcaError
+
+        raise PtcaError(f"ptca record {args.protocol}: {exc}") from None
+
+
+def main(args: argparse.Namespace) -> int:
+    import signal
+
+    from actuator.errors import InputError, PtcaError
+    from actuator.offline_cli import ProgressBar, _progress_enabled
+    from actuator.recording import RecordingWriter
+    from actuator.rig_protocols import COLUMN_KINDS, COLUMNS, ProtocolRunner
+    from actuator.transport import RigClient, SerialTransport
+
+    proto = _protocol(args)
+    # SIGTERM (a supervisor, `kill`) ends the run like Ctrl-C: vented and the recording closed, not cut off
+    signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
+    if not 10 <= args.sample_rate_hz <= 500:
+        raise PtcaError("--sample-rate must be 10..500 Hz (the firmware's range)")
+    out = args.output
+    if os.path.exists(out) and not args.overwrite:
+        raise InputError("exists: not overwritten without --overwrite (a recording is not replaced by accident)",
+                         path=out)
+    client = RigClient(SerialTransport(args.port), sample_rate_hz=args.sample_rate_hz)
+    info = client.connect()  # TransportError / HandshakeError: one line (PtcaError)
+    writer = None
+    runner = None
+    bar = ProgressBar(f"record {args.protocol}", enabled=_progress_enabled(args))
+    try:
+        writer = RecordingWriter(out, COLUMNS, kinds=COLUMN_KINDS)
+        runner = ProtocolRunner(client, writer, progress=bar)
+        if not args.quiet:
+            print(f"rig {info.rig_id!r} ({info.firmware_version}, {info.sample_rate_hz} Hz, pressure limit "
+                  f"{info.pressure_limit_mpa:g} MPa): {args.protocol} → {out}", flush=True)
+        if args.protocol == "rest":
+            runner.run_rest(proto)
+        else:
+            runner.run_sweeps(proto, continuous=args.protocol == "fig7")
+        bar.done()
+    except KeyboardInterrupt:
+        _finish(runner, client, writer)
+        print(f"\nptca record: interrupted; {_kept(writer, out)}; valve vented", flush=True)
+        return 130
+    except PtcaError as exc:
+        _finish(runner, client, writer)
+        raise PtcaError(f"{exc}; {_kept(writer, out)}; valve vented") from None
+    _finish(runner, client, writer)
+    if not args.quiet:
+        nxt = {"isobaric": f"ptca calibrate {out} -o params.json",
+               "fig7": f"ptca estimate {out} --params params.json -o estimate.csv",
+               "rest": f"ptca noise {out} -o budget.json"}[args.protocol]
+        print(f"{_kept(writer, out)} ({runner.t_rig_s:.1f} s of rig time); valve vented.  Next: {nxt}")
+    return 0
+
+
+def _kept(writer, out: str) -> str:
+    n = 0 if writer is None else writer.rows_written
+    return f"{n} samples recorded to {out}"
+
+
+def _finish(runner, client, writer) -> None:
+    """Vent, close the recording (flushed, fsynced), close the port — each even if another failed."""
+    from actuator.errors import PtcaError
+
+    try:
+        if runner is not None:
+            runner.vent()
+        else:
+            client.set_pressure(0.0)
+    except PtcaError:
+        pass
+    if writer is not None:
+        writer.close()
+    client.close()
