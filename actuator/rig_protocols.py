@@ -220,20 +220,29 @@ class ProtocolRunner:
             self.wait(dwell_s)
 
     def zero_force_start(self, proto: Isobaric) -> float:
-        """Step the stage down the stretch grid until the load cell reads below ``zero_force_n``: the start of
-        this level's sweeps (the zero-force length rounded down to the grid), at most down to ``min_frac``."""
+        """The start of this level's sweeps: from where the stage is (rounded down to the stretch grid,
+        multiples of ``step_frac`` × x0), the first grid length going down at which the load cell reads at most
+        ``zero_force_n`` — the paper's "from a zero-force state"; at most down to ``min_frac`` × x0.
+
+        Only down: raising the pressure shortens the actuator's zero-force length, so with the levels in rising
+        order (and the stage at x0 at the start, as the firmware's LENGTH_AT_BOOT_MM asks) each level's start
+        is at or below the last.  Not also up from a slack position: on this force–length hysteresis a slack
+        point found going up lies on the loading branch, a different "zero force" (measured on the simulated
+        rig: up from 80 mm at 0 MPa the force reads 0.15 N at 95 mm; the free length is 100 mm)."""
         step = proto.step_frac * proto.x0_mm
-        here = self.last.length_mm if self.last is not None else proto.x0_mm
-        k = math.floor(here / step + 1e-9)
-        x = k * step
-        while True:
-            self.move_to(x, proto.speed_mm_s, dwell_s=max(proto.dwell_s, 0.3))  # fresh HX711 conversions
-            f = self.last.force_n
-            if not math.isfinite(f):
-                raise ProtocolError("the load cell reads NaN: the isobaric protocol needs force readings")
-            if f <= proto.zero_force_n or x - step < proto.min_frac * proto.x0_mm - 1e-9:
-                return x
+        lo = proto.min_frac * proto.x0_mm - 1e-9
+        here = self.last.length_mm if self.last is not None and math.isfinite(self.last.length_mm) else proto.x0_mm
+        x = math.floor(here / step + 1e-9) * step
+        while not self._slack_at(x, proto) and x - step >= lo:
             x -= step
+        return x  # (loaded even at min_frac × x0: the sweeps start there)
+
+    def _slack_at(self, x_mm: float, proto: Isobaric) -> bool:
+        self.move_to(x_mm, proto.speed_mm_s, dwell_s=max(proto.dwell_s, 0.3))  # fresh HX711 conversions
+        f = self.last.force_n
+        if not math.isfinite(f):
+            raise ProtocolError("the load cell reads NaN: the isobaric protocol needs force readings")
+        return f <= proto.zero_force_n
 
     # ---------------------------------------------------------------- protocols
     def _need(self, *caps: p.Capability) -> None:

@@ -20,16 +20,16 @@ RIG = """speed = {speed}
 id = "r1"
 fixture = "{fixture}"
 x0_mm = 100.0
-length_mm = 100.0
+length_mm = {length}
 sensors = ["ldc", "loadcell", "pressure"]
 seed = 4
 sample_rate_hz = 200
 """
 
 
-def _rig(tmp_path, fixture="isobaric", speed=20.0):
+def _rig(tmp_path, fixture="isobaric", speed=20.0, length_mm=100.0):
     cfg = tmp_path / f"rig-{fixture}.toml"
-    cfg.write_text(RIG.format(fixture=fixture, speed=speed))
+    cfg.write_text(RIG.format(fixture=fixture, speed=speed, length=length_mm))
     rig = ptca("sim", "rig", str(cfg))
     return rig, rig.wait_line(r"^r1 (\S+)").group(1)
 
@@ -60,12 +60,19 @@ def test_isobaric_recording_calibrates(rig, tmp_path):
         assert np.allclose(rec.extra["setpoint_MPa"][m], mpa)
         sweep = m & (cycle == 0)
         # each level's sweep starts at zero force (found on the rig) and reaches 170 % of x0
-        assert rec.force_n[sweep][:5].max() < 0.05 + 0.02  # threshold + load-cell noise
+        assert rec.force_n[sweep][:5].max() < 0.07  # the 0.02 N threshold, the load cell's noise, the first step
         assert rec.length_mm[sweep].max() == pytest.approx(170.0, abs=0.1)
         assert abs(np.median(rec.pressure_mpa[sweep]) - mpa) < 0.01
     # pressurised, the actuator is shorter at zero force: the start goes down with the level
-    starts = [rec.length_mm[(level == i) & (cycle == 0)][0] for i in range(3)]
-    assert starts[0] > starts[1] > starts[2]
+    target = rec.extra["stage_target_mm"]
+    starts = [target[(level == i) & (cycle == -1)][-1] for i in range(3)]  # where the zero-force search ended
+    assert starts[0] > starts[1] > starts[2], starts
+    # the start is the first slack grid length going down: one step (5 mm) longer the load cell reads a force
+    # (at 0 MPa the simulated actuator is slack at x0 = 100 mm, where the stage boots)
+    assert starts[0] == pytest.approx(100.0, abs=0.01)
+    for i, x in enumerate(starts):
+        nxt = (level == i) & (cycle == 0) & np.isclose(target, x + 5.0)
+        assert rec.force_n[nxt].max() > 0.05, (i, x)  # (the loading pass: the unloading one reads less)
     assert rec.extra["setpoint_MPa"][-1] == 0.0  # vented at the end
     cal = subprocess.run([PTCA, "calibrate", str(out), "-o", str(tmp_path / "p.json"), "-q"],
                          capture_output=True, text=True, timeout=120)
