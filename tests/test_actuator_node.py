@@ -107,6 +107,7 @@ def test_publishes_state_liveliness_and_info(stack):
     replies = [r.ok for r in session.get(Keys(ROBOT).info("a1"), timeout=5.0) if r.ok]
     info = json.loads(replies[0].payload.to_bytes())
     assert info["id"] == "a1" and info["params"]["format"] == "ptca-params"
+    assert info["observer_kernels"] in ("compiled", "python")
     assert info["rig"]["rig_id"] == "a1" and info["status"]["connected"]
 
 
