@@ -8,6 +8,8 @@ import argparse
 import os
 
 _EPILOG = """\
+example:  ptca record isobaric --port /dev/ttyACM0 --x0-mm 100 -o iso.csv
+
 protocols:
   isobaric  the calibration set (paper Sec. III-B, IV-B): per pressure level, stretch from the zero-force
             length to --top-frac x x0 and back in steps of --step-frac x x0, --cycles times, dwelling
@@ -49,7 +51,10 @@ def register(sub) -> None:
     p.add_argument("--sample-rate", dest="sample_rate_hz", type=int, default=100,
                    help="SAMPLE rate asked of the rig, Hz (default 100; the firmware takes 10-500)")
     g = p.add_argument_group("isobaric / fig7")
-    g.add_argument("--x0-mm", type=float, default=100.0, help="the actuator's initial length (default 100)")
+    g.add_argument("--x0-mm", type=float, default=None,
+                   help="the actuator's initial length, mm (required: the stretch goes to --top-frac x it)")
+    g.add_argument("--max-force-n", type=float, default=6.0,
+                   help="a load-cell reading above this ends the run, stage halted and valve vented (default 6)")
     g.add_argument("--levels", type=_levels, default=None, metavar="MPA,MPA,...",
                    help="pressure levels (default the paper's 0, 0.05, ..., 0.65)")
     g.add_argument("--cycles", type=int, default=None, help="cycles per level (default isobaric 3, fig7 1)")
@@ -74,11 +79,14 @@ def _protocol(args):
     try:
         if args.protocol == "rest":
             return rp.Rest(pressure_mpa=args.pressure_mpa, duration_s=args.duration_s, length_mm=args.length_mm)
+        if args.x0_mm is None:
+            raise ValueError("--x0-mm is required: the actuator's initial length, which the stretch is a multiple "
+                             "of (the paper's sample: 100)")
         cls = rp.Isobaric if args.protocol == "isobaric" else rp.Fig7
         kw = {k: v for k, v in (("levels_mpa", args.levels), ("cycles", args.cycles),
                                 ("speed_mm_s", args.speed_mm_s)) if v is not None}
         return cls(x0_mm=args.x0_mm, step_frac=args.step_frac, top_frac=args.top_frac, dwell_s=args.dwell_s,
-                   zero_force_n=args.zero_force_n, **kw)
+                   zero_force_n=args.zero_force_n, max_force_n=args.max_force_n, **kw)
     except ValueError as exc:
         from actuator.errors import PtcaError
 
@@ -120,12 +128,12 @@ def main(args: argparse.Namespace) -> int:
             runner.run_sweeps(proto, continuous=args.protocol == "fig7")
         bar.done()
     except KeyboardInterrupt:
-        _finish(runner, client, writer)
-        print(f"\nptca record: interrupted; {_kept(writer, out)}; valve vented", flush=True)
+        _finish(runner, client, writer, halt=True)
+        print(f"\nptca record: interrupted; {_kept(writer, out)}; valve vented, stage halted", flush=True)
         return 130
     except PtcaError as exc:
-        _finish(runner, client, writer)
-        raise PtcaError(f"{exc}; {_kept(writer, out)}; valve vented") from None
+        _finish(runner, client, writer, halt=True)
+        raise PtcaError(f"{exc}; {_kept(writer, out)}; valve vented, stage halted") from None
     _finish(runner, client, writer)
     if not args.quiet:
         nxt = {"isobaric": f"ptca calibrate {out} -o params.json",
@@ -140,15 +148,18 @@ def _kept(writer, out: str) -> str:
     return f"{n} samples recorded to {out}"
 
 
-def _finish(runner, client, writer) -> None:
-    """Vent, close the recording (flushed, fsynced), close the port — each even if another failed."""
+def _finish(runner, client, writer, *, halt: bool = False) -> None:
+    """Vent (and, for a run that did not finish, STOP: the stage halts), close the recording (flushed,
+    fsynced), close the port — each even if another failed."""
     from actuator.errors import PtcaError
 
     try:
         if runner is not None:
-            runner.vent()
+            runner.vent(halt=halt)
         else:
             client.set_pressure(0.0)
+            if halt:
+                client.stop()
     except PtcaError:
         pass
     if writer is not None:

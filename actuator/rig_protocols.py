@@ -62,6 +62,9 @@ class Isobaric:
     settle_s: float = 1.0
     zero_force_n: float = 0.02
     min_frac: float = 0.5
+    #: a load-cell reading above this ends the run (stage halted, valve vented): the paper's actuators reach
+    #: 4.6 N at 0.65 MPa and 170 %; a wrong x0 or a stuck stage would go on stretching
+    max_force_n: float = 6.0
 
     def __post_init__(self) -> None:
         _check(self.x0_mm > 0 and math.isfinite(self.x0_mm), "x0_mm must be > 0")
@@ -73,6 +76,7 @@ class Isobaric:
         _check(self.dwell_s >= 0 and self.settle_s >= 0, "dwell_s and settle_s must be >= 0")
         _check(self.speed_mm_s > 0 and math.isfinite(self.speed_mm_s), "speed_mm_s must be > 0")
         _check(self.zero_force_n > 0, "zero_force_n must be > 0")
+        _check(self.max_force_n > self.zero_force_n, "max_force_n must be above zero_force_n")
 
 
 @dataclass(frozen=True)
@@ -132,6 +136,7 @@ class ProtocolRunner:
         self._boot = self.info.boot_id
         self._planned_s = 1.0
         self._done_s = 0.0
+        self.max_force_n = math.inf  # set by run_sweeps from the protocol
 
     # ---------------------------------------------------------------- samples
     def _take(self, timeout_s: float) -> p.Sample | None:
@@ -159,6 +164,11 @@ class ProtocolRunner:
         if not math.isfinite(ind):
             ind = self.info.inductance_uh(frame.ldc_code)
         c = self.ctx
+        if frame.force_n > self.max_force_n:  # NaN (no load cell) passes
+            self.writer.append_values((t_s, ind, frame.pressure_mpa, frame.force_n, frame.length_mm,
+                                       c.setpoint_mpa, c.stage_target_mm, c.level, c.cycle, int(frame.status)))
+            raise ProtocolError(f"the load cell reads {frame.force_n:.2f} N at {frame.length_mm:.1f} mm, above the "
+                                f"{self.max_force_n:g} N limit (--max-force-n; is --x0-mm right?)")
         self.writer.append_values((t_s, ind, frame.pressure_mpa, frame.force_n, frame.length_mm, c.setpoint_mpa,
                                    c.stage_target_mm, c.level, c.cycle, int(frame.status)))
         self.last, self.t_rig_s = frame, t_s
@@ -253,6 +263,7 @@ class ProtocolRunner:
     def run_sweeps(self, proto: Isobaric, *, continuous: bool) -> None:
         """The isobaric sweeps (stepped) or the Fig. 7 cycles (continuous), level by level."""
         self._need(p.Capability.STAGE, p.Capability.LOADCELL, p.Capability.LDC, p.Capability.VALVE)
+        self.max_force_n = proto.max_force_n
         x0, top = proto.x0_mm, proto.top_frac * proto.x0_mm
         span = top - proto.min_frac * x0
         per_cycle = 2 * span / proto.speed_mm_s
@@ -296,10 +307,13 @@ class ProtocolRunner:
             self._advance(chunk, f"at rest, {max(0.0, end - self.t_rig_s):.0f} s left")
         self.ctx.level = -1
 
-    def vent(self) -> None:
-        """Valve to 0 MPa (best effort: the port may already be gone)."""
+    def vent(self, *, halt: bool = False) -> None:
+        """Valve to 0 MPa; with ``halt`` (a run that did not finish) a STOP too, which also halts a moving
+        stage (and latches the rig until the next HELLO).  Best effort: the port may already be gone."""
         self.ctx.setpoint_mpa = 0.0
         try:
             self.rig.set_pressure(0.0)
+            if halt:
+                self.rig.stop()
         except PtcaError:
             pass

@@ -47,7 +47,7 @@ def record(*args, timeout=120):
 
 def test_isobaric_recording_calibrates(rig, tmp_path):
     out = tmp_path / "iso.csv"
-    r = record("isobaric", "--port", rig, "-o", str(out), "--levels", "0,0.3,0.6", "--cycles", "1",
+    r = record("isobaric", "--port", rig, "-o", str(out), "--x0-mm", "100", "--levels", "0,0.3,0.6", "--cycles", "1",
                "--step-frac", "0.05")
     assert r.returncode == 0, r.stderr
     assert "valve vented" in r.stdout and f"ptca calibrate {out}" in r.stdout
@@ -81,7 +81,7 @@ def test_isobaric_recording_calibrates(rig, tmp_path):
 
 def test_fig7_and_rest_recordings_feed_estimate_and_noise(rig, tmp_path):
     f7, rest = tmp_path / "f7.csv", tmp_path / "rest.csv"
-    r = record("fig7", "--port", rig, "-o", str(f7), "--levels", "0,0.5")
+    r = record("fig7", "--port", rig, "-o", str(f7), "--x0-mm", "100", "--levels", "0,0.5")
     assert r.returncode == 0, r.stderr
     rec = read_recording(f7)
     assert rec.length_mm.max() == pytest.approx(170.0, abs=0.1) and set(np.unique(rec.extra["cycle"])) >= {0}
@@ -103,12 +103,18 @@ def test_fig7_and_rest_recordings_feed_estimate_and_noise(rig, tmp_path):
 def test_bad_input_is_one_line(rig, tmp_path):
     out = tmp_path / "x.csv"
     out.write_text("keep me\n")
+    x0 = ("--x0-mm", "100")
     cases = [
-        (("isobaric", "--port", rig, "-o", str(out)), "not overwritten"),
-        (("isobaric", "--port", str(tmp_path / "no-such-tty"), "-o", str(tmp_path / "a.csv")), "cannot open"),
-        (("isobaric", "--port", rig, "-o", str(tmp_path / "b.csv"), "--step-frac", "0"), "step_frac"),
-        (("isobaric", "--port", rig, "-o", str(tmp_path / "c.csv"), "--levels", "0,0.9"), "above the rig's limit"),
+        (("isobaric", "--port", rig, "-o", str(out), *x0), "not overwritten"),
+        (("isobaric", "--port", str(tmp_path / "no-such-tty"), "-o", str(tmp_path / "a.csv"), *x0), "cannot open"),
+        (("isobaric", "--port", rig, "-o", str(tmp_path / "b.csv"), *x0, "--step-frac", "0"), "step_frac"),
+        (("isobaric", "--port", rig, "-o", str(tmp_path / "c.csv"), *x0, "--levels", "0,0.9"),
+         "above the rig's limit"),
         (("rest", "--port", rig, "-o", str(tmp_path / "d.csv"), "--sample-rate", "5000"), "--sample-rate"),
+        (("fig7", "--port", rig, "-o", str(tmp_path / "f.csv")), "--x0-mm is required"),
+        # a force limit below what the sweep reaches (a wrong x0, a stuck stage): stopped there, rows kept
+        (("isobaric", "--port", rig, "-o", str(tmp_path / "g.csv"), *x0, "--max-force-n", "0.5"),
+         "above the 0.5 N limit"),
     ]
     for args, text in cases:
         r = record(*args)
@@ -116,14 +122,16 @@ def test_bad_input_is_one_line(rig, tmp_path):
         assert text in r.stderr and "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1, \
             (args, r.stderr)
     assert out.read_text() == "keep me\n"
-    r = record("isobaric", "--port", rig, "-o", str(tmp_path / "e.csv"), "--levels", "0,x")
+    stopped = read_recording(tmp_path / "g.csv")
+    assert 0.5 < np.nanmax(stopped.force_n) < 1.0 and stopped.length_mm.max() < 150.0
+    r = record("isobaric", "--port", rig, "-o", str(tmp_path / "e.csv"), "--x0-mm", "100", "--levels", "0,x")
     assert r.returncode == 2 and "comma-separated" in r.stderr
 
 
 def test_a_rig_without_a_stage_is_refused(tmp_path):
     rig, port = _rig(tmp_path, fixture="isometric")
     try:
-        r = record("isobaric", "--port", port, "-o", str(tmp_path / "i.csv"))
+        r = record("isobaric", "--port", port, "-o", str(tmp_path / "i.csv"), "--x0-mm", "100")
     finally:
         rig.stop()
     assert r.returncode == 2 and "lacks STAGE" in r.stderr and "Traceback" not in r.stderr
@@ -132,7 +140,8 @@ def test_a_rig_without_a_stage_is_refused(tmp_path):
 def test_unplugged_mid_run_keeps_the_recording(tmp_path):
     rig, port = _rig(tmp_path, speed=1.0)
     out = tmp_path / "u.csv"
-    p = subprocess.Popen([PTCA, "record", "isobaric", "--port", port, "-o", str(out)], stdout=subprocess.PIPE,
+    p = subprocess.Popen([PTCA, "record", "isobaric", "--port", port, "-o", str(out), "--x0-mm", "100"],
+                         stdout=subprocess.PIPE,
                          stderr=subprocess.PIPE, text=True)
     try:
         poll(lambda: out.exists() and out.stat().st_size > 20_000, 30, what="rows recorded")
@@ -158,7 +167,7 @@ def test_interrupted_run_vents_and_keeps_the_recording(rig, tmp_path, sig):
     finally:
         p.kill() if p.poll() is None else None
     assert p.returncode == 130, (so, se)
-    assert "interrupted" in so and "valve vented" in so and "Traceback" not in se
+    assert "interrupted" in so and "valve vented, stage halted" in so and "Traceback" not in se
     assert read_recording(out).t_s.size > 100
 
 
