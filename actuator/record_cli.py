@@ -18,6 +18,9 @@ protocols:
   fig7      the validation run (Sec. V-A): one continuous cycle to --top-frac x x0 per level, the
             pressure stepped after each cycle (default 10 mm/s).  Then:
               ptca estimate REC.csv --params params.json -o est.csv
+  isometric pressure cycles at fixed lengths (Sec. III-B, Fig. 4b): at --lengths (1.00, 1.05, ..., 1.70 x
+            x0, reached vented) the pressure stepped 0 -> --top-mpa -> 0 in --step-mpa steps, --cycles times
+            (default 5), --dwell-s at each step.  About 20 min with the defaults.
   rest      pressure and stage held for --duration-s (default 120 s at 0.3 MPa).  Then:
               ptca noise REC.csv -o budget.json
 
@@ -32,19 +35,20 @@ def _levels(text: str) -> tuple[float, ...]:
     try:
         vals = tuple(float(v) for v in text.split(",") if v.strip())
     except ValueError:
-        raise argparse.ArgumentTypeError(f"not a comma-separated list of MPa values: {text!r}") from None
+        raise argparse.ArgumentTypeError(f"not a comma-separated list of numbers: {text!r}") from None
     if not vals:
         raise argparse.ArgumentTypeError("needs at least one pressure level")
     return vals
 
 
 def register(sub) -> None:
-    p = sub.add_parser("record", help="run a recording protocol (isobaric, fig7, rest) on a rig over serial",
+    p = sub.add_parser("record", help="run a recording protocol (isobaric, fig7, isometric, rest) on a rig "
+                       "over serial",
                        description="Run one of the paper's recording protocols on a rig over its serial port "
                        "and write the recording CSV that 'ptca calibrate', 'ptca estimate' and 'ptca noise' "
                        "read (docs/calibration.md, section 0).", epilog=_EPILOG,
                        formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("protocol", choices=("isobaric", "fig7", "rest"), help="which protocol (below)")
+    p.add_argument("protocol", choices=("isobaric", "fig7", "isometric", "rest"), help="which protocol (below)")
     p.add_argument("--port", required=True, help="serial device (/dev/ttyACM0) or a path printed by 'ptca sim rig'")
     p.add_argument("-o", "--output", required=True, metavar="REC.csv", help="recording to write")
     p.add_argument("--overwrite", action="store_true", help="replace an existing output file")
@@ -64,6 +68,11 @@ def register(sub) -> None:
     g.add_argument("--speed-mm-s", type=float, default=None, help="stage speed (default isobaric 20, fig7 10)")
     g.add_argument("--zero-force-n", type=float, default=0.02,
                    help="load-cell reading taken as zero force when finding a level's start (N)")
+    m = p.add_argument_group("isometric")
+    m.add_argument("--lengths", type=_levels, default=None, metavar="FRAC,FRAC,...",
+                   help="fixed lengths, fractions of x0 (default 1.00, 1.05, ..., 1.70)")
+    m.add_argument("--top-mpa", type=float, default=0.66, help="top of the pressure cycle (default 0.66)")
+    m.add_argument("--step-mpa", type=float, default=0.02, help="pressure step (default 0.02)")
     r = p.add_argument_group("rest")
     r.add_argument("--pressure-mpa", type=float, default=0.3, help="held pressure (default 0.3)")
     r.add_argument("--duration-s", type=float, default=120.0, help="recorded time at rest (default 120)")
@@ -82,6 +91,11 @@ def _protocol(args):
         if args.x0_mm is None:
             raise ValueError("--x0-mm is required: the actuator's initial length, which the stretch is a multiple "
                              "of (the paper's sample: 100)")
+        if args.protocol == "isometric":
+            kw = {k: v for k, v in (("lengths_frac", args.lengths), ("cycles", args.cycles),
+                                    ("speed_mm_s", args.speed_mm_s)) if v is not None}
+            return rp.Isometric(x0_mm=args.x0_mm, top_mpa=args.top_mpa, step_mpa=args.step_mpa,
+                                dwell_s=args.dwell_s, max_force_n=args.max_force_n, **kw)
         cls = rp.Isobaric if args.protocol == "isobaric" else rp.Fig7
         kw = {k: v for k, v in (("levels_mpa", args.levels), ("cycles", args.cycles),
                                 ("speed_mm_s", args.speed_mm_s)) if v is not None}
@@ -124,6 +138,8 @@ def main(args: argparse.Namespace) -> int:
                   f"{info.pressure_limit_mpa:g} MPa): {args.protocol} → {out}", flush=True)
         if args.protocol == "rest":
             runner.run_rest(proto)
+        elif args.protocol == "isometric":
+            runner.run_isometric(proto)
         else:
             runner.run_sweeps(proto, continuous=args.protocol == "fig7")
         bar.done()
@@ -138,7 +154,9 @@ def main(args: argparse.Namespace) -> int:
     if not args.quiet:
         nxt = {"isobaric": f"ptca calibrate {out} -o params.json",
                "fig7": f"ptca estimate {out} --params params.json -o estimate.csv",
-               "rest": f"ptca noise {out} -o budget.json"}[args.protocol]
+               "rest": f"ptca noise {out} -o budget.json",
+               "isometric": f"ptca estimate {out} --params params.json -o estimate.csv (the held-out set)"}[
+            args.protocol]
         print(f"{_kept(writer, out)} ({runner.t_rig_s:.1f} s of rig time); valve vented.  Next: {nxt}")
     return 0
 

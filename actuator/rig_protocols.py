@@ -7,6 +7,8 @@
   until the load cell reads below ``zero_force_n``).
 * ``fig7`` (Sec. V-A, the validation run): one continuous stretch cycle from the zero-force length to
   ``top_frac`` × x0 and back per level, the pressure stepped after each cycle.
+* ``isometric`` (Sec. III-B, Fig. 4b): at fixed lengths 100–170 % of x0, the pressure cycled between 0 and
+  0.66 MPa in 0.02 MPa steps, five times (ptca reproduce's held-out set).
 * ``rest`` (for ``ptca noise``): the stage held, the pressure held, for ``duration_s``.
 
 Every SAMPLE the rig sends is written as it arrives (the recording CSV contract plus the commanded pressure,
@@ -28,13 +30,15 @@ from actuator.errors import PtcaError
 from actuator.recording import STANDARD_COLUMNS, RecordingWriter
 from actuator.transport import RigClient
 
-__all__ = ["PAPER_LEVELS_MPA", "Isobaric", "Fig7", "Rest", "ProtocolError", "ProtocolRunner", "COLUMNS",
+__all__ = ["PAPER_LEVELS_MPA", "Isobaric", "Fig7", "Isometric", "Rest", "ProtocolError", "ProtocolRunner", "COLUMNS",
            "COLUMN_KINDS"]
 
 #: the paper's pressure levels: 0 to 0.65 MPa in 0.05 MPa steps (Sec. III-B)
 PAPER_LEVELS_MPA = tuple(round(0.05 * i, 2) for i in range(14))
 #: the recording's columns: the contract's five, then what the protocol commanded
 COLUMNS = (*STANDARD_COLUMNS, "setpoint_MPa", "stage_target_mm", "level", "cycle", "status")
+#: a rig that sends no SAMPLE for this long (wall time, s) ends the run
+_SILENT_S = 5.0
 #: one letter per column for RecordingWriter.append_values (g float, d int)
 COLUMN_KINDS = "gggggggddd"
 
@@ -86,6 +90,40 @@ class Fig7(Isobaric):
     cycles: int = 1
     speed_mm_s: float = 10.0
     settle_s: float = 0.5
+
+
+@dataclass(frozen=True)
+class Isometric:
+    """Pressure cycles at fixed lengths (Sec. III-B, Fig. 4b; ptca reproduce's held-out set): at each length
+    (fractions of ``x0_mm``, reached vented), the pressure stepped 0 → ``top_mpa`` → 0 in ``step_mpa`` steps,
+    ``cycles`` times, dwelling ``dwell_s`` at each."""
+
+    x0_mm: float = 100.0
+    lengths_frac: tuple[float, ...] = tuple(round(1.0 + 0.05 * i, 2) for i in range(15))
+    cycles: int = 5
+    top_mpa: float = 0.66
+    step_mpa: float = 0.02
+    dwell_s: float = 0.2
+    speed_mm_s: float = 20.0
+    max_force_n: float = 6.0
+
+    def __post_init__(self) -> None:
+        _check(self.x0_mm > 0 and math.isfinite(self.x0_mm), "x0_mm must be > 0")
+        _check(len(self.lengths_frac) > 0 and all(0.3 <= v <= 3.0 for v in self.lengths_frac),
+               "lengths_frac: one or more fractions of x0 in [0.3, 3]")
+        _check(self.cycles >= 1, "cycles must be >= 1")
+        _check(0.0 < self.step_mpa <= self.top_mpa < 2.0, "need 0 < step_mpa <= top_mpa < 2 MPa")
+        _check(self.dwell_s >= 0, "dwell_s must be >= 0")
+        _check(self.speed_mm_s > 0 and math.isfinite(self.speed_mm_s), "speed_mm_s must be > 0")
+        _check(self.max_force_n > 0, "max_force_n must be > 0")
+
+    def path_mpa(self) -> list[float]:
+        """One cycle's pressures after 0: up to ``top_mpa`` and back down to 0."""
+        n = int(round(self.top_mpa / self.step_mpa))
+        up = [round(min(self.top_mpa, i * self.step_mpa), 6) for i in range(n + 1)]
+        if up[-1] < self.top_mpa:
+            up.append(self.top_mpa)
+        return up[1:] + up[-2::-1]
 
 
 @dataclass(frozen=True)
@@ -178,15 +216,17 @@ class ProtocolRunner:
         """Record for ``rig_s`` seconds of rig time, or until ``until(sample)`` is true (then ``rig_s`` is the
         limit: :class:`ProtocolError` naming ``what`` when it passes)."""
         start = self.t_rig_s if self.last is not None else 0.0
-        wall_end = time.monotonic() + self.wall_factor * rig_s + 10.0
+        last_rx = time.monotonic()
+        wall_end = last_rx + self.wall_factor * rig_s + 10.0
         while True:
             s = self._take(0.5)
             now = time.monotonic()
             if s is None:
-                if now > wall_end:
-                    raise ProtocolError(f"no samples from the rig for {now - wall_end + 10.0:.0f} s"
+                if now - last_rx > _SILENT_S:
+                    raise ProtocolError(f"no samples from the rig for {now - last_rx:.0f} s"
                                         + (f" while waiting for {what}" if what else ""))
                 continue
+            last_rx = now
             if until is not None and until(s):
                 return s
             if self.t_rig_s - start >= rig_s:
@@ -287,6 +327,27 @@ class ProtocolRunner:
                 self._advance(per_cycle, f"level {i + 1}/{len(proto.levels_mpa)} ({mpa:g} MPa), "
                                          f"cycle {c + 1}/{proto.cycles}")
             self._advance(proto.settle_s + 2.0, f"level {i + 1}/{len(proto.levels_mpa)} done")
+        self.ctx.level = self.ctx.cycle = -1
+        self.pressure(0.0, 0.5)
+
+    def run_isometric(self, proto: Isometric) -> None:
+        """Pressure cycles at each fixed length (the stage moves between lengths with the valve vented)."""
+        self._need(p.Capability.STAGE, p.Capability.LOADCELL, p.Capability.LDC, p.Capability.VALVE)
+        self.max_force_n = proto.max_force_n
+        path = proto.path_mpa()
+        per_cycle = len(path) * (proto.dwell_s + 0.1)
+        self._planned_s = len(proto.lengths_frac) * (3.0 + proto.cycles * per_cycle)
+        for i, frac in enumerate(proto.lengths_frac):
+            self.ctx.level, self.ctx.cycle = i, -1
+            self.pressure(0.0, 0.5)
+            self.move_to(frac * proto.x0_mm, proto.speed_mm_s, dwell_s=1.0)
+            for c in range(proto.cycles):
+                self.ctx.cycle = c
+                for mpa in path:
+                    self.pressure(mpa, proto.dwell_s)
+                self._advance(per_cycle, f"length {i + 1}/{len(proto.lengths_frac)} ({frac:g} x0), "
+                                         f"cycle {c + 1}/{proto.cycles}")
+            self._advance(3.0, f"length {i + 1}/{len(proto.lengths_frac)} done")
         self.ctx.level = self.ctx.cycle = -1
         self.pressure(0.0, 0.5)
 

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from actuator.recording import read_recording
-from actuator.rig_protocols import Isobaric, Rest
+from actuator.rig_protocols import Isobaric, Isometric, Rest
 from tests.proc_util import PTCA, poll, ptca
 
 RIG = """speed = {speed}
@@ -100,6 +100,26 @@ def test_fig7_and_rest_recordings_feed_estimate_and_noise(rig, tmp_path):
     assert "white" in noise.stdout
 
 
+def test_isometric_recording_holds_each_length_and_cycles_the_pressure(rig, tmp_path):
+    out = tmp_path / "isom.csv"
+    r = record("isometric", "--port", rig, "-o", str(out), "--x0-mm", "100", "--lengths", "1.0,1.5",
+               "--cycles", "2", "--top-mpa", "0.4", "--step-mpa", "0.1")
+    assert r.returncode == 0, r.stderr
+    rec = read_recording(out)
+    level, cycle, sp = rec.extra["level"], rec.extra["cycle"], rec.extra["setpoint_MPa"]
+    for i, length in enumerate((100.0, 150.0)):
+        m = (level == i) & (cycle >= 0)
+        assert np.ptp(rec.length_mm[m]) == 0.0 and rec.length_mm[m][0] == pytest.approx(length, abs=0.01)
+        assert set(np.unique(cycle[m])) == {0, 1}
+        # each cycle steps 0.1 → 0.4 → 0 MPa
+        steps = sp[m][np.r_[True, np.diff(sp[m]) != 0]]
+        assert np.allclose(steps[:8], [0.1, 0.2, 0.3, 0.4, 0.3, 0.2, 0.1, 0.0])
+    # at a fixed stretched length the force is linear in the pressure (Fig. 4b): slope c ≈ 1.6-1.8 N/MPa
+    m = (level == 1) & (cycle >= 0)
+    slope = np.polyfit(rec.pressure_mpa[m], rec.force_n[m], 1)[0]
+    assert 1.2 < slope < 2.5, slope
+
+
 def test_bad_input_is_one_line(rig, tmp_path):
     out = tmp_path / "x.csv"
     out.write_text("keep me\n")
@@ -179,3 +199,26 @@ def test_protocol_parameters_are_validated():
     with pytest.raises(ValueError):
         Rest(duration_s=0.0)
     assert Isobaric().levels_mpa[-1] == 0.65 and len(Isobaric().levels_mpa) == 14
+    with pytest.raises(ValueError):
+        Isometric(step_mpa=1.0)
+    assert len(Isometric().path_mpa()) == 66 and Isometric().lengths_frac[-1] == 1.7
+
+
+def test_a_rig_that_goes_silent_ends_the_run(tmp_path):
+    # the rig process stopped (SIGSTOP: a hung firmware, its port still open): no SAMPLE for 5 s is one error line
+    import os
+
+    rig, port = _rig(tmp_path, speed=1.0)
+    out = tmp_path / "h.csv"
+    p = subprocess.Popen([PTCA, "record", "rest", "--port", port, "-o", str(out), "--duration-s", "600"],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        poll(lambda: out.exists() and out.stat().st_size > 5_000, 30, what="rows recorded")
+        os.kill(rig.p.pid, signal.SIGSTOP)
+        _, err = p.communicate(timeout=30)
+    finally:
+        os.kill(rig.p.pid, signal.SIGCONT)
+        p.kill() if p.poll() is None else None
+        rig.stop()
+    assert p.returncode == 2 and "no samples from the rig for 5 s" in err and "Traceback" not in err, err
+    assert read_recording(out).t_s.size > 50
