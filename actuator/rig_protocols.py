@@ -52,6 +52,15 @@ def _check(cond: bool, what: str) -> None:
         raise ValueError(what)
 
 
+def _check_motion(proto) -> None:
+    """The fields every stage protocol has."""
+    _check(proto.x0_mm > 0 and math.isfinite(proto.x0_mm), "x0_mm must be > 0")
+    _check(proto.cycles >= 1, "cycles must be >= 1")
+    _check(proto.dwell_s >= 0, "dwell_s must be >= 0")
+    _check(proto.speed_mm_s > 0 and math.isfinite(proto.speed_mm_s), "speed_mm_s must be > 0")
+    _check(proto.max_force_n > 0, "max_force_n must be > 0")
+
+
 @dataclass(frozen=True)
 class Isobaric:
     """Isobaric stretching sweeps (the calibration set).  Lengths as fractions of ``x0_mm``."""
@@ -71,16 +80,13 @@ class Isobaric:
     max_force_n: float = 6.0
 
     def __post_init__(self) -> None:
-        _check(self.x0_mm > 0 and math.isfinite(self.x0_mm), "x0_mm must be > 0")
+        _check_motion(self)
         _check(len(self.levels_mpa) > 0 and all(0.0 <= v < 2.0 for v in self.levels_mpa),
                "levels_mpa: one or more pressures in [0, 2) MPa")
-        _check(self.cycles >= 1, "cycles must be >= 1")
         _check(0.0 < self.step_frac <= 0.5, "step_frac must be in (0, 0.5]")
         _check(self.min_frac < 1.0 < self.top_frac <= 3.0, "top_frac must be in (1, 3] and min_frac < 1")
-        _check(self.dwell_s >= 0 and self.settle_s >= 0, "dwell_s and settle_s must be >= 0")
-        _check(self.speed_mm_s > 0 and math.isfinite(self.speed_mm_s), "speed_mm_s must be > 0")
-        _check(self.zero_force_n > 0, "zero_force_n must be > 0")
-        _check(self.max_force_n > self.zero_force_n, "max_force_n must be above zero_force_n")
+        _check(self.settle_s >= 0, "settle_s must be >= 0")
+        _check(0 < self.zero_force_n < self.max_force_n, "need 0 < zero_force_n < max_force_n")
 
 
 @dataclass(frozen=True)
@@ -108,14 +114,10 @@ class Isometric:
     max_force_n: float = 6.0
 
     def __post_init__(self) -> None:
-        _check(self.x0_mm > 0 and math.isfinite(self.x0_mm), "x0_mm must be > 0")
+        _check_motion(self)
         _check(len(self.lengths_frac) > 0 and all(0.3 <= v <= 3.0 for v in self.lengths_frac),
                "lengths_frac: one or more fractions of x0 in [0.3, 3]")
-        _check(self.cycles >= 1, "cycles must be >= 1")
         _check(0.0 < self.step_mpa <= self.top_mpa < 2.0, "need 0 < step_mpa <= top_mpa < 2 MPa")
-        _check(self.dwell_s >= 0, "dwell_s must be >= 0")
-        _check(self.speed_mm_s > 0 and math.isfinite(self.speed_mm_s), "speed_mm_s must be > 0")
-        _check(self.max_force_n > 0, "max_force_n must be > 0")
 
     def path_mpa(self) -> list[float]:
         """One cycle's pressures after 0: up to ``top_mpa`` and back down to 0."""
