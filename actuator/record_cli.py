@@ -89,8 +89,8 @@ def _protocol(args):
         if args.protocol == "rest":
             return rp.Rest(pressure_mpa=args.pressure_mpa, duration_s=args.duration_s, length_mm=args.length_mm)
         if args.x0_mm is None:
-            raise ValueError("--x0-mm is required: the actuator's initial length, which the stretch is a multiple "
-                             "of (the paper's sample: 100)")
+            raise ValueError("--x0-mm is required: the actuator's initial length, of which every length of the "
+                             "protocol is a multiple (the paper's sample: 100)")
         if args.protocol == "isometric":
             kw = {k: v for k, v in (("lengths_frac", args.lengths), ("cycles", args.cycles),
                                     ("speed_mm_s", args.speed_mm_s)) if v is not None}
@@ -104,7 +104,7 @@ def _protocol(args):
     except ValueError as exc:
         from actuator.errors import PtcaError
 
-        raise PtcaError(f"ptca record {args.protocol}: {exc}") from None
+        raise PtcaError(f"{args.protocol}: {exc}") from None
 
 
 def main(args: argparse.Namespace) -> int:
