@@ -28,6 +28,7 @@ def _ptca_launcher(tmp_path: Path) -> str:
     ("01_calibrate_and_estimate.sh", ["params.json", "estimate.csv"]),
     ("02_rig_budget.sh", ["rest.csv", "budget.json", "params.json", "estimate.csv"]),
     ("03_paper_budget.sh", ["budget.json", "iso.csv", "fig7.csv", "params.json", "estimate.csv"]),
+    ("04_record_on_a_rig.sh", ["iso.csv", "rest.csv", "fig7.csv", "params.json", "budget.json", "estimate.csv"]),
 ])
 def test_example_runs(script, outputs, tmp_path):
     out = tmp_path / "out"
@@ -39,7 +40,7 @@ def test_example_runs(script, outputs, tmp_path):
     for name in outputs:
         assert (out / name).stat().st_size > 0, name
     assert "force" in r.stdout and "NRMSE" in r.stdout
-    if script.startswith("02"):
+    if script.startswith(("02", "04")):
         assert "white noise" in r.stdout and "branch:" in r.stdout
     if script.startswith("03"):  # the Fig. 7 targets, through the CLI (docs/observer.md)
         assert "the estimate was on its side throughout" in " ".join(r.stdout.split())
