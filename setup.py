@@ -2,7 +2,7 @@
 
 Everything else about the package is in pyproject.toml.  The extension is optional: without a C compiler (or
 Python's headers) the install still succeeds and the observer runs its pure-Python reference of the same
-functions (bit-identical, about 6 µs a sample slower: bench/bench_observer.py prints which one ran).
+functions (bit-identical, 1.6-2.2x slower per sample on a rig's input: bench/bench_observer.py prints which one ran).
 """
 
 import sys

@@ -477,7 +477,7 @@ class ActuatorNode:
             "id": self.cfg.act_id,
             "robot": self.cfg.robot,
             "pid": os.getpid(), "scheduling": self.scheduling,
-            "observer_kernels": _observer.KERNELS,  # "python": the compiled hot path was not built (≈1.6× slower)
+            "observer_kernels": _observer.KERNELS,  # "python": the compiled hot path was not built (1.6-2.2x slower)
             "config": {k: v for k, v in asdict(self.cfg).items() if k != "controller"},
             "controller": None if self.controller is None else {
                 k: (v.value if hasattr(v, "value") else v) for k, v in asdict(self.controller.config).items()
