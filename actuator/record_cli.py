@@ -13,14 +13,14 @@ example:  ptca record isobaric --port /dev/ttyACM0 --x0-mm 100 -o iso.csv
 protocols:
   isobaric  the calibration set (paper Sec. III-B, IV-B): per pressure level, stretch from the zero-force
             length to --top-frac x x0 and back in steps of --step-frac x x0, --cycles times, dwelling
-            --dwell-s at each step.  About 15 min with the defaults at 20 mm/s.  Then:
+            --dwell-s at each step.  About 19 min with the defaults.  Then:
               ptca calibrate REC.csv -o params.json
   fig7      the validation run (Sec. V-A): one continuous cycle to --top-frac x x0 per level, the
-            pressure stepped after each cycle (default 10 mm/s).  Then:
+            pressure stepped after each cycle (default 10 mm/s).  About 4.5 min.  Then:
               ptca estimate REC.csv --params params.json -o est.csv
   isometric pressure cycles at fixed lengths (Sec. III-B, Fig. 4b): at --lengths (1.00, 1.05, ..., 1.70 x
             x0, reached vented) the pressure stepped 0 -> --top-mpa -> 0 in --step-mpa steps, --cycles times
-            (default 5), --dwell-s at each step.  About 20 min with the defaults.
+            (default 5), --dwell-s at each step.  About 21 min with the defaults.
   rest      pressure and stage held for --duration-s (default 120 s at 0.3 MPa).  Then:
               ptca noise REC.csv -o budget.json
 
