@@ -13,10 +13,10 @@ example:  ptca record isobaric --port /dev/ttyACM0 --x0-mm 100 -o iso.csv
 protocols:
   isobaric  the calibration set (paper Sec. III-B, IV-B): per pressure level, stretch from the zero-force
             length to --top-frac x x0 and back in steps of --step-frac x x0, --cycles times, dwelling
-            --dwell-s at each step.  About 19 min with the defaults.  Then:
+            --dwell-s at each step.  About 23 min with the defaults.  Then:
               ptca calibrate REC.csv -o params.json
   fig7      the validation run (Sec. V-A): one continuous cycle to --top-frac x x0 per level, the
-            pressure stepped after each cycle (default 10 mm/s).  About 4.5 min.  Then:
+            pressure stepped after each cycle (default 10 mm/s).  About 6 min.  Then:
               ptca estimate REC.csv --params params.json -o est.csv
   isometric pressure cycles at fixed lengths (Sec. III-B, Fig. 4b): at --lengths (1.00, 1.05, ..., 1.70 x
             x0, reached vented) the pressure stepped 0 -> --top-mpa -> 0 in --step-mpa steps, --cycles times
@@ -25,10 +25,11 @@ protocols:
               ptca noise REC.csv -o budget.json
 
 The rig needs a stage, a load cell and the LDC for isobaric / fig7 (its HELLO_REPLY says what it has).
-The zero-force length of each level is found on the rig: the stage steps down until the load cell reads
-below --zero-force-n.  Every sample is written as it arrives; whatever ends the run (its end, an error,
-Ctrl-C), the valve is commanded to 0 MPa before the port is closed.  Only one program may use the port:
-stop 'ptca actuator' on it first.  On a simulated rig: 'ptca sim rig' with fixture = "isobaric"."""
+Each level's start is found on the rig: the stage steps down while the load cell reads above --zero-force-n
+(up while below), and the sweeps start --slack-frac x x0 below that slack length.  Every sample is
+written as it arrives; whatever ends the run (its end, an error, Ctrl-C), the valve is commanded to 0 MPa
+before the port is closed, and a run that did not finish sends STOP (the stage halts).  Only one program
+may use the port: stop 'ptca actuator' on it first.  On a simulated rig: 'ptca sim rig' with fixture = "isobaric"."""
 
 
 def _levels(text: str) -> tuple[float, ...]:
@@ -68,6 +69,9 @@ def register(sub) -> None:
     g.add_argument("--speed-mm-s", type=float, default=None, help="stage speed (default isobaric 20, fig7 10)")
     g.add_argument("--zero-force-n", type=float, default=0.02,
                    help="load-cell reading taken as zero force when finding a level's start (N)")
+    g.add_argument("--slack-frac", type=float, default=0.1,
+                   help="start the sweeps this far (fraction of x0) below the first slack length found going "
+                        "down (default 0.1: they start slack, past the force-length loop)")
     m = p.add_argument_group("isometric")
     m.add_argument("--lengths", type=_levels, default=None, metavar="FRAC,FRAC,...",
                    help="fixed lengths, fractions of x0 (default 1.00, 1.05, ..., 1.70)")
@@ -100,7 +104,8 @@ def _protocol(args):
         kw = {k: v for k, v in (("levels_mpa", args.levels), ("cycles", args.cycles),
                                 ("speed_mm_s", args.speed_mm_s)) if v is not None}
         return cls(x0_mm=args.x0_mm, step_frac=args.step_frac, top_frac=args.top_frac, dwell_s=args.dwell_s,
-                   zero_force_n=args.zero_force_n, max_force_n=args.max_force_n, **kw)
+                   zero_force_n=args.zero_force_n, slack_frac=args.slack_frac, max_force_n=args.max_force_n,
+                   **kw)
     except ValueError as exc:
         from actuator.errors import PtcaError
 

@@ -75,6 +75,11 @@ class Isobaric:
     settle_s: float = 1.0
     zero_force_n: float = 0.02
     min_frac: float = 0.5
+    #: the sweeps start this far (fraction of x0) below the first slack length found going down, so that they
+    #: start slack and load from below, as a stretch from the zero-force state does: going down, the force
+    #: reaches zero on the unloading branch, up to ~12 mm above the actuator's free length on the simulated
+    #: rig (whose force-length loop is ~15 mm wide at zero force)
+    slack_frac: float = 0.1
     #: a load-cell reading above this ends the run (stage halted, valve vented): the paper's actuators reach
     #: 4.6 N at 0.65 MPa and 170 %; a wrong x0 or a stuck stage would go on stretching
     max_force_n: float = 6.0
@@ -87,6 +92,7 @@ class Isobaric:
         _check(self.min_frac < 1.0 < self.top_frac <= 3.0, "top_frac must be in (1, 3] and min_frac < 1")
         _check(self.settle_s >= 0, "settle_s must be >= 0")
         _check(0 < self.zero_force_n < self.max_force_n, "need 0 < zero_force_n < max_force_n")
+        _check(0.0 <= self.slack_frac <= 0.5, "slack_frac must be in [0, 0.5]")
 
 
 @dataclass(frozen=True)
@@ -177,6 +183,7 @@ class ProtocolRunner:
         self._planned_s = 1.0
         self._done_s = 0.0
         self.max_force_n = math.inf  # set by run_sweeps from the protocol
+        self._slack_mm = 0.0  # the last level's first slack length going down (zero_force_start)
 
     # ---------------------------------------------------------------- samples
     def _take(self, timeout_s: float) -> p.Sample | None:
@@ -272,22 +279,34 @@ class ProtocolRunner:
             self.wait(dwell_s)
 
     def zero_force_start(self, proto: Isobaric) -> float:
-        """The start of this level's sweeps: from where the stage is (rounded down to the stretch grid,
-        multiples of ``step_frac`` × x0), the first grid length going down at which the load cell reads at most
-        ``zero_force_n`` — the paper's "from a zero-force state"; at most down to ``min_frac`` × x0.
+        """The start of this level's sweeps, found on the rig, and the stage left there.
 
-        Only down: raising the pressure shortens the actuator's zero-force length, so with the levels in rising
-        order (and the stage at x0 at the start, as the firmware's LENGTH_AT_BOOT_MM asks) each level's start
-        is at or below the last.  Not also up from a slack position: on this force–length hysteresis a slack
-        point found going up lies on the loading branch, a different "zero force" (measured on the simulated
-        rig: up from 80 mm at 0 MPa the force reads 0.15 N at 95 mm; the free length is 100 mm)."""
+        The search begins at the last level's slack length (or where the stage is, if longer), on the stretch
+        grid (multiples of ``step_frac`` × x0): if the actuator is loaded there the stage steps down until the
+        load cell reads at most ``zero_force_n``; if it is slack there (the first level with the stage short,
+        or a level below the last) it steps up until loaded and takes the last slack length.  The sweeps then
+        start ``slack_frac`` × x0 below that length (never below ``min_frac`` × x0): slack, past the
+        force-length loop, so that they load from below as a stretch "from a zero-force state" does.  (The loop
+        is wide at zero force: on the simulated rig, 100 mm at 0 MPa going down from a stretch, 90-95 mm
+        going up from 80 mm; the free length is 100 mm.)"""
         step = proto.step_frac * proto.x0_mm
-        lo = proto.min_frac * proto.x0_mm - 1e-9
+        lo = math.ceil((proto.min_frac * proto.x0_mm - 1e-9) / step) * step
+        top = proto.top_frac * proto.x0_mm + 1e-9
         here = self.last.length_mm if self.last is not None and math.isfinite(self.last.length_mm) else proto.x0_mm
-        x = math.floor(here / step + 1e-9) * step
-        while not self._slack_at(x, proto) and x - step >= lo:
-            x -= step
-        return x  # (loaded even at min_frac × x0: the sweeps start there)
+        x = max(math.floor(max(here, self._slack_mm) / step + 1e-9) * step, lo)
+        if self._slack_at(x, proto):
+            while x + step <= top and self._slack_at(x + step, proto):
+                x += step
+        else:
+            while x - step >= lo - 1e-9:
+                x -= step
+                if self._slack_at(x, proto):
+                    break
+        self._slack_mm = x
+        start = max(x - int(round(proto.slack_frac / proto.step_frac)) * step, lo)
+        if abs(self.last.length_mm - start) > 0.5:
+            self.move_to(start, proto.speed_mm_s, dwell_s=proto.dwell_s)
+        return start
 
     def _slack_at(self, x_mm: float, proto: Isobaric) -> bool:
         self.move_to(x_mm, proto.speed_mm_s, dwell_s=max(proto.dwell_s, 0.3))  # fresh HX711 conversions

@@ -67,11 +67,12 @@ def test_isobaric_recording_calibrates(rig, tmp_path):
     target = rec.extra["stage_target_mm"]
     starts = [target[(level == i) & (cycle == -1)][-1] for i in range(3)]  # where the zero-force search ended
     assert starts[0] > starts[1] > starts[2], starts
-    # the start is the first slack grid length going down: one step (5 mm) longer the load cell reads a force
-    # (at 0 MPa the simulated actuator is slack at x0 = 100 mm, where the stage boots)
-    assert starts[0] == pytest.approx(100.0, abs=0.01)
+    # the start is 10 mm (--slack-frac 0.1) below the first slack grid length going down, and one step (5 mm)
+    # above that length the load cell reads a force (at 0 MPa the simulated actuator is slack at x0 = 100 mm,
+    # where the stage boots)
+    assert starts[0] == pytest.approx(90.0, abs=0.01)
     for i, x in enumerate(starts):
-        nxt = (level == i) & (cycle == 0) & np.isclose(target, x + 5.0)
+        nxt = (level == i) & (cycle == 0) & np.isclose(target, x + 15.0)
         assert rec.force_n[nxt].max() > 0.05, (i, x)  # (the loading pass: the unloading one reads less)
     assert rec.extra["setpoint_MPa"][-1] == 0.0  # vented at the end
     cal = subprocess.run([PTCA, "calibrate", str(out), "-o", str(tmp_path / "p.json"), "-q"],
