@@ -2,11 +2,11 @@
 `ptca estimate` and `ptca noise` take (``ptca record``, docs/calibration.md § 0).
 
 * ``isobaric`` (Sec. III-B / IV-B, the calibration set): at each pressure level, the actuator is stretched
-  from its zero-force length to ``top_frac`` × x0 and back in steps of ``step_frac`` × x0, ``cycles`` times,
-  dwelling ``dwell_s`` at each step; the zero-force length is found on the rig itself (the stage steps down
-  until the load cell reads below ``zero_force_n``).
-* ``fig7`` (Sec. V-A, the validation run): one continuous stretch cycle from the zero-force length to
-  ``top_frac`` × x0 and back per level, the pressure stepped after each cycle.
+  from a zero-force state to ``top_frac`` × x0 and back in steps of ``step_frac`` × x0, ``cycles`` times,
+  dwelling ``dwell_s`` at each step; the start is found on the rig itself (a slack length, where the load
+  cell reads at most ``zero_force_n``, then ``slack_frac`` × x0 below it: :meth:`ProtocolRunner.zero_force_start`).
+* ``fig7`` (Sec. V-A, the validation run): one continuous stretch cycle from that start to ``top_frac`` × x0
+  and back per level, the pressure stepped after each cycle.
 * ``isometric`` (Sec. III-B, Fig. 4b): at fixed lengths 100–170 % of x0, the pressure cycled between 0 and
   0.66 MPa in 0.02 MPa steps, five times (ptca reproduce's held-out set).
 * ``rest`` (for ``ptca noise``): the stage held, the pressure held, for ``duration_s``.
