@@ -32,7 +32,7 @@ before the port is closed, and a run that did not finish sends STOP (the stage h
 may use the port: stop 'ptca actuator' on it first.  On a simulated rig: 'ptca sim rig' with fixture = "isobaric"."""
 
 
-def _levels(text: str) -> tuple[float, ...]:
+def _numbers(text: str) -> tuple[float, ...]:
     try:
         vals = tuple(float(v) for v in text.split(",") if v.strip())
     except ValueError:
@@ -60,7 +60,7 @@ def register(sub) -> None:
                    help="the actuator's initial length, mm (required: the stretch goes to --top-frac x it)")
     g.add_argument("--max-force-n", type=float, default=6.0,
                    help="a load-cell reading above this ends the run, stage halted and valve vented (default 6)")
-    g.add_argument("--levels", type=_levels, default=None, metavar="MPA,MPA,...",
+    g.add_argument("--levels", type=_numbers, default=None, metavar="MPA,MPA,...",
                    help="pressure levels (default the paper's 0, 0.05, ..., 0.65)")
     g.add_argument("--cycles", type=int, default=None, help="cycles per level (default isobaric 3, fig7 1)")
     g.add_argument("--step-frac", type=float, default=0.02, help="isobaric stretch step, fraction of x0")
@@ -73,7 +73,7 @@ def register(sub) -> None:
                    help="start the sweeps this far (fraction of x0) below the first slack length found going "
                         "down (default 0.1: they start slack, past the force-length loop)")
     m = p.add_argument_group("isometric")
-    m.add_argument("--lengths", type=_levels, default=None, metavar="FRAC,FRAC,...",
+    m.add_argument("--lengths", type=_numbers, default=None, metavar="FRAC,FRAC,...",
                    help="fixed lengths, fractions of x0 (default 1.00, 1.05, ..., 1.70)")
     m.add_argument("--top-mpa", type=float, default=0.66, help="top of the pressure cycle (default 0.66)")
     m.add_argument("--step-mpa", type=float, default=0.02, help="pressure step (default 0.02)")
@@ -123,7 +123,7 @@ def main(args: argparse.Namespace) -> int:
 
     proto = _protocol(args)
     # SIGTERM (a supervisor, `kill`) ends the run like Ctrl-C: vented and the recording closed, not cut off
-    signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
+    signal.signal(signal.SIGTERM, _sigterm)
     if not 10 <= args.sample_rate_hz <= 500:
         raise PtcaError("--sample-rate must be 10..500 Hz (the firmware's range)")
     out = args.output
@@ -164,6 +164,10 @@ def main(args: argparse.Namespace) -> int:
             args.protocol]
         print(f"{_kept(writer, out)} ({runner.t_rig_s:.1f} s of rig time); valve vented.  Next: {nxt}")
     return 0
+
+
+def _sigterm(signum, frame) -> None:
+    raise KeyboardInterrupt
 
 
 def _kept(writer, out: str) -> str:

@@ -211,13 +211,11 @@ class ProtocolRunner:
         if not math.isfinite(ind):
             ind = self.info.inductance_uh(frame.ldc_code)
         c = self.ctx
-        if frame.force_n > self.max_force_n:  # NaN (no load cell) passes
-            self.writer.append_values((t_s, ind, frame.pressure_mpa, frame.force_n, frame.length_mm,
-                                       c.setpoint_mpa, c.stage_target_mm, c.level, c.cycle, int(frame.status)))
-            raise ProtocolError(f"the load cell reads {frame.force_n:.2f} N at {frame.length_mm:.1f} mm, above the "
-                                f"{self.max_force_n:g} N limit (--max-force-n; is --x0-mm right?)")
         self.writer.append_values((t_s, ind, frame.pressure_mpa, frame.force_n, frame.length_mm, c.setpoint_mpa,
                                    c.stage_target_mm, c.level, c.cycle, int(frame.status)))
+        if frame.force_n > self.max_force_n:  # NaN (no load cell) passes; the sample is in the file
+            raise ProtocolError(f"the load cell reads {frame.force_n:.2f} N at {frame.length_mm:.1f} mm, above the "
+                                f"{self.max_force_n:g} N limit (--max-force-n; is --x0-mm right?)")
         self.last, self.t_rig_s = frame, t_s
         return frame
 
