@@ -127,9 +127,15 @@ def main(args: argparse.Namespace) -> int:
     if not 10 <= args.sample_rate_hz <= 500:
         raise PtcaError("--sample-rate must be 10..500 Hz (the firmware's range)")
     out = args.output
+    if os.path.isdir(out):
+        raise InputError("is a directory: give a file name for the recording", path=out)
     if os.path.exists(out) and not args.overwrite:
         raise InputError("exists: not overwritten without --overwrite (a recording is not replaced by accident)",
                          path=out)
+    parent = os.path.dirname(os.path.abspath(out))
+    if not os.path.isdir(parent) or not os.access(parent, os.W_OK):
+        # checked before the rig is touched: a run must not start only to find it cannot be written
+        raise InputError(f"cannot write the recording: {parent} is not a writable directory", path=out)
     client = RigClient(SerialTransport(args.port), sample_rate_hz=args.sample_rate_hz)
     info = client.connect()  # TransportError / HandshakeError: one line (PtcaError)
     writer = None

@@ -147,6 +147,8 @@ class Rest:
         _check(0.0 <= self.pressure_mpa < 2.0, "pressure_mpa must be in [0, 2) MPa")
         _check(self.duration_s > 0 and math.isfinite(self.duration_s), "duration_s must be > 0")
         _check(self.settle_s >= 0, "settle_s must be >= 0")
+        _check(self.length_mm is None or (self.length_mm > 0 and math.isfinite(self.length_mm)),
+               "length_mm must be > 0")
 
 
 @dataclass

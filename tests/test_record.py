@@ -133,6 +133,9 @@ def test_bad_input_is_one_line(rig, tmp_path):
          "above the rig's limit"),
         (("rest", "--port", rig, "-o", str(tmp_path / "d.csv"), "--sample-rate", "5000"), "--sample-rate"),
         (("fig7", "--port", rig, "-o", str(tmp_path / "f.csv")), "--x0-mm is required"),
+        (("rest", "--port", rig, "-o", str(tmp_path / "h.csv"), "--length-mm", "nan"), "length_mm must be > 0"),
+        (("rest", "--port", rig, "-o", str(tmp_path / "no" / "dir.csv")), "not a writable directory"),
+        (("rest", "--port", rig, "-o", str(tmp_path), "--overwrite"), "is a directory"),
         # a force limit below what the sweep reaches (a wrong x0, a stuck stage): stopped there, rows kept
         (("isobaric", "--port", rig, "-o", str(tmp_path / "g.csv"), *x0, "--max-force-n", "0.5"),
          "above the 0.5 N limit"),
@@ -143,6 +146,7 @@ def test_bad_input_is_one_line(rig, tmp_path):
         assert text in r.stderr and "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1, \
             (args, r.stderr)
     assert out.read_text() == "keep me\n"
+    assert not (tmp_path / "h.csv").exists()  # refused before anything was written
     stopped = read_recording(tmp_path / "g.csv")
     assert 0.5 < np.nanmax(stopped.force_n) < 1.0 and stopped.length_mm.max() < 150.0
     r = record("isobaric", "--port", rig, "-o", str(tmp_path / "e.csv"), "--x0-mm", "100", "--levels", "0,x")
