@@ -21,6 +21,7 @@ Prints side by side, in one run:
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import sys
 import time
@@ -129,27 +130,23 @@ class ScipyReference:
         return float(kf.x[0])
 
 
-def pure_python(make):
-    """``make`` with the observer's hot path switched to its pure-Python reference while it steps."""
-    def factory():
-        step = make()
-
-        def stepped(a, b, c):
-            saved = om._global_argmin, om._ind3
-            om._global_argmin, om._ind3 = om._global_argmin_py, om._ind3_py
-            try:
-                return step(a, b, c)
-            finally:
-                om._global_argmin, om._ind3 = saved
-        return stepped
-    return factory
+@contextlib.contextmanager
+def pure_python():
+    """The observer's hot path switched to its pure-Python reference for the duration (the module globals the
+    observer looks up at each call), restored after: one switch per table row, none per sample."""
+    saved = om._global_argmin, om._ind3
+    om._global_argmin, om._ind3 = om._global_argmin_py, om._ind3_py
+    try:
+        yield
+    finally:
+        om._global_argmin, om._ind3 = saved
 
 
 def with_python_row(impls):
     """Insert "HybridObserver.step, pure Python" after the first row when the compiled hot path is what runs."""
     if om.KERNELS != "compiled":
         return impls
-    return [impls[0], ("  … pure-Python hot path", pure_python(impls[0][1])), *impls[1:]]
+    return [impls[0], ("  … pure-Python hot path", impls[0][1], pure_python), *impls[1:]]
 
 
 def time_per_sample(step, ind, pres, t, block: int = 50):
@@ -191,8 +188,9 @@ def metrics(est, truth):
 def time_table(impls, ind, pres, t):
     """[(name, wall median, wall p99, wall mean, cpu median, cpu p99)] in µs per sample, one row per impl."""
     rows = []
-    for name, make in impls:
-        wall, cpu = time_per_sample(make(), ind, pres, t)
+    for name, make, *ctx in impls:  # an optional third item: a context manager the row is timed in
+        with ctx[0]() if ctx else contextlib.nullcontext():
+            wall, cpu = time_per_sample(make(), ind, pres, t)
         rows.append((name, np.median(wall), np.percentile(wall, 99), np.mean(wall), np.median(cpu),
                      np.percentile(cpu, 99)))
     return rows
