@@ -42,7 +42,6 @@ import os
 import sys
 import tempfile
 import warnings
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -51,7 +50,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "bench"))
 
-from bench_observer_error_budget import _floats, _nrmse, budget_params, episodes  # noqa: E402
+from bench_observer_error_budget import _floats, budget_params, fig7_scores, run_parallel  # noqa: E402
 
 OBSERVERS = ("paper", "ptca", "gain", "gain+ob")
 
@@ -79,9 +78,7 @@ def _job(noise_uh: float, drift_uh: float, shape: float, seed: int) -> dict:
     for name, (fit, cfg) in runs.items():
         e = run_observer(fit.params, c["t_s"], c["inductance_uH"], c["pressure_MPa"], cfg,
                          length_estimator=estimator_for(fit.params))
-        err = e["force_n"] - c["true_force_N"]
-        out[name] = (_nrmse(e["force_n"], c["true_force_N"]), float(np.max(np.abs(err))),
-                     episodes(err, c["t_s"])[0], _nrmse(e["length_mm"], c["true_length_mm"]))
+        out[name] = fig7_scores(e, c)
     return out
 
 
@@ -107,13 +104,7 @@ def main(argv: list[str] | None = None) -> int:
     if any(not 0.0 <= v <= 1.0 for v in shape):
         ap.error("--shape values must lie in [0, 1] (the simulator enforces |shape_cubic| <= 0.2)")
     jobs = [(n, d, s, seed) for n in noise for d in drift for s in shape for seed in seeds]
-    print(f"{len(jobs)} runs on {args.jobs} workers ...", file=sys.stderr, flush=True)
-    rows = []
-    with ProcessPoolExecutor(args.jobs) as ex:
-        for k, r in enumerate(ex.map(_job, *zip(*jobs, strict=True)), 1):
-            rows.append(r)
-            print(f"\r  {k}/{len(jobs)} done", end="", file=sys.stderr, flush=True)
-    print(file=sys.stderr)
+    rows = run_parallel(_job, jobs, args.jobs)
     head = "".join(f"{name:>24}" for name in OBSERVERS)
     print("noise uH  drift uH  shape  seed    R2" + head)
     print(f"{'':38}" + "   NRMSE %   max N   ep" * len(OBSERVERS))

@@ -65,6 +65,28 @@ def episodes(err_n, t_s, threshold_n: float = 1.0, min_s: float = 0.1, merge_s: 
     return len(found), span_mask(found, t_s)
 
 
+def run_parallel(job, jobs: list[tuple], workers: int) -> list:
+    """``job(*args)`` for every tuple of ``jobs`` on ``workers`` processes, in order, with a count on stderr
+    (also used by ``bench_observer_budget_map.py`` and ``bench_observer_rigs.py``)."""
+    print(f"{len(jobs)} runs on {workers} workers ...", file=sys.stderr, flush=True)
+    rows = []
+    with ProcessPoolExecutor(workers) as ex:
+        for k, r in enumerate(ex.map(job, *zip(*jobs, strict=True)), 1):
+            rows.append(r)
+            print(f"\r  {k}/{len(jobs)} done", end="", file=sys.stderr, flush=True)
+    print(file=sys.stderr)
+    return rows
+
+
+def fig7_scores(est: dict, cols: dict) -> tuple[float, float, int, float]:
+    """A run of the observer (``run_observer``'s columns) against a simulated Fig. 7's truth: force NRMSE (%),
+    largest |force error| (N), decision episodes, length NRMSE (%) (also used by ``bench_observer_budget_map.py``
+    and ``bench_observer_rigs.py``)."""
+    err = est["force_n"] - cols["true_force_N"]
+    return (_nrmse(est["force_n"], cols["true_force_N"]), float(np.max(np.abs(err))), episodes(err, cols["t_s"])[0],
+            _nrmse(est["length_mm"], cols["true_length_mm"]))
+
+
 def budget_params(noise_uh: float, drift_uh: float, shape: float):
     """The shipped simulator parameters with the LDC's white noise and drift set (µH rms) and the model-form
     error scaled by ``shape`` (also used by ``bench_observer_budget_map.py``)."""

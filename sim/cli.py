@@ -21,8 +21,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                     "and pressure (for ptca noise)")
     ds.add_argument("-o", "--output", required=True, metavar="OUT.csv", help="CSV file to write")
     ds.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
-    ds.add_argument("--x0-mm", type=float, default=100.0, help="initial actuator length, 80-160 mm "
-                    "in the paper (default 100)")
+    ds.add_argument("--x0-mm", type=float, default=None, help="initial actuator length, 80-160 mm "
+                    "in the paper (default 100, or the --rig's)")
+    ds.add_argument("--rig", default=None, metavar="NAME",
+                    help="simulate another actuator of sim/data/rig_family.json (its initial length and its true "
+                    "L(F, P): late-peak, small-swing, ...; default the shipped one)")
     ds.add_argument("--rate-hz", type=float, default=100.0, help="sample rate (default 100)")
     ds.add_argument("--ldc", default=None, metavar="BUDGET.json",
                     help="the LDC's white noise, drift and spikes from this budget file (ptca noise -o) instead of "
@@ -69,6 +72,18 @@ def _dataset(args: argparse.Namespace) -> int:
     from actuator.errors import PtcaError
     from sim import datasets
 
+    inductance_p = None
+    if args.rig is not None:
+        from sim.physics import load_rig_family
+
+        family = load_rig_family()
+        if args.rig not in family:
+            raise PtcaError(f"--rig: unknown rig {args.rig!r}; known: {', '.join(family)}")
+        inductance_p = family[args.rig].inductance_p
+        if args.x0_mm is None:
+            args.x0_mm = family[args.rig].x0_mm
+    if args.x0_mm is None:
+        args.x0_mm = 100.0
     if not 10.0 <= args.x0_mm <= 1000.0:
         raise PtcaError(f"--x0-mm must be in 10..1000, got {args.x0_mm}")
     if not 1.0 <= args.rate_hz <= 2000.0:
@@ -96,7 +111,7 @@ def _dataset(args: argparse.Namespace) -> int:
     show = not args.quiet and sys.stderr.isatty()
     progress = datasets.stderr_progress(f"sim {args.name}") if show else None
     kw = {"x0_mm": args.x0_mm, "seed": args.seed, "rate_hz": args.rate_hz, "progress": progress, "ldc": ldc,
-          "model_form": args.model_form}
+          "model_form": args.model_form, "inductance_p": inductance_p}
     if args.continuous:
         kw["continuous"] = True
     if args.duration_s is not None:

@@ -15,7 +15,8 @@
 Every data set takes ``ldc=``: a table overriding the LDC's error budget (keys of :data:`LDC_OVERRIDES`, as
 in ``sim/data/sensors.json`` ``ldc1614``; ``ptca noise -o`` writes one from a real rig's rest recording), and
 ``model_form=``: the scale of the simulated sample's model-form error (0 = the paper's L(F, P) exact, 1 = as
-shipped; :attr:`sim.plant.RigConfig.model_form`).
+shipped; :attr:`sim.plant.RigConfig.model_form`), and ``inductance_p=``: another true L(F, P) (10 values, as
+``actuator.json``'s; ``sim/data/rig_family.json`` has a family of them).
 
 Each returns a :class:`Dataset` (columns as numpy arrays, in the CSV contract of
 :mod:`actuator.recording`: ``t_s, inductance_uH, pressure_MPa, force_N, length_mm`` plus the
@@ -113,9 +114,12 @@ LDC_OVERRIDES = {"noise_uh": "ldc_noise_uh", "drift_sigma_uh": "ldc_drift_uh", "
 
 
 def _plant(x0_mm: float, seed: int, rate_hz: float, ldc: dict | None = None, model_form: float | None = None,
-           **kw) -> RigPlant:
+           inductance_p=None, **kw) -> RigPlant:
     """The data sets' rig; ``ldc`` overrides the LDC's error budget (keys of :data:`LDC_OVERRIDES`),
-    ``model_form`` scales the model-form error (:attr:`sim.plant.RigConfig.model_form`)."""
+    ``model_form`` scales the model-form error (:attr:`sim.plant.RigConfig.model_form`), ``inductance_p``
+    replaces the true inductance vector (10 values; e.g. a :func:`sim.physics.load_rig_family` rig's)."""
+    if inductance_p is not None:
+        kw["inductance_p"] = tuple(float(v) for v in inductance_p)
     for k, v in (ldc or {}).items():
         if k not in LDC_OVERRIDES:
             raise ValueError(f"unknown LDC key {k!r}; known: {', '.join(LDC_OVERRIDES)}")
@@ -139,9 +143,9 @@ def _grid_start(plant: RigPlant, p_mpa: float, step_frac: float) -> float:
 def isobaric(x0_mm: float = 100.0, seed: int = 0, rate_hz: float = 100.0, *, continuous: bool = False,
              levels_mpa=None, cycles: int = 3, step_frac: float = 0.02, dwell_s: float = 0.2,
              speed_mm_s: float = 20.0, top_frac: float = 1.70, progress=None, ldc: dict | None = None,
-             model_form: float | None = None) -> Dataset:
+             model_form: float | None = None, inductance_p=None) -> Dataset:
     """Isobaric stretching sweeps (module doc).  ``continuous``: constant stage speed, no steps."""
-    plant = _plant(x0_mm, seed, rate_hz, ldc, model_form)
+    plant = _plant(x0_mm, seed, rate_hz, ldc, model_form, inductance_p)
     levels = _levels(0.65, 0.05) if levels_mpa is None else list(levels_mpa)
     est = len(levels) * (2.0 + cycles * 2 * (1.2 * x0_mm / speed_mm_s
                                              + (0 if continuous else 60 * dwell_s)))
@@ -168,9 +172,9 @@ def isobaric(x0_mm: float = 100.0, seed: int = 0, rate_hz: float = 100.0, *, con
 
 def isometric(x0_mm: float = 100.0, seed: int = 0, rate_hz: float = 100.0, *, lengths_frac=None,
               cycles: int = 5, top_mpa: float = 0.66, step_mpa: float = 0.02, dwell_s: float = 0.2,
-              progress=None, ldc: dict | None = None, model_form: float | None = None) -> Dataset:
+              progress=None, ldc: dict | None = None, model_form: float | None = None, inductance_p=None) -> Dataset:
     """Pressure cycles at fixed lengths (module doc).  The stage moves between lengths, vented."""
-    plant = _plant(x0_mm, seed, rate_hz, ldc, model_form)
+    plant = _plant(x0_mm, seed, rate_hz, ldc, model_form, inductance_p)
     lengths = [1.0 + 0.05 * i for i in range(15)] if lengths_frac is None else list(lengths_frac)
     ps = _levels(top_mpa, step_mpa)
     path = ps[1:] + ps[-2::-1]
@@ -190,9 +194,9 @@ def isometric(x0_mm: float = 100.0, seed: int = 0, rate_hz: float = 100.0, *, le
 
 def fig7(x0_mm: float = 100.0, seed: int = 0, rate_hz: float = 100.0, *, levels_mpa=None,
          speed_mm_s: float = 10.0, top_frac: float = 1.70, progress=None, ldc: dict | None = None,
-         model_form: float | None = None) -> Dataset:
+         model_form: float | None = None, inductance_p=None) -> Dataset:
     """Validation run of Fig. 7: continuous cycles, pressure stepped after each one."""
-    plant = _plant(x0_mm, seed, rate_hz, ldc, model_form)
+    plant = _plant(x0_mm, seed, rate_hz, ldc, model_form, inductance_p)
     levels = _levels(0.65, 0.05) if levels_mpa is None else list(levels_mpa)
     est = len(levels) * (2.5 * x0_mm / speed_mm_s)
     rec = _Recorder(plant, progress, est)
@@ -208,9 +212,10 @@ def fig7(x0_mm: float = 100.0, seed: int = 0, rate_hz: float = 100.0, *, levels_
 
 def fig11(x0_mm: float = 100.0, seed: int = 0, rate_hz: float = 100.0, *, pressure_mpa: float = 0.3,
           duration_s: float = 120.0, mass_kg: float | None = None, progress=None,
-          ldc: dict | None = None, model_form: float | None = None) -> Dataset:
+          ldc: dict | None = None, model_form: float | None = None, inductance_p=None) -> Dataset:
     """Hanging mass with random weights on/off at constant pressure (open loop, Fig. 11 setup)."""
-    plant = _plant(x0_mm, seed, rate_hz, ldc, model_form, fixture="isotonic", perturb=True, mass_kg=mass_kg)
+    plant = _plant(x0_mm, seed, rate_hz, ldc, model_form, inductance_p, fixture="isotonic", perturb=True,
+                   mass_kg=mass_kg)
     rec = _Recorder(plant, progress, duration_s)
     rec.pressure(pressure_mpa)
     rec.hold(duration_s)
@@ -221,9 +226,9 @@ def fig11(x0_mm: float = 100.0, seed: int = 0, rate_hz: float = 100.0, *, pressu
 
 def rest(x0_mm: float = 100.0, seed: int = 0, rate_hz: float = 100.0, *, pressure_mpa: float = 0.3,
          length_frac: float = 1.3, duration_s: float = 600.0, progress=None, ldc: dict | None = None,
-         model_form: float | None = None) -> Dataset:
+         model_form: float | None = None, inductance_p=None) -> Dataset:
     """The actuator held at one length and pressure (what ``ptca noise`` measures the reading's budget on)."""
-    plant = _plant(x0_mm, seed, rate_hz, ldc, model_form)
+    plant = _plant(x0_mm, seed, rate_hz, ldc, model_form, inductance_p)
     rec = _Recorder(plant, progress, duration_s + 3.0)
     rec.move_to(length_frac * x0_mm)
     rec.pressure(pressure_mpa, settle_s=2.0)

@@ -67,6 +67,8 @@ __all__ = [
     "PressureSensorParams",
     "SimParams",
     "load_params",
+    "RigVariant",
+    "load_rig_family",
     "inductance_scalar",
     "shape_factor",
     "true_inductance_uh",
@@ -213,6 +215,32 @@ def load_params(data_dir: str | Path | None = None) -> SimParams:
         pressure_sensor=_from_dict(PressureSensorParams, valve["pressure_sensor"]),
         sensors=sensors,
     )
+
+
+@dataclass(frozen=True)
+class RigVariant:
+    """One simulated actuator of ``rig_family.json``: its initial length (mm), its true inductance vector (the
+    paper's Eq. 2-3, 10 values as in ``actuator.json``) and what sets it apart."""
+
+    name: str
+    x0_mm: float
+    inductance_p: tuple[float, ...]
+    about: str = ""
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.x0_mm, int | float) and math.isfinite(self.x0_mm) and self.x0_mm > 0):
+            raise ValueError(f"rig family {self.name!r}: x0_mm must be a positive number, got {self.x0_mm!r}")
+        if len(self.inductance_p) != 10 or not all(math.isfinite(v) for v in self.inductance_p):
+            raise ValueError(f"rig family {self.name!r}: inductance_p needs 10 finite numbers")
+
+
+def load_rig_family(data_dir: str | Path | None = None) -> dict[str, RigVariant]:
+    """Read ``rig_family.json`` (default: the packaged ``sim/data``): simulated actuators other than the shipped
+    one, for checking the defaults on independent rigs (``bench/bench_observer_rigs.py``)."""
+    d = Path(data_dir) if data_dir is not None else DATA_DIR
+    raw = json.loads((d / "rig_family.json").read_text())["rigs"]
+    return {name: RigVariant(name, float(r["x0_mm"]), tuple(float(v) for v in r["inductance_p"]),
+                             str(r.get("about", ""))) for name, r in raw.items()}
 
 
 def inductance_scalar(p, force_n: float, pressure_mpa: float) -> float:

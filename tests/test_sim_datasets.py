@@ -53,6 +53,28 @@ def test_cli_rejects_bad_options(tmp_path, capsys):
     assert main(["sim", "dataset", "fig7", "-o", str(tmp_path / "x.csv"), "--continuous"]) == 2
     assert main(["sim", "dataset", "fig7", "-o", str(tmp_path / "no" / "x.csv"), "--quiet",
                  "--rate-hz", "2"]) == 2
+    capsys.readouterr()
+    assert main(["sim", "dataset", "fig7", "-o", str(tmp_path / "x.csv"), "--rig", "nope"]) == 2
+    err = capsys.readouterr().err
+    assert "unknown rig 'nope'" in err and "late-peak" in err and not (tmp_path / "x.csv").exists()
+
+
+def test_cli_rig_sets_the_actuator_and_its_length(tmp_path):
+    """``--rig late-peak``: the family's 90 mm actuator (its stroke tops at 170 % of 90 mm) with its own L(F, P);
+    ``--x0-mm`` still wins over the rig's length."""
+    out = tmp_path / "lp.csv"
+    args = ["sim", "dataset", "fig7", "--rig", "late-peak", "--rate-hz", "5", "--quiet", "-o"]
+    assert main([*args, str(out)]) == 0
+    _, data = _read(out)
+    assert abs(np.nanmax(data[:, COLUMNS.index("true_length_mm")]) - 1.7 * 90.0) < 1.0
+    assert main([*args, str(tmp_path / "lp120.csv"), "--x0-mm", "120"]) == 0
+    _, d120 = _read(tmp_path / "lp120.csv")
+    assert abs(np.nanmax(d120[:, COLUMNS.index("true_length_mm")]) - 1.7 * 120.0) < 1.0
+    ref = tmp_path / "shipped.csv"
+    assert main(["sim", "dataset", "fig7", "--rate-hz", "5", "--quiet", "--x0-mm", "120", "-o", str(ref)]) == 0
+    _, d_ref = _read(ref)
+    n = min(len(d_ref), len(d120))  # the same stage and force, another inductance
+    assert not np.allclose(d_ref[:n, 1], d120[:n, 1])
 
 
 def test_model_form_scales_the_error_the_papers_model_cannot_follow(tmp_path, capsys):
@@ -119,3 +141,26 @@ def test_fig11_weights_change_the_force():
     assert len(ds.meta["events"]) >= 3
     f = ds.columns["true_force_N"]
     assert f.max() - f.min() > 0.15  # at least one 20 g weight (0.2 N) went on or off
+
+
+def test_rig_family_actuators_differ_where_the_file_says():
+    """``sim/data/rig_family.json``: every rig loads, and a data set made with one rig's ``inductance_p`` has its
+    true L(F) peak where that vector puts it (the late-peak rig's at 0 MPa near 2.8 N against the shipped 2.2 N)."""
+    from sim.physics import RigVariant, load_rig_family
+
+    fam = load_rig_family()
+    assert {"shipped", "late-peak", "early-peak"} <= set(fam)
+    assert all(80.0 <= r.x0_mm <= 160.0 for r in fam.values())  # the paper's lengths (Sec. III-A)
+    peaks = {}
+    for name in ("shipped", "late-peak", "early-peak"):
+        r = fam[name]
+        c = fig7(x0_mm=r.x0_mm, rate_hz=20.0, levels_mpa=[0.0], ldc={"noise_uh": 1e-6, "drift_sigma_uh": 0.0},
+                 model_form=0.0, inductance_p=r.inductance_p).columns
+        f, ind = c["true_force_N"], c["inductance_uH"]
+        peaks[name] = float(f[np.argmax(ind)])
+    assert abs(peaks["shipped"] - 2.22) < 0.15 and abs(peaks["late-peak"] - 2.78) < 0.15, peaks
+    assert abs(peaks["early-peak"] - 1.82) < 0.15, peaks
+    with pytest.raises(ValueError, match="inductance_p"):
+        RigVariant("bad", 100.0, (1.0,) * 9)
+    with pytest.raises(ValueError, match="x0_mm"):
+        RigVariant("bad", -1.0, (1.0,) * 10)

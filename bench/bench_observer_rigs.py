@@ -1,0 +1,138 @@
+"""Independent simulated rigs: ptca's defaults on actuators that are not the one it was developed on.
+
+Issue #2 says the Fig. 7 accuracy "will also be checked on independent rigs that are not in this
+repository, with default settings".  Every other observer benchmark runs the shipped simulated actuator
+(``sim/data/actuator.json``: the inductance curve ``tests/synthetic.P_DEMO``, x0 = 100 mm).  This one runs the
+actuators of ``sim/data/rig_family.json`` — the same physics with another initial length (80-160 mm, the paper's
+range) and another true L(F, P): the peak of L(F) earlier or later in the force range, a smaller or larger swing,
+other exponents, the base inductance rising with pressure — and for each the pipeline a user runs on a new rig,
+with the CLI's defaults and nothing tuned:
+
+    isobaric calibration set (50 Hz)  ->  ``ptca calibrate`` (defaults; and ``--swing-gain``)
+    ->  the Fig. 7 run of another seed (100 Hz)  ->  ``ptca estimate`` (defaults)
+
+Per rig, budget and seed it prints the calibration's R², the force NRMSE (% of the true range; target 2 %,
+paper 3.79 %), the largest force error (N; paper 0.53 N), the length NRMSE (the calibration's
+hysteresis-aware length model, ``ptca estimate``'s default; target 5 %, paper 11.03 %) and the decision
+episodes (|force error| > 1 N for >= 0.1 s: a passage through the peak decided the wrong way).
+
+Budgets (``--budgets``): ``paper`` = white noise 0.010 µH, no drift, no model-form error (where the paper's
+method reproduces the paper's own Fig. 7 figure on the shipped actuator: docs/observer.md), ``shipped`` = the
+simulator as shipped (0.015 µH, drift 0.01 µH rms, model-form error × 1).  The model-form error scales the
+swing as on the shipped actuator.
+
+Deterministic.  5-10 s per run on one CPU of this 2-vCPU VM (a 160 mm rig's take longer: the stage travels
+further at the same speed); the defaults (11 rigs, 2 budgets, 2 seeds) take about 3 min on 2 workers.
+
+    .venv/bin/python bench/bench_observer_rigs.py [--rigs all|NAME,...] [--budgets paper,shipped]
+        [--seeds 0,1] [--jobs 2] [--set FIELD=VALUE ...]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tempfile
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "bench"))
+
+from bench_observer_error_budget import _floats, fig7_scores, run_parallel  # noqa: E402
+
+#: budget name -> the LDC's white noise (µH rms), its drift (µH rms, τ 60 s), the model-form error's scale
+BUDGETS = {"paper": (0.010, 0.0, 0.0), "shipped": (0.015, 0.01, 1.0)}
+
+
+def _job(rig: str, budget: str, seed: int, overrides: dict) -> dict:
+    from actuator.calibration import CalibrationOptions, calibrate
+    from actuator.length import estimator_for
+    from actuator.observer import ObserverConfig, run_observer
+    from actuator.recording import read_recording
+    from sim import datasets
+    from sim.physics import load_rig_family
+
+    warnings.simplefilter("ignore", RuntimeWarning)
+    r = load_rig_family()[rig]
+    noise, drift, shape = BUDGETS[budget]
+    kw = dict(x0_mm=r.x0_mm, ldc={"noise_uh": noise, "drift_sigma_uh": drift}, model_form=shape,
+              inductance_p=r.inductance_p)
+    with tempfile.TemporaryDirectory() as d:
+        path = os.path.join(d, "iso.csv")
+        datasets.write_csv(datasets.isobaric(rate_hz=50.0, seed=seed, **kw), path)
+        rec = read_recording(path)
+        fits = {g: calibrate([rec], CalibrationOptions(fit_swing_gain=g)) for g in (False, True)}
+    c = datasets.fig7(seed=seed + 10, **kw).columns
+    out: dict = {"rig": rig, "budget": budget, "seed": seed, "r2": fits[False].inductance.r2}
+    for name, fit in (("ptca", fits[False]), ("gain", fits[True])):
+        e = run_observer(fit.params, c["t_s"], c["inductance_uH"], c["pressure_MPa"], ObserverConfig(**overrides),
+                         length_estimator=estimator_for(fit.params))
+        out[name] = fig7_scores(e, c)
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    from sim.physics import load_rig_family
+
+    family = load_rig_family()
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                 epilog="rigs (sim/data/rig_family.json): "
+                                 + "; ".join(f"{k} ({v.x0_mm:g} mm): {v.about}" for k, v in family.items()))
+    ap.add_argument("--rigs", default="all", help="comma-separated rig names, or all (default)")
+    ap.add_argument("--budgets", default="paper,shipped", help="comma-separated: paper, shipped (default both)")
+    ap.add_argument("--seeds", default="0,1", help="comma-separated seeds (default 0,1)")
+    ap.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
+    ap.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
+                    help="an ObserverConfig field to override, e.g. passage_window_s=2 (repeatable)")
+    args = ap.parse_args(argv)
+    overrides = {}
+    from actuator.observer import ObserverConfig
+    for item in args.set:
+        name, _, value = item.partition("=")
+        if name not in ObserverConfig.__dataclass_fields__ or not value:
+            ap.error(f"--set {item!r}: expected FIELD=VALUE with an ObserverConfig field")
+        try:
+            overrides[name] = float(value)
+        except ValueError:
+            ap.error(f"--set {item!r}: {value!r} is not a number")
+    try:
+        ObserverConfig(**overrides)
+    except (TypeError, ValueError) as exc:
+        ap.error(f"--set: {exc}")
+    rigs = list(family) if args.rigs == "all" else [r.strip() for r in args.rigs.split(",")]
+    budgets = [b.strip() for b in args.budgets.split(",")]
+    seeds = _floats(args.seeds, "--seeds", ap, int)
+    if bad := [r for r in rigs if r not in family]:
+        ap.error(f"unknown rig {bad[0]!r}; known: {', '.join(family)}")
+    if bad := [b for b in budgets if b not in BUDGETS]:
+        ap.error(f"unknown budget {bad[0]!r}; known: {', '.join(BUDGETS)}")
+    if args.jobs < 1:
+        ap.error("--jobs must be >= 1")
+    jobs = [(r, b, s, overrides) for b in budgets for r in rigs for s in seeds]
+    rows = run_parallel(_job, jobs, args.jobs)
+    print(f"{'budget':8} {'rig':12} {'seed':>4} {'R2':>6}   {'ptca: force %  max N  ep  length %':>36}"
+          f"   {'--swing-gain: force %  max N  ep  length %':>44}")
+    for r in rows:
+        cells = "".join(f"   {r[o][0]:15.2f} {r[o][1]:6.2f} {r[o][2]:3d} {r[o][3]:9.2f}" for o in ("ptca", "gain"))
+        print(f"{r['budget']:8} {r['rig']:12} {r['seed']:4d} {r['r2']:6.3f}{cells}")
+    print("\nsummary per budget and rig: mean force NRMSE % (seeds without an episode / seeds), mean length NRMSE %")
+    for b in budgets:
+        for rig in rigs:
+            sel = [r for r in rows if r["budget"] == b and r["rig"] == rig]
+            cells = "".join(f"   {o}: {np.mean([r[o][0] for r in sel]):6.2f} % ({sum(r[o][2] == 0 for r in sel)}/"
+                            f"{len(sel)}) {np.mean([r[o][3] for r in sel]):6.2f} %" for o in ("ptca", "gain"))
+            print(f"{b:8} {rig:12}{cells}")
+        sel = [r for r in rows if r["budget"] == b]
+        cells = "".join(f"   {o}: {np.mean([r[o][0] for r in sel]):6.2f} % ({sum(r[o][2] == 0 for r in sel)}/"
+                        f"{len(sel)}) {np.mean([r[o][3] for r in sel]):6.2f} %" for o in ("ptca", "gain"))
+        print(f"{b:8} {'all':12}{cells}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
