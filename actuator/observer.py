@@ -97,7 +97,7 @@ from actuator.filters import SampleClock, SOSFilter, design_lowpass_sos, sos_dc_
 from actuator.model import FORCE_FLOOR_N
 from actuator.offset import OffsetBounds
 from actuator.params import ActuatorParams
-from actuator.passage import passage_watch, passage_window, reset_passage
+from actuator.passage import passage_touch, passage_watch, passage_window, reset_passage
 
 __all__ = [
     "ObserverConfig",
@@ -153,6 +153,11 @@ class ObserverConfig:
     passage_window_s: how long the two hypotheses run after leaving the band (s).
     passage_accel_fraction: the acceleration std of the plausibility test, as a fraction of q (the
     calibration sets q to 3 × the RMS force acceleration, so 1/3 is that RMS acceleration).
+    passage_touch_s, passage_touch_sigmas: the peak touch — when the low-passed inductance has stayed within
+    ``passage_touch_sigmas`` σ_f of the model's peak height for ``passage_touch_s`` (net: time below it counts
+    back) while the estimate lies on the falling side more than 1.25 band half-widths beyond the peak and moves
+    up it, the force is at the peak whatever the estimate says: the estimate is put at the band's edge with its
+    velocity reflected (:mod:`actuator.passage`; beyond the paper; ``passage_touch_s=math.inf`` switches it off).
     pressure_cache_mpa: the peak and band are recomputed when the filtered pressure moved by more
     than this (MPa; None → 0.1 % of the calibrated pressure range: F_peak moves by < 1e-3 N).
     manoeuvre_nis: manoeuvre-adaptive process noise: when the running NIS over ``manoeuvre_window_s``
@@ -198,6 +203,8 @@ class ObserverConfig:
     passage_band_factor: float = 1.0
     passage_window_s: float = 1.0
     passage_accel_fraction: float = 1.0 / 3.0
+    passage_touch_sigmas: float = 0.5
+    passage_touch_s: float = 0.1
     pressure_cache_mpa: float | None = None
     manoeuvre_nis: float = 2.0
     manoeuvre_window_s: float = 0.1
@@ -222,6 +229,9 @@ class ObserverConfig:
         for name in ("cutoff_hz", "spike_nis_threshold", "reacquire_after_s", "newton_tol_n", "nis_window_s",
                      "passage_band_factor", "passage_window_s", "passage_accel_fraction"):
             pos(name)
+        if self.passage_touch_s != math.inf:  # inf switches the peak-touch rule off
+            pos("passage_touch_s")
+        pos("passage_touch_sigmas", allow_zero=True)
         pos("pressure_cache_mpa", allow_none=True, allow_zero=True)
         pos("manoeuvre_window_s")
         if self.manoeuvre_nis != math.inf:  # inf switches the manoeuvre gain off
@@ -315,7 +325,9 @@ class ObserverStats:
     consecutive_rejected: the current run of rejections.  splits: passage checks started (the mirror
     hypothesis forked).  branch_switches: passage checks that kept the mirror.  passage_checks: passage
     checks that ended; close_passages: those decided by less than :data:`actuator.passage.CLOSE_MARGIN_NATS`
-    (the last 1000: :attr:`HybridObserver.passages`).
+    (the last 1000: :attr:`HybridObserver.passages`).  peak_touches: times the low-passed reading stayed at the
+    model's peak height while the estimate was outside the band, which put the estimate into the band
+    (``ObserverConfig.passage_touch_s``).
     """
 
     n: int
@@ -332,6 +344,7 @@ class ObserverStats:
     branch_switches: int = 0
     passage_checks: int = 0
     close_passages: int = 0
+    peak_touches: int = 0
 
 
 class LengthEstimator(Protocol):
@@ -647,6 +660,9 @@ class HybridObserver:
         self._psi = bool(cfg.pressure_step_inflation)
         self._nis_w = cfg.nis_window_s
         self._band_k = cfg.passage_band_factor
+        self._touch_k = cfg.passage_touch_sigmas
+        self._touch_s = cfg.passage_touch_s
+        self._touch_l = math.inf
         self._pc_qe2 = (cfg.passage_accel_fraction ** 2) * self._q2
         self._p_tol = (cfg.pressure_cache_mpa if cfg.pressure_cache_mpa is not None
                        else 1e-3 * (params.ranges.pressure_mpa[1] - params.ranges.pressure_mpa[0]))
@@ -758,7 +774,8 @@ class HybridObserver:
             mean_nis=self._nis_sum / self._nis_n if self._nis_n else 0.0,
             recent_nis=self._nis_recent, spikes=self._spikes, outliers=self._outliers,
             invalid=self._invalid, reacquisitions=self._reacq, consecutive_rejected=self._run,
-            splits=self._splits, branch_switches=self._switches, passage_checks=self._ended, close_passages=self._close)
+            splits=self._splits, branch_switches=self._switches, passage_checks=self._ended, close_passages=self._close,
+            peak_touches=self._touches)
 
     @property
     def side_uncertain(self) -> bool:
@@ -815,7 +832,10 @@ class HybridObserver:
         lam = self._lams_of(pres)
         fpk = peak_force_n(lam[1], lam[2], lam[3])
         band = 0.0
+        self._touch_l = math.inf
         if self._lo < fpk < self._hi:
+            if self._touch_s != math.inf:
+                self._touch_l = _ind(fpk, *lam) - self._touch_k * self._sig_f
             curv = abs(_ind3(fpk, *lam)[2])
             if curv > 0.0 and math.isfinite(curv):
                 band = self._band_k * math.sqrt(2.0 * self._sig_f / curv)
@@ -888,8 +908,13 @@ class HybridObserver:
             return passage_window(self, self._step1(inductance_uh, pressure_mpa, t_s),
                                   self._pc_shadow._step1(inductance_uh, pressure_mpa, t_s))
         est = self._step1(inductance_uh, pressure_mpa, t_s)
-        if not self._pc_on or (not self._pc_in and abs(self._F - self._fpk) >= self._band):
-            return est  # fast path: outside the band and not in it before (_estimate refreshed the cache)
+        if not self._pc_on:
+            return est
+        if not self._pc_in and abs(self._F - self._fpk) >= self._band:
+            if est.filtered_inductance_uh < self._touch_l and self._touch_acc == 0.0:
+                return est  # fast path: outside the band and not in it before (_estimate refreshed the cache)
+            passage_touch(self, est)
+            return est
         return passage_watch(self, est)
 
     def _step1(self, inductance_uh: float, pressure_mpa: float, t_s: float) -> Estimate:

@@ -31,6 +31,20 @@ this sample), with a hysteresis of ``_REPORT_HYST`` nats against flicker — the
 decision at the end of the window is unchanged.  Cost: a copy of the observer's state per passage and
 two steps per sample during the window.
 
+The peak touch (``ObserverConfig.passage_touch_s``): the check starts only when the estimate passes through the
+band.  After a late crossing the estimate can still be moving up the falling side, beyond the band, when the
+force turns and comes back through the peak — beyond the band the reading's return to the peak's height is
+only ~2 σ_f above what the estimate explains, which the EKF barely follows — and then the falling reading looks
+like a force rising further on the falling side (measured on an actuator whose peak lies late in the stroke:
+docs/observer.md).  So when the low-passed reading stays at the model's peak height (within
+``passage_touch_sigmas`` σ_f) for ``passage_touch_s`` while the estimate lies on the falling side more than
+``_TOUCH_FAR`` band half-widths beyond the peak and moves up it, the estimate is put at the band's edge with
+its velocity reflected, as if it had entered the band then, and a running check ends there.  Nearer the band
+a reading at the peak's height is within noise of the estimate's own; on the steep rising side the EKF follows
+the reading by itself, and there the residual L–F hysteresis can hold the reading near the peak's height while
+the force is already 0.4 N below it (measured: a touch there sent a correct estimate over the peak); the rule
+leaves both alone.
+
 Functions here operate on a :class:`actuator.observer.HybridObserver` (its private state); the observer
 calls them from ``step``.  Pure maths, no I/O.
 """
@@ -42,7 +56,7 @@ import copy
 import math
 from typing import NamedTuple
 
-__all__ = ["Passage", "CLOSE_MARGIN_NATS", "reset_passage", "passage_watch", "passage_window"]
+__all__ = ["Passage", "CLOSE_MARGIN_NATS", "reset_passage", "passage_touch", "passage_watch", "passage_window"]
 
 #: a passage decided by less than this many nats (odds e:1) is a close call.  Measured on the simulated
 #: Fig. 7 (5 error budgets × 4 seeds, 545 passages judged against the true side): decisions with a margin
@@ -51,7 +65,7 @@ CLOSE_MARGIN_NATS = 1.0
 #: the observer keeps the last this many passages (a live process runs for days)
 _LOG_LEN = 1000
 #: what the primary keeps when it takes the mirror's state: the check's switch and its bookkeeping
-_OWN = ("_pc_on", "_splits", "_switches", "_close", "_ended", "_passages", "_side_close")
+_OWN = ("_pc_on", "_splits", "_switches", "_close", "_ended", "_passages", "_side_close", "_touches")
 
 
 class Passage(NamedTuple):
@@ -97,6 +111,8 @@ def reset_passage(obs) -> None:
     obs._nh = 1
     obs._passages = collections.deque(maxlen=_LOG_LEN)
     obs._side_close = False  # the last check was a close call (cleared by a re-acquisition)
+    obs._touch_acc = 0.0  # time the reading has spent at the peak's height with the estimate outside the band (s)
+    obs._touches = 0
 
 
 def _band(obs) -> tuple[float, float]:
@@ -104,6 +120,65 @@ def _band(obs) -> tuple[float, float]:
     if pf == pf and (abs(pf - obs._cp) > obs._p_tol or obs._cp != obs._cp):
         obs._peak_at(pf)
     return obs._fpk, obs._band
+
+
+#: a touch acts only on an estimate more than this many band half-widths beyond the peak (nearer, a reading at
+#: the peak's height is within noise of what the estimate itself explains: measured, a force lingering at the
+#: band's edge on the simulated Fig. 7 tripped a touch that then sent the estimate over the peak)
+_TOUCH_FAR = 1.25
+
+
+def _far_away(obs) -> bool:
+    """The estimate is on the falling side, beyond ``_TOUCH_FAR`` band half-widths from the peak, and moving away
+    from it (up the falling side)."""
+    fpk, w = _band(obs)
+    return obs._F > fpk + _TOUCH_FAR * w and obs._v > 0.0
+
+
+def _touch_due(obs, est) -> bool:
+    """Accumulate the time the low-passed reading spends at the model's peak height (within
+    ``passage_touch_sigmas`` σ_f of it), decaying as fast when it is not; True once it reaches
+    ``passage_touch_s`` while the estimate is far up the falling side and still moving up (then the reading
+    contradicts both where the estimate is and where it is going)."""
+    acc = obs._touch_acc
+    if est.rejected or est.gap:
+        acc = 0.0
+    elif est.filtered_inductance_uh >= obs._touch_l:
+        acc += obs._last_dt
+    else:
+        acc -= obs._last_dt
+        acc = acc if acc > 0.0 else 0.0
+    if acc >= obs._touch_s:
+        obs._touch_acc = 0.0
+        return _far_away(obs)
+    obs._touch_acc = acc
+    return False
+
+
+def _into_band(obs, t: float) -> None:
+    """The reading says the force is at the peak: put the estimate at the band's edge on the falling side with
+    its velocity reflected (the force moved towards the peak, so a velocity pointing away from it — kept from
+    before, when the inductance barely constrained it — is contradicted), as if it had entered the band now;
+    its next exit forks the mirror as usual.  (Put at the peak itself instead, the estimate crosses sooner:
+    measured, better on the late-peak rig and worse on two of the shipped actuator's seeds.)"""
+    fpk, w = _band(obs)
+    obs._F = fpk + 0.999 * w
+    obs._p00 = max(obs._p00, w * w)
+    obs._v = -obs._v
+    obs._p01 = -obs._p01
+    obs._pc_in = True
+    obs._pc_d = 0.999 * w
+    obs._pc_vin = obs._v
+    obs._pc_pin = obs._p11
+    obs._pc_tin = t
+    obs._touches += 1
+
+
+def passage_touch(obs, est) -> None:
+    """Outside the band and outside a check: a reading that stays at the peak's height means the force is in the
+    band whatever the estimate says (it sat up the falling side while the force came back through the peak)."""
+    if _touch_due(obs, est):
+        _into_band(obs, est.t_s)
 
 
 def passage_watch(obs, est):
@@ -204,7 +279,8 @@ def passage_window(obs, ea, eb):
         cb += (b._v - b._pc_v0) ** 2 / (2.0 * qe2 * dt)
     pa, pb = _pinned(obs), _pinned(b)
     back = abs(obs._F - fpk) < w
-    if not (dt >= obs.config.passage_window_s or back or pa or pb or ea.gap):
+    touch = not back and _touch_due(obs, ea)
+    if not (dt >= obs.config.passage_window_s or back or touch or pa or pb or ea.gap):
         rep = obs._pc_rep
         if rep == 0 and ca - cb > _REPORT_HYST:
             rep = 1
@@ -232,6 +308,8 @@ def passage_window(obs, ea, eb):
     obs._pc_in = abs(obs._F - fpk) < w
     if obs._pc_in:
         obs._pc_vin, obs._pc_tin = obs._v, t
+    elif touch and _far_away(obs):  # the hypothesis kept is also contradicted by the reading
+        _into_band(obs, t)
     obs._ended += 1
     obs._side_close = margin < CLOSE_MARGIN_NATS
     if obs._side_close:

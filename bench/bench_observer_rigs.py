@@ -88,7 +88,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seeds", default="0,1", help="comma-separated seeds (default 0,1)")
     ap.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
     ap.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
-                    help="an ObserverConfig field to override, e.g. passage_window_s=2 (repeatable)")
+                    help="an ObserverConfig field to override, e.g. passage_touch_s=inf (repeatable)")
     args = ap.parse_args(argv)
     overrides = {}
     from actuator.observer import ObserverConfig

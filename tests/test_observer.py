@@ -158,12 +158,15 @@ def test_observer_equals_plain_reference(motion, spike_prob):
     else:  # a linear stage's abrupt reversals: the manoeuvre-adaptive q acts
         tr = stage_trace(rate_hz=rate, speed_mm_s=40.0, top_frac=1.8, levels_mpa=[0.0, 0.5], noise_uh=0.01,
                          spike_prob=spike_prob, seed=7)
-    obs = HybridObserver(params, sample_rate_hz=rate)
+    # the reference is the paper's core: the peak touch (which moves the state) is off, and no passage check may
+    # switch sides on this trace (asserted below)
+    obs = HybridObserver(params, ObserverConfig(passage_touch_s=math.inf), sample_rate_hz=rate)
     rows, gains = [], []
     for a, b, c in zip(tr.inductance_uh.tolist(), tr.pressure_mpa.tolist(), tr.t_s.tolist(), strict=True):
         rows.append(obs.step(a, b, c))
         gains.append(obs._qgain)
     assert obs.stats.reacquisitions == 0  # the reference does not implement re-acquisition
+    assert obs.stats.branch_switches == 0 and obs.stats.peak_touches == 0
     ref = reference_observer(params, tr.t_s, tr.inductance_uh, tr.pressure_mpa, rate)
     got_f = np.array([r.force_n for r in rows])
     got_ps = np.array([r.pseudo_force_n for r in rows])

@@ -524,3 +524,61 @@ def test_side_uncertain_while_a_check_runs_and_after_a_close_call(fig7):
         after = (t > p.t_s) & (t < (q.t_fork_s if q is not None else t[-1] + 1.0))
         assert after.any()
         assert (flags[after] == c).all(), (p, c)
+
+
+def _over_the_peak_trace(over_n: float, up_n_per_s: float, down_n_per_s: float, seed: int,
+                         levels=(0.0, 0.1, 0.2, 0.3), rate_hz: float = 100.0, noise_uh: float = 0.01):
+    """At each level the force ramps from 0 to F_peak(P) + over_n at up_n_per_s and back at down_n_per_s (a
+    linear stage on a hysteretic actuator: the force drops faster than it rose), with a rest at zero force
+    either side."""
+    rng = np.random.default_rng(seed)
+    p = P_DEMO
+    force, pres = [], []
+    for q in levels:
+        top = peak_force_n(p[2] * q + p[3], p[4] * q + p[5], p[6] * q + p[7]) + over_n
+        seg = np.concatenate([np.zeros(100), np.linspace(0.0, top, int(top / up_n_per_s * rate_hz)),
+                              np.linspace(top, 0.0, int(top / down_n_per_s * rate_hz)), np.zeros(100)])
+        force.append(seg)
+        pres.append(np.full(seg.size, q))
+    force, pres = np.concatenate(force), np.concatenate(pres)
+    t = np.arange(force.size) / rate_hz
+    return t, inductance_uh(P_DEMO, force, pres) + rng.normal(0.0, noise_uh, force.size), pres, force
+
+
+def test_peak_touch_brings_back_an_estimate_left_beyond_the_peak():
+    """The force crosses the peak by 0.6 N and drops back.  The EKF's velocity lags the crossing, so the estimate
+    is still moving up the falling side, beyond the passage band, when the force comes back through the peak;
+    then the falling reading looks like a force rising on the falling side and the estimate rides it up
+    (measured: 15.4 % NRMSE, 3 flips).  The reading stays at the model's peak height while the force passes it:
+    the peak touch puts the estimate into the band with its velocity reflected (4.1 %, 1 flip)."""
+    t, ind, pres, force = _over_the_peak_trace(0.6, 0.7, 1.2, seed=0)
+    pr = demo_params(force_process_n_per_s2=1.0)
+    off = run_observer(pr, t, ind, pres, ObserverConfig(passage_touch_s=math.inf))
+    obs = HybridObserver(pr, sample_rate_hz=100.0)
+    rows = [obs.step(a, b, c) for a, b, c in zip(ind.tolist(), pres.tolist(), t.tolist(), strict=True)]
+    on = np.array([r.force_n for r in rows])
+    on_branch = np.array([r.branch for r in rows])
+    assert obs.stats.peak_touches >= 2
+    assert nrmse(on, force) < 0.5 * nrmse(off["force_n"], force)
+    assert branch_flips(on_branch, force, pres) < branch_flips(off["branch"], force, pres)
+
+
+def test_peak_touch_leaves_an_estimate_near_the_band_alone():
+    """A force that turns round 0.3 N below the peak and one that crosses it by 0.6 N at a steady pace are
+    tracked without a touch (the reading at the peak's height is then within noise of what the estimate
+    explains): the results are those with the touch off, to the bit."""
+    pr = demo_params(force_process_n_per_s2=1.0)
+    for tr in (turnaround_trace(-0.3, noise_uh=0.01, spike_prob=0.01, seed=1),
+               turnaround_trace(0.6, noise_uh=0.01, spike_prob=0.01, seed=0)):
+        off = run_observer(pr, tr.t_s, tr.inductance_uh, tr.pressure_mpa, ObserverConfig(passage_touch_s=math.inf))
+        on = run_observer(pr, tr.t_s, tr.inductance_uh, tr.pressure_mpa)
+        np.testing.assert_array_equal(on["force_n"], off["force_n"])
+
+
+def test_peak_touch_config_is_validated():
+    with pytest.raises(ValueError, match="passage_touch_s"):
+        ObserverConfig(passage_touch_s=0.0)
+    with pytest.raises(ValueError, match="passage_touch_sigmas"):
+        ObserverConfig(passage_touch_sigmas=-1.0)
+    ObserverConfig(passage_touch_s=math.inf)  # off
+    ObserverConfig(passage_touch_sigmas=0.0)  # the reading must reach the peak itself

@@ -113,3 +113,42 @@ def test_fig7_targets_hold_where_the_papers_method_scores_the_papers_figure(tmp_
     assert result["paper"][2], result["paper"]  # the case the passage check is for
     force, length, wrong = result["ptca"]
     assert force <= 2.0 and length <= 5.0 and not wrong, result
+
+
+@pytest.mark.slow
+def test_peak_touch_on_an_actuator_whose_peak_lies_late(tmp_path):
+    """An independent rig (``sim/data/rig_family.json``'s late-peak actuator: 90 mm, the peak of L(F) at 2.8 N
+    at 0 MPa instead of 2.2 N), white noise 0.010 µH, no drift, no model-form error, calibrated with the CLI's
+    defaults.  At the lowest pressures the Fig. 7 stroke's top lies 0.3–0.6 N beyond the peak: the estimate
+    crosses late, is still moving up the falling side beyond the band when the force comes back through the peak,
+    and then rides the falling side up to Ω_F's top (measured with the touch off: 8.8 % force NRMSE, 5 decision
+    episodes).  The peak touch brings it back (3.5 %, 2 episodes; ``bench/bench_observer_rigs.py``)."""
+    import math
+
+    from actuator.evaluation import spans
+    from actuator.observer import HybridObserver, ObserverConfig, run_observer
+    from sim.physics import load_rig_family
+
+    rig = load_rig_family()["late-peak"]
+    kw = dict(x0_mm=rig.x0_mm, ldc={"noise_uh": 0.010, "drift_sigma_uh": 0.0}, model_form=0.0,
+              inductance_p=rig.inductance_p)
+    path = os.fspath(tmp_path / "isobaric.csv")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        datasets.write_csv(datasets.isobaric(rate_hz=50.0, seed=0, **kw), path)
+        params = calibrate([read_recording(path)]).params
+    c = datasets.fig7(seed=10, **kw).columns
+    f, t = c["true_force_N"], c["t_s"]
+
+    def score(est):
+        return (100.0 * np.sqrt(np.mean((est - f) ** 2)) / np.ptp(f),
+                len(spans(np.abs(est - f) > 1.0, t, min_s=0.1, merge_s=0.5)))
+
+    off = score(run_observer(params, t, c["inductance_uH"], c["pressure_MPa"],
+                             ObserverConfig(passage_touch_s=math.inf))["force_n"])
+    obs = HybridObserver(params)
+    on = score(np.array([obs.step(a, b, s).force_n for a, b, s in
+                         zip(c["inductance_uH"].tolist(), c["pressure_MPa"].tolist(), t.tolist(), strict=True)]))
+    assert off[1] >= 4, off  # the case the touch is for
+    assert obs.stats.peak_touches >= 3
+    assert on[0] < 0.6 * off[0] and on[1] <= off[1] - 2, (off, on)

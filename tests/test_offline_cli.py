@@ -285,6 +285,8 @@ def test_estimate_prints_the_passage_checks(params, tmp_path):
     assert (int(m[1]), int(m[2]), int(m[3])) == (obs.stats.passage_checks, obs.stats.branch_switches,
                                                  obs.stats.close_passages)
     assert int(m[1]) >= 14  # the example goes through the peak at least once per level
+    touches = re.search(r"; (\d+) peak touches", r.stdout)  # printed only when there were any
+    assert (int(touches[1]) if touches else 0) == obs.stats.peak_touches
     # the column: each check's margin on the row where it ended (capped at 100 nats), empty elsewhere
     margin = read_recording(tmp_path / "e.csv").extra["passage_margin_nats"]
     ended = ~np.isnan(margin)
