@@ -326,8 +326,8 @@ class ObserverStats:
     hypothesis forked).  branch_switches: passage checks that kept the mirror.  passage_checks: passage
     checks that ended; close_passages: those decided by less than :data:`actuator.passage.CLOSE_MARGIN_NATS`
     (the last 1000: :attr:`HybridObserver.passages`).  peak_touches: times the low-passed reading stayed at the
-    model's peak height while the estimate was outside the band, which put the estimate into the band
-    (``ObserverConfig.passage_touch_s``).
+    model's peak height while the estimate was up the falling side beyond the band, which put the estimate back
+    into the band (``ObserverConfig.passage_touch_s``).
     """
 
     n: int

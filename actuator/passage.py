@@ -65,7 +65,8 @@ CLOSE_MARGIN_NATS = 1.0
 #: the observer keeps the last this many passages (a live process runs for days)
 _LOG_LEN = 1000
 #: what the primary keeps when it takes the mirror's state: the check's switch and its bookkeeping
-_OWN = ("_pc_on", "_splits", "_switches", "_close", "_ended", "_passages", "_side_close", "_touches")
+#: (the touch accumulator depends on the reading only, and only the primary's is updated during a check)
+_OWN = ("_pc_on", "_splits", "_switches", "_close", "_ended", "_passages", "_side_close", "_touches", "_touch_acc")
 
 
 class Passage(NamedTuple):
@@ -160,7 +161,7 @@ def _into_band(obs, t: float) -> None:
     its velocity reflected (the force moved towards the peak, so a velocity pointing away from it — kept from
     before, when the inductance barely constrained it — is contradicted), as if it had entered the band now;
     its next exit forks the mirror as usual.  (Put at the peak itself instead, the estimate crosses sooner:
-    measured, better on the late-peak rig and worse on two of the shipped actuator's seeds.)"""
+    measured, better on the late-peak rig and worse on the synthetic Fig. 7 at 0.02 µH; docs/observer.md.)"""
     fpk, w = _band(obs)
     obs._F = fpk + 0.999 * w
     obs._p00 = max(obs._p00, w * w)
