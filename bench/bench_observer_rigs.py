@@ -88,7 +88,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seeds", default="0,1", help="comma-separated seeds (default 0,1)")
     ap.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
     ap.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
-                    help="an ObserverConfig field to override, e.g. passage_touch_s=inf (repeatable)")
+                    help="an ObserverConfig field to override: a number, inf, true or false, e.g. passage_touch_s=inf "
+                    "(repeatable)")
     args = ap.parse_args(argv)
     overrides = {}
     from actuator.observer import ObserverConfig
@@ -96,10 +97,13 @@ def main(argv: list[str] | None = None) -> int:
         name, _, value = item.partition("=")
         if name not in ObserverConfig.__dataclass_fields__ or not value:
             ap.error(f"--set {item!r}: expected FIELD=VALUE with an ObserverConfig field")
+        if value.lower() in ("true", "false"):
+            overrides[name] = value.lower() == "true"
+            continue
         try:
-            overrides[name] = float(value)
+            overrides[name] = int(value) if value.lstrip("+-").isdigit() else float(value)
         except ValueError:
-            ap.error(f"--set {item!r}: {value!r} is not a number")
+            ap.error(f"--set {item!r}: {value!r} is not a number, true or false")
     try:
         ObserverConfig(**overrides)
     except (TypeError, ValueError) as exc:
