@@ -158,6 +158,9 @@ class ObserverConfig:
     back) while the estimate lies on the falling side more than 1.25 band half-widths beyond the peak and moves
     up it, the force is at the peak whatever the estimate says: the estimate is put at the band's edge with its
     velocity reflected (:mod:`actuator.passage`; beyond the paper; ``passage_touch_s=math.inf`` switches it off).
+    passage_shape: at the end of a passage check, also fit a force trajectory quadratic in time to the raw
+    readings from just before the band to the check's end, once ending on each hypothesis's side, and add
+    the two fits' costs to the hypotheses' (:mod:`actuator.passage_shape`; beyond the paper).
     pressure_cache_mpa: the peak and band are recomputed when the filtered pressure moved by more
     than this (MPa; None → 0.1 % of the calibrated pressure range: F_peak moves by < 1e-3 N).
     manoeuvre_nis: manoeuvre-adaptive process noise: when the running NIS over ``manoeuvre_window_s``
@@ -205,6 +208,7 @@ class ObserverConfig:
     passage_accel_fraction: float = 1.0 / 3.0
     passage_touch_sigmas: float = 0.5
     passage_touch_s: float = 0.1
+    passage_shape: bool = True
     pressure_cache_mpa: float | None = None
     manoeuvre_nis: float = 2.0
     manoeuvre_window_s: float = 0.1
@@ -241,8 +245,9 @@ class ObserverConfig:
             pos("bound_gate_sigma")
         pos("offset_relax_uh_per_min", allow_zero=True)
         pos("offset_margin_sigmas", allow_zero=True)
-        if not isinstance(self.offset_bounds, bool):
-            raise ValueError(f"observer config offset_bounds must be true or false, got {self.offset_bounds!r}")
+        for name in ("offset_bounds", "passage_shape"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"observer config {name} must be true or false, got {getattr(self, name)!r}")
         if self.manoeuvre_power < 1:
             raise ValueError(f"observer config manoeuvre_power must be >= 1, got {self.manoeuvre_power!r}")
         pos("lambda_fit", allow_none=True)
@@ -327,7 +332,8 @@ class ObserverStats:
     checks that ended; close_passages: those decided by less than :data:`actuator.passage.CLOSE_MARGIN_NATS`
     (the last 1000: :attr:`HybridObserver.passages`).  peak_touches: times the low-passed reading stayed at the
     model's peak height while the estimate was up the falling side beyond the band, which put the estimate back
-    into the band (``ObserverConfig.passage_touch_s``).
+    into the band (``ObserverConfig.passage_touch_s``).  shape_tests: passage checks whose decision included the
+    shape test (``ObserverConfig.passage_shape``).
     """
 
     n: int
@@ -345,6 +351,7 @@ class ObserverStats:
     passage_checks: int = 0
     close_passages: int = 0
     peak_touches: int = 0
+    shape_tests: int = 0
 
 
 class LengthEstimator(Protocol):
@@ -657,6 +664,7 @@ class HybridObserver:
                         else span)
         self._sig_ref2 = (0.02 * span) ** 2
         self._pc_on = bool(cfg.passage_check)
+        self._shape_on = self._pc_on and bool(cfg.passage_shape)
         self._psi = bool(cfg.pressure_step_inflation)
         self._nis_w = cfg.nis_window_s
         self._band_k = cfg.passage_band_factor
@@ -775,7 +783,7 @@ class HybridObserver:
             recent_nis=self._nis_recent, spikes=self._spikes, outliers=self._outliers,
             invalid=self._invalid, reacquisitions=self._reacq, consecutive_rejected=self._run,
             splits=self._splits, branch_switches=self._switches, passage_checks=self._ended, close_passages=self._close,
-            peak_touches=self._touches)
+            peak_touches=self._touches, shape_tests=self._shapes)
 
     @property
     def side_uncertain(self) -> bool:
@@ -905,11 +913,15 @@ class HybridObserver:
         if ob is not None:
             inductance_uh = float(inductance_uh) - ob.update(float(inductance_uh), float(pressure_mpa), float(t_s))
         if self._pc_shadow is not None:
-            return passage_window(self, self._step1(inductance_uh, pressure_mpa, t_s),
-                                  self._pc_shadow._step1(inductance_uh, pressure_mpa, t_s))
+            ea = self._step1(inductance_uh, pressure_mpa, t_s)
+            if self._shape_on and not ea.rejected:
+                self._pc_buf.append((ea.t_s, inductance_uh, pressure_mpa, ea.force_n))
+            return passage_window(self, ea, self._pc_shadow._step1(inductance_uh, pressure_mpa, t_s))
         est = self._step1(inductance_uh, pressure_mpa, t_s)
         if not self._pc_on:
             return est
+        if self._shape_on and not est.rejected:  # the raw readings the shape test fits (passage_shape)
+            self._pc_buf.append((est.t_s, inductance_uh, pressure_mpa, est.force_n))
         if not self._pc_in and abs(self._F - self._fpk) >= self._band:
             if est.filtered_inductance_uh < self._touch_l and self._touch_acc == 0.0:
                 return est  # fast path: outside the band and not in it before (_estimate refreshed the cache)

@@ -235,6 +235,7 @@ def _print_passages(stats, passages) -> None:
     print(f"  passages through the peak of L(F): {stats.passage_checks} checked, {stats.branch_switches} switched "
           f"to the other side; {stats.close_passages} close (decided by < {CLOSE_MARGIN_NATS:g} nat"
           + (f", at t = {when} s" if close else "") + ")"
+          + (f"; {stats.shape_tests} decided with the shape test" if stats.shape_tests else "")
           + ("; how often close calls were wrong on the simulator: docs/observer.md, Diagnostics" if close else "")
           + (f"; {stats.peak_touches} peak touches (the reading back at the peak's height while the estimate was "
              "up the falling side: docs/observer.md, 'The peak touch')" if stats.peak_touches else ""))

@@ -45,6 +45,15 @@ the reading by itself, and there the residual L–F hysteresis can hold the read
 the force is already 0.4 N below it (measured: a touch there sent a correct estimate over the peak); the rule
 leaves both alone.
 
+The shape test (``ObserverConfig.passage_shape``, :mod:`actuator.passage_shape`): the velocity costs read the
+EKF's velocity states, and those lag in the band — the low-passed reading holds the estimate at the root below
+the peak while the force goes on, and an accelerating crossing then loses to a turnaround by a fraction of a
+nat.  So when the window has run its course, one force trajectory quadratic in time is fitted to the *raw*
+readings from ``_SHAPE_PRE_S`` before the estimate was last outside the band to the check's end, once ending on
+each hypothesis's side, under the same white-acceleration prior; the two fits' costs are added to the
+hypotheses'.  The observer keeps the accepted raw readings of the last few seconds for it (one deque append
+per sample, ≈ 0.2 µs); the fits cost 6–9 ms once per check whose window ran out.
+
 Functions here operate on a :class:`actuator.observer.HybridObserver` (its private state); the observer
 calls them from ``step``.  Pure maths, no I/O.
 """
@@ -56,6 +65,8 @@ import copy
 import math
 from typing import NamedTuple
 
+import numpy as np
+
 __all__ = ["Passage", "CLOSE_MARGIN_NATS", "reset_passage", "passage_touch", "passage_watch", "passage_window"]
 
 #: a passage decided by less than this many nats (odds e:1) is a close call.  Measured on the simulated
@@ -66,7 +77,8 @@ CLOSE_MARGIN_NATS = 1.0
 _LOG_LEN = 1000
 #: what the primary keeps when it takes the mirror's state: the check's switch and its bookkeeping
 #: (the touch accumulator depends on the reading only, and only the primary's is updated during a check)
-_OWN = ("_pc_on", "_splits", "_switches", "_close", "_ended", "_passages", "_side_close", "_touches", "_touch_acc")
+_OWN = ("_pc_on", "_splits", "_switches", "_close", "_ended", "_passages", "_side_close", "_touches", "_touch_acc",
+        "_pc_buf", "_shapes")
 
 
 class Passage(NamedTuple):
@@ -76,7 +88,9 @@ class Passage(NamedTuple):
     pressure_mpa: the filtered pressure then.  force_n: the kept estimate then (N).  branch: its side of
     the peak (+1 rising, −1 falling).  switched: the mirror was kept.  margin_nats: the losing hypothesis's
     cost minus the winner's (nats; ``inf`` when the loser was pinned at a bound of its side) — how clear the
-    decision was; below :data:`CLOSE_MARGIN_NATS` it is a close call.
+    decision was; below :data:`CLOSE_MARGIN_NATS` it is a close call.  shape_nats: the shape test's part of
+    it, the mirror's shape cost minus the primary's (nats; > 0 favours the primary; NaN where the test did not
+    apply: :mod:`actuator.passage_shape`).
     """
 
     t_fork_s: float
@@ -86,6 +100,7 @@ class Passage(NamedTuple):
     branch: int
     switched: bool
     margin_nats: float
+    shape_nats: float = math.nan
 
 #: during the window the reported hypothesis changes when the other one's running cost is lower by more
 #: than this (nats): a small hysteresis against flicker.  (Until 2026-12-14 the report followed the kink
@@ -94,6 +109,16 @@ class Passage(NamedTuple):
 _REPORT_HYST = 0.25
 #: shortest band dwell time used in the kink cost (s): a shorter dwell is a jump, not physics
 _MIN_DWELL_S = 0.05
+#: the shape test's span starts this long before the estimate entered the band (s): the reading's approach to
+#: the peak is part of its shape
+_SHAPE_PRE_S = 0.5
+#: … and is used only when the span is at most this long (s): over a longer dwell (a force resting at the band's
+#: edge) one quadratic is no model of the force
+_SHAPE_MAX_S = 4.0
+#: … and has at least this many readings
+_SHAPE_MIN_N = 20
+#: raw readings kept for the shape test (8 s at 1 kHz)
+_SHAPE_BUF = 8192
 
 
 def reset_passage(obs) -> None:
@@ -114,6 +139,8 @@ def reset_passage(obs) -> None:
     obs._side_close = False  # the last check was a close call (cleared by a re-acquisition)
     obs._touch_acc = 0.0  # time the reading has spent at the peak's height with the estimate outside the band (s)
     obs._touches = 0
+    obs._shapes = 0  # checks decided with the shape test
+    obs._pc_buf = collections.deque(maxlen=_SHAPE_BUF)  # (t, raw L, raw P, F) of accepted samples
 
 
 def _band(obs) -> tuple[float, float]:
@@ -262,6 +289,52 @@ def _clone(obs):
     return b
 
 
+def _shape(obs, b, t: float, fpk: float) -> tuple[float, float]:
+    """The shape test's costs (nats) of the primary and the mirror, or (0, 0) where it does not apply: a span
+    longer than ``_SHAPE_MAX_S``, too few readings, readings that do not reach back to the band entry, a
+    pressure that moved within the span (the force then jumps with it: no quadratic), or fits that do not
+    explain the readings (:func:`actuator.passage_shape.explained`)."""
+    from actuator.passage_shape import explained, shape_costs
+
+    # Where the estimate was last outside the band before the fork, and on which side.  Not the check's own
+    # band entry: a rejected sample inside the band (a spike) makes the next one count as a new entry, on
+    # whichever side the estimate then is (measured: a synthetic crossing whose estimate ran ahead of the force
+    # "entered" from the falling side, and the shape test, told the force started there, chose the wrong side).
+    tf, w = obs._pc_tfork, obs._band
+    entry = 0
+    t_out = math.nan
+    inside = False  # walking back from the fork: first the sample(s) that left the band, then its dwell in it
+    for r in reversed(obs._pc_buf):
+        if r[0] > tf:
+            continue
+        if abs(r[3] - fpk) < w:
+            inside = True
+        elif inside:
+            entry, t_out = (1 if r[3] < fpk else -1), r[0]
+            break
+    t0 = t_out - _SHAPE_PRE_S
+    if entry == 0 or t - t0 > _SHAPE_MAX_S:
+        return 0.0, 0.0
+    rows = [r for r in obs._pc_buf if r[0] >= t0]
+    if len(rows) < _SHAPE_MIN_N or obs._pc_buf[0][0] > t_out:
+        return 0.0, 0.0
+    ts, ls, ps, fs = (np.array(c) for c in zip(*rows, strict=True))
+    if np.ptp(ps) > 4.0 * obs._p_dead:
+        return 0.0, 0.0
+    lam = obs._lams_of(float(np.median(ps)))  # one λ: P is steady
+    mid = fs[fs.size // 2]
+    starts = ((fs[0], mid, obs._F), (fs[0], mid, b._F))
+    try:
+        turn, cross = shape_costs(ts, ls, lam, entry, fpk, obs._lo, obs._hi, math.sqrt(obs._sig2), starts,
+                                  accel_std_n_per_s2=math.sqrt(obs._pc_qe2))
+    except (ValueError, FloatingPointError):
+        return 0.0, 0.0
+    if not explained(min(turn, cross), ts.size):
+        return 0.0, 0.0
+    primary_turned = (1 if obs._F < fpk else -1) == entry
+    return (turn, cross) if primary_turned else (cross, turn)
+
+
 def _pinned(o) -> bool:
     f = o._F
     return f <= o._slo + 1e-9 or f >= o._shi - 1e-9
@@ -295,6 +368,17 @@ def passage_window(obs, ea, eb):
     # Fig. 11 a fast pressure transient had driven both velocities to ±3–4 N/s (costs 208 and 337 nats);
     # the mirror then hit the top of Ω_F, its cost fell to ≈ 50, it won, and the estimate stayed at 4.85 N
     # for the remaining 95 s while the true force was 1 N.  Measured; tests/test_observer_sim.py.)
+    # the shape test only where the window ran its course: a check that ends because the primary came back into
+    # the band (or the reading touched the peak) ends with the force near the peak, where both hypotheses' fits
+    # end alike and their difference is noise (measured: a slow synthetic crossing, 0.2 N/s, switched by 0.06 nats)
+    shape = math.nan
+    if pa == pb and obs._shape_on and dt >= obs.config.passage_window_s and not (back or touch or ea.gap):
+        ga, gb = _shape(obs, b, t, fpk)
+        if ga != gb:
+            ca += ga
+            cb += gb
+            shape = gb - ga
+            obs._shapes += 1
     switch = pa if pa != pb else cb < ca
     margin = math.inf if pa != pb else abs(cb - ca)
     t_fork = obs._pc_tfork
@@ -315,5 +399,5 @@ def passage_window(obs, ea, eb):
     obs._side_close = margin < CLOSE_MARGIN_NATS
     if obs._side_close:
         obs._close += 1
-    obs._passages.append(Passage(t_fork, t, obs._pf, obs._F, 1 if obs._F < fpk else -1, bool(switch), margin))
+    obs._passages.append(Passage(t_fork, t, obs._pf, obs._F, 1 if obs._F < fpk else -1, bool(switch), margin, shape))
     return eb if switch else ea

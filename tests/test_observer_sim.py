@@ -78,6 +78,32 @@ def test_fig7_targets_hold_on_a_rig_whose_reading_does_not_drift(tmp_path):
     assert force <= 2.0 and length <= 5.0 and not wrong, (force, length, wrong)
 
 
+def _paper_budget_runs(tmp_path, seed: int, configs: dict) -> dict:
+    """The user's path at the paper-consistent budget (white noise 0.010 µH, no drift, no model-form error):
+    ``ptca sim dataset isobaric --rate-hz 50`` of ``seed`` → ``ptca calibrate`` defaults → Fig. 7 of seed + 10
+    with each observer config → {name: (force NRMSE %, length NRMSE %, decision episodes)}."""
+    from actuator.evaluation import spans
+    from actuator.length import estimator_for
+    from actuator.observer import run_observer
+
+    ldc = {"noise_uh": 0.010, "drift_sigma_uh": 0.0}
+    path = os.fspath(tmp_path / "isobaric.csv")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        datasets.write_csv(datasets.isobaric(rate_hz=50.0, seed=seed, ldc=ldc, model_form=0.0), path)
+        params = calibrate([read_recording(path)]).params
+    c = datasets.fig7(seed=seed + 10, ldc=ldc, model_form=0.0).columns
+    f, x = c["true_force_N"], c["true_length_mm"]
+    result = {}
+    for name, cfg in configs.items():
+        out = run_observer(params, c["t_s"], c["inductance_uH"], c["pressure_MPa"], cfg,
+                           length_estimator=estimator_for(params))
+        result[name] = (100.0 * np.sqrt(np.mean((out["force_n"] - f) ** 2)) / np.ptp(f),
+                        100.0 * np.sqrt(np.mean((out["length_mm"] - x) ** 2)) / np.ptp(x),
+                        spans(np.abs(out["force_n"] - f) > 1.0, c["t_s"], min_s=0.1, merge_s=0.5))
+    return result
+
+
 @pytest.mark.slow
 def test_fig7_targets_hold_where_the_papers_method_scores_the_papers_figure(tmp_path):
     """Issue 2's Fig. 7 targets on the simulated sample whose reading makes the paper's *own* method score the
@@ -90,28 +116,27 @@ def test_fig7_targets_hold_where_the_papers_method_scores_the_papers_figure(tmp_
     Seed 1 here, where the paper's method (ptca's additions off) loses the branch once
     (6.19 %)."""
 
-    from actuator.evaluation import spans
-    from actuator.length import estimator_for
-    from actuator.observer import ObserverConfig, run_observer
+    from actuator.observer import ObserverConfig
 
-    ldc = {"noise_uh": 0.010, "drift_sigma_uh": 0.0}
-    path = os.fspath(tmp_path / "isobaric.csv")
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)
-        datasets.write_csv(datasets.isobaric(rate_hz=50.0, seed=1, ldc=ldc, model_form=0.0), path)
-        params = calibrate([read_recording(path)]).params
-    c = datasets.fig7(seed=11, ldc=ldc, model_form=0.0).columns
-    f, x = c["true_force_N"], c["true_length_mm"]
-    paper = ObserverConfig.paper_method()
-    result = {}
-    for name, cfg in (("paper", paper), ("ptca", None)):
-        out = run_observer(params, c["t_s"], c["inductance_uH"], c["pressure_MPa"], cfg,
-                           length_estimator=estimator_for(params))
-        result[name] = (100.0 * np.sqrt(np.mean((out["force_n"] - f) ** 2)) / np.ptp(f),
-                        100.0 * np.sqrt(np.mean((out["length_mm"] - x) ** 2)) / np.ptp(x),
-                        spans(np.abs(out["force_n"] - f) > 1.0, c["t_s"], min_s=0.1, merge_s=0.5))
+    result = _paper_budget_runs(tmp_path, 1, {"paper": ObserverConfig.paper_method(), "ptca": None})
     assert result["paper"][2], result["paper"]  # the case the passage check is for
     force, length, wrong = result["ptca"]
+    assert force <= 2.0 and length <= 5.0 and not wrong, result
+
+
+@pytest.mark.slow
+def test_shape_test_decides_the_held_out_seeds_accelerating_crossing(tmp_path):
+    """Held-out seed 8 at the paper-consistent budget (white noise 0.010 µH, no drift, no model-form error; the
+    user's path with the CLI's defaults).  At P = 0.45 MPa the force crosses the peak accelerating (0.35 → 0.7
+    N/s); the estimate stalls in the band, its velocity collapses, and the velocity costs keep the turnaround by
+    0.37 nats, then one more passage goes wrong after it (8.2 % force NRMSE, 2 decision episodes, measured).
+    The shape test fits the raw readings around the passage and keeps the crossing (docs/observer.md, *The shape
+    test*): over seeds 0–15 at this budget 2.76 → 1.60 % (13 → 15 of 16 without an episode)."""
+    from actuator.observer import ObserverConfig
+
+    result = _paper_budget_runs(tmp_path, 8, {"off": ObserverConfig(passage_shape=False), "on": None})
+    assert result["off"][2], result["off"]  # the case the shape test is for
+    force, length, wrong = result["on"]
     assert force <= 2.0 and length <= 5.0 and not wrong, result
 
 

@@ -287,6 +287,8 @@ def test_estimate_prints_the_passage_checks(params, tmp_path):
     assert int(m[1]) >= 14  # the example goes through the peak at least once per level
     touches = re.search(r"; (\d+) peak touches", r.stdout)  # printed only when there were any
     assert (int(touches[1]) if touches else 0) == obs.stats.peak_touches
+    shaped = re.search(r"; (\d+) decided with the shape test", r.stdout)
+    assert shaped and int(shaped[1]) == obs.stats.shape_tests >= 1
     # the column: each check's margin on the row where it ended (capped at 100 nats), empty elsewhere
     margin = read_recording(tmp_path / "e.csv").extra["passage_margin_nats"]
     ended = ~np.isnan(margin)
