@@ -52,7 +52,7 @@ nat.  So when the window has run its course, one force trajectory quadratic in t
 readings from ``_SHAPE_PRE_S`` before the estimate was last outside the band to the check's end, once ending on
 each hypothesis's side, under the same white-acceleration prior; the two fits' costs are added to the
 hypotheses'.  The observer keeps the accepted raw readings of the last few seconds for it (one deque append
-per sample, ≈ 0.2 µs); the fits cost 6–9 ms once per check whose window ran out.
+per sample, ≈ 0.2 µs); the fits cost a median 6 ms (at most 18 ms measured) once per check whose window ran out.
 
 Functions here operate on a :class:`actuator.observer.HybridObserver` (its private state); the observer
 calls them from ``step``.  Pure maths, no I/O.

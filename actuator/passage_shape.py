@@ -20,7 +20,8 @@ reading offset at the peak, fits as well as the crossing that really happened). 
 difference to its velocity costs.
 
 Pure maths (numpy, scipy), no I/O; called once per passage check that runs its window out, not per sample
-(6–9 ms for both hypotheses from three starts each, measured on this 2-vCPU VM).
+(a median 6 ms, at most 18 ms, for both hypotheses from three starts each: 56 checks of a synthetic Fig. 7 on
+this 2-vCPU VM).
 """
 
 from __future__ import annotations
