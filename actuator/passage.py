@@ -67,6 +67,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from actuator.passage_shape import explained, shape_costs
+
 __all__ = ["Passage", "CLOSE_MARGIN_NATS", "reset_passage", "passage_touch", "passage_watch", "passage_window"]
 
 #: a passage decided by less than this many nats (odds e:1) is a close call.  Measured on the simulated
@@ -294,8 +296,6 @@ def _shape(obs, b, t: float, fpk: float) -> tuple[float, float]:
     longer than ``_SHAPE_MAX_S``, too few readings, readings that do not reach back to the band entry, a
     pressure that moved within the span (the force then jumps with it: no quadratic), or fits that do not
     explain the readings (:func:`actuator.passage_shape.explained`)."""
-    from actuator.passage_shape import explained, shape_costs
-
     # Where the estimate was last outside the band before the fork, and on which side.  Not the check's own
     # band entry: a rejected sample inside the band (a spike) makes the next one count as a new entry, on
     # whichever side the estimate then is (measured: a synthetic crossing whose estimate ran ahead of the force

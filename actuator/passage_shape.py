@@ -19,7 +19,7 @@ the check's own white-acceleration prior (½ a² T / q_e²: without it a turnaro
 reading offset at the peak, fits as well as the crossing that really happened).  The check adds the
 difference to its velocity costs.
 
-Pure maths (numpy, scipy), no I/O; called once per passage check that runs its window out, not per sample
+Pure maths (numpy), no I/O; called once per passage check that runs its window out, not per sample
 (a median 6 ms, at most 18 ms, for both hypotheses from three starts each: 56 checks of a synthetic Fig. 7 on
 this 2-vCPU VM).
 """
@@ -38,20 +38,17 @@ _F_MIN = 1e-6
 
 
 def _soft_l1_moments() -> tuple[float, float]:
-    """Mean and variance of one reading's cost ½ρ(r²) when the model is right (r ~ N(0, 1))."""
-    from scipy import integrate
+    """Mean and variance of one reading's cost ½ρ(r²) when the model is right (r ~ N(0, 1)): Gauss–Hermite
+    quadrature, 100 nodes (equal to scipy.integrate.quad's to 1e-15, measured; numpy only, so that the first
+    passage check in a live process imports nothing)."""
+    from numpy.polynomial.hermite_e import hermegauss
 
     c2 = _F_SCALE * _F_SCALE
-
-    def cost(r):
-        return c2 * (np.sqrt(1.0 + r * r / c2) - 1.0)
-
-    def pdf(r):
-        return np.exp(-0.5 * r * r) / np.sqrt(2.0 * np.pi)
-
-    m1 = integrate.quad(lambda r: cost(r) * pdf(r), -np.inf, np.inf)[0]
-    m2 = integrate.quad(lambda r: cost(r) ** 2 * pdf(r), -np.inf, np.inf)[0]
-    return m1, m2 - m1 * m1
+    r, w = hermegauss(100)
+    w = w / np.sqrt(2.0 * np.pi)
+    cost = c2 * (np.sqrt(1.0 + r * r / c2) - 1.0)
+    m1 = float(w @ cost)
+    return m1, float(w @ (cost * cost)) - m1 * m1
 
 
 #: per reading (0.466, 0.387 at 3 σ)
@@ -73,8 +70,9 @@ def _bounded_lm(resjac, x: np.ndarray, lb: np.ndarray, ub: np.ndarray, iters: in
     """min ½‖r(x)‖² over the box lb ≤ x ≤ ub by Levenberg–Marquardt with an active set (a coordinate at a bound
     whose gradient points out of the box is held there for the step) → the minimum cost.
 
-    Hand-written because ``scipy.optimize.least_squares`` (TRF) costs 3–4 ms per solve here, against ≈ 0.3 ms:
-    the check runs six solves at the end of a window inside the live process's sample loop.  Tested equal to
+    Hand-written because ``scipy.optimize.least_squares`` (TRF) costs ≈ 4 ms per solve here, against ≈ 1 ms
+    (measured: 23 against 6 ms a check): the check runs six solves at the end of a window inside the live
+    process's sample loop.  Tested equal to
     it, and to a brute-force search (tests/test_passage_shape.py)."""
     r, j = resjac(x)
     c = 0.5 * float(r @ r)

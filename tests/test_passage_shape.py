@@ -169,3 +169,22 @@ def test_the_hand_written_solver_equals_scipy_least_squares(seed):
             ref.append(least_squares(fun, x0, bounds=(lb, ub), loss="soft_l1", f_scale=3.0, xtol=1e-12,
                                      ftol=1e-12, gtol=1e-12).cost)
         np.testing.assert_allclose(got, ref, rtol=1e-6, atol=1e-4)
+
+
+def test_the_misfit_gate_uses_the_soft_l1_cost_moments():
+    """``explained``'s mean and variance of one reading's cost under white noise (numpy Gauss–Hermite) equal
+    scipy.integrate.quad's; a cost at the mean passes and one far above it does not."""
+    from scipy import integrate
+
+    from actuator import passage_shape as ps
+
+    def cost(r):
+        return 9.0 * (np.sqrt(1.0 + r * r / 9.0) - 1.0)
+
+    def pdf(r):
+        return np.exp(-0.5 * r * r) / np.sqrt(2.0 * np.pi)
+
+    m1 = integrate.quad(lambda r: cost(r) * pdf(r), -np.inf, np.inf)[0]
+    m2 = integrate.quad(lambda r: cost(r) ** 2 * pdf(r), -np.inf, np.inf)[0]
+    assert ps._COST_MEAN == pytest.approx(m1, rel=1e-9) and ps._COST_VAR == pytest.approx(m2 - m1 * m1, rel=1e-9)
+    assert ps.explained(300 * m1, 300) and not ps.explained(300 * 0.8, 300)
