@@ -27,8 +27,10 @@ q, q being 3 × the RMS acceleration after calibration):
 The check ends when the window is over, when the primary comes back into the band, or when one
 hypothesis is pinned; the cheaper one is kept (it becomes the observer's state), the other dropped.
 During the window the reported estimate is the hypothesis that is cheaper *so far* (kink + drift up to
-this sample), with a hysteresis of ``_REPORT_HYST`` nats against flicker — the running MAP choice; the
-decision at the end of the window is unchanged.  Cost: a copy of the observer's state per passage and
+this sample), with a hysteresis of ``_REPORT_HYST`` nats against flicker — the running MAP choice — raised to
+``_REPORT_HYST_LATE`` in the window's second half, where the end's decision (with the shape test, below) is
+near and the velocity costs alone drift towards a turnaround; the decision at the end of the window is
+unchanged.  Cost: a copy of the observer's state per passage and
 two steps per sample during the window.
 
 The peak touch (``ObserverConfig.passage_touch_s``): the check starts only when the estimate passes through the
@@ -109,6 +111,17 @@ class Passage(NamedTuple):
 #: cost alone with a margin of ln 20, i.e. it ignored the evidence gathered during the window: measured
 #: 2.2 → 1.1 % on the synthetic Fig. 7 at 0.01 µH, 12.8 → 3.9 % on a linear-stage trace, docs/observer.md.)
 _REPORT_HYST = 0.25
+#: … and in the window's second half by more than this (nats: a close call's margin).  Late in the window the
+#: decision at its end, which adds the shape test, is at most half a window away, and a late change of the
+#: report was mostly wrong: traced, an accelerating crossing whose EKF velocity had collapsed in the band
+#: (v ≈ 0 at the fork) — the crossing hypothesis must then speed up, its drift cost grows, and 0.8 s into the
+#: window the report went back to the turnaround until the end's shape test undid it 0.2 s later (a 2.2 N
+#: error).  Measured on the simulated Fig. 7 (docs/observer.md, *The running report's late hysteresis*): at the
+#: paper-consistent budgets, 16 seeds each, 0.25 → 1 nat took the runs without a decision episode from 15 to 16
+#: (0.010 µH) and from 13 to 16 (0.008 µH, drift 0.001 µH); 0.5 and 2 nats gave the same.
+_REPORT_HYST_LATE = CLOSE_MARGIN_NATS
+#: the fraction of ``passage_window_s`` after which the late hysteresis applies
+_REPORT_LATE_FRACTION = 0.5
 #: shortest band dwell time used in the kink cost (s): a shorter dwell is a jump, not physics
 _MIN_DWELL_S = 0.05
 #: the shape test's span starts this long before the estimate entered the band (s): the reading's approach to
@@ -356,9 +369,10 @@ def passage_window(obs, ea, eb):
     touch = not back and _touch_due(obs, ea)
     if not (dt >= obs.config.passage_window_s or back or touch or pa or pb or ea.gap):
         rep = obs._pc_rep
-        if rep == 0 and ca - cb > _REPORT_HYST:
+        hyst = _REPORT_HYST if dt < _REPORT_LATE_FRACTION * obs.config.passage_window_s else _REPORT_HYST_LATE
+        if rep == 0 and ca - cb > hyst:
             rep = 1
-        elif rep == 1 and cb - ca > _REPORT_HYST:
+        elif rep == 1 and cb - ca > hyst:
             rep = 0
         obs._pc_rep = rep
         return eb if rep else ea

@@ -78,15 +78,15 @@ def test_fig7_targets_hold_on_a_rig_whose_reading_does_not_drift(tmp_path):
     assert force <= 2.0 and length <= 5.0 and not wrong, (force, length, wrong)
 
 
-def _paper_budget_runs(tmp_path, seed: int, configs: dict) -> dict:
-    """The user's path at the paper-consistent budget (white noise 0.010 µH, no drift, no model-form error):
-    ``ptca sim dataset isobaric --rate-hz 50`` of ``seed`` → ``ptca calibrate`` defaults → Fig. 7 of seed + 10
-    with each observer config → {name: (force NRMSE %, length NRMSE %, decision episodes)}."""
+def _paper_budget_runs(tmp_path, seed: int, configs: dict, noise_uh: float = 0.010, drift_uh: float = 0.0) -> dict:
+    """The user's path at a paper-consistent budget (by default white noise 0.010 µH, no drift; no model-form
+    error): ``ptca sim dataset isobaric --rate-hz 50`` of ``seed`` → ``ptca calibrate`` defaults → Fig. 7 of
+    seed + 10 with each observer config → {name: (force NRMSE %, length NRMSE %, decision episodes)}."""
     from actuator.evaluation import spans
     from actuator.length import estimator_for
     from actuator.observer import run_observer
 
-    ldc = {"noise_uh": 0.010, "drift_sigma_uh": 0.0}
+    ldc = {"noise_uh": noise_uh, "drift_sigma_uh": drift_uh}
     path = os.fspath(tmp_path / "isobaric.csv")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
@@ -138,6 +138,27 @@ def test_shape_test_decides_the_held_out_seeds_accelerating_crossing(tmp_path):
     assert result["off"][2], result["off"]  # the case the shape test is for
     force, length, wrong = result["on"]
     assert force <= 2.0 and length <= 5.0 and not wrong, result
+
+
+@pytest.mark.slow
+def test_the_running_report_holds_its_side_late_in_the_window(tmp_path, monkeypatch):
+    """Held-out seed 7 at the other paper-consistent budget (white noise 0.008 µH, drift 0.001 µH, no model-form
+    error; the user's path with the CLI's defaults).  At 149 s the force crosses the peak accelerating; the
+    window's running report shows the crossing, then 0.8 s in goes back to the turnaround on the velocity costs
+    until the end's shape test keeps the crossing 0.2 s later: a 2.2 N error for 0.2 s (measured).  With the
+    report's hysteresis raised to a close call's margin in the window's second half the report stays
+    (``actuator.passage._REPORT_HYST_LATE``; over seeds 0–15 at this budget 13 → 16 runs without an episode,
+    docs/observer.md).  The A/B sets the constant back to the first half's for the "before" run: no part is
+    replaced."""
+    from actuator import passage
+
+    on = _paper_budget_runs(tmp_path, 7, {"on": None}, noise_uh=0.008, drift_uh=0.001)["on"]
+    monkeypatch.setattr(passage, "_REPORT_HYST_LATE", passage._REPORT_HYST)
+    off = _paper_budget_runs(tmp_path, 7, {"off": None}, noise_uh=0.008, drift_uh=0.001)["off"]
+    assert off[2], off  # the case the late hysteresis is for
+    force, length, wrong = on
+    assert force <= 2.0 and length <= 5.0 and not wrong, (on, off)
+    assert force < off[0], (on, off)
 
 
 @pytest.mark.slow
