@@ -110,9 +110,9 @@ def test_fig7_targets_hold_where_the_papers_method_scores_the_papers_figure(tmp_
     paper's published figure: white noise 0.010 µH, no drift, no model-form error (the paper's method over
     eight seeds 3.82 %, the paper 3.79 %; docs/observer.md, *Which budgets reproduce the paper's own Fig. 7*).
     The user's path: ``ptca sim dataset isobaric / fig7 --ldc … --model-form 0`` → ``ptca calibrate``
-    defaults → the observer's defaults.  Measured over eight seeds: 1.47–1.60 % force, length 3.40 % mean, no
-    wrong passage — but on held-out seeds 8–15 three of eight decide passages the wrong way (3.97 % mean;
-    docs/observer.md, *Held-out seeds*), so this is a regression test of one good seed, not the target.
+    defaults → the observer's defaults.  Measured over seeds 0–15 (with the shape test and the running report's
+    late hysteresis): 1.46–1.74 % force, length 3.35–3.50 %, no decision episode in any (docs/observer.md, *The
+    running report's late hysteresis*); this test is one seed of those.
     Seed 1 here, where the paper's method (ptca's additions off) loses the branch once
     (6.19 %)."""
 
