@@ -29,8 +29,8 @@ hypothesis is pinned; the cheaper one is kept (it becomes the observer's state),
 During the window the reported estimate is the hypothesis that is cheaper *so far* (kink + drift up to
 this sample), with a hysteresis of ``_REPORT_HYST`` nats against flicker — the running MAP choice — raised to
 ``_REPORT_HYST_LATE`` in the window's second half, where the end's decision (with the shape test, below) is
-near and the velocity costs alone drift towards a turnaround; the decision at the end of the window is
-unchanged.  Cost: a copy of the observer's state per passage and
+near and late changes of the report were mostly undone by it (measured); the decision at the end of the window
+is unchanged.  Cost: a copy of the observer's state per passage and
 two steps per sample during the window.
 
 The peak touch (``ObserverConfig.passage_touch_s``): the check starts only when the estimate passes through the
