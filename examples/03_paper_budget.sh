@@ -1,9 +1,9 @@
 #!/bin/sh
 # The paper's Fig. 7 on the simulated sample whose reading makes the paper's own method score the paper's
 # published figure (3.79 %): white noise 0.010 uH, no drift, the shipped EMI spikes, and no model-form error
-# (--model-form 0). docs/observer.md, "Which budgets reproduce the paper's own Fig. 7", has the numbers
-# over sixteen seeds (ptca 2.76 % force NRMSE on average, 13 of 16 without a wrong passage; the paper's
-# method 4.34 %); this runs seed 1, one of the clean ones (about 10 s).
+# (--model-form 0). docs/observer.md, "The running report's late hysteresis", has the numbers over sixteen
+# seeds (ptca 1.57 % force NRMSE on average, 16 of 16 without a wrong passage; the paper's method 4.34 %,
+# "Which budgets reproduce the paper's own Fig. 7"); this runs seed 1 (about 10 s).
 # Run from the repository root:  sh examples/03_paper_budget.sh [OUTDIR]
 set -eu
 PTCA=${PTCA:-ptca}
