@@ -36,6 +36,7 @@ __all__ = [
     "lambdas",
     "inductance_uh",
     "dinductance_dforce",
+    "inductance_and_slope",
 ]
 
 N_PARAMS = 10
@@ -52,15 +53,24 @@ def lambdas(p: np.ndarray, pressure_mpa: float | np.ndarray) -> np.ndarray:
     return np.stack([p[2 * i] * pres + p[2 * i + 1] for i in range(5)])
 
 
-def inductance_uh(p: np.ndarray, force_n, pressure_mpa) -> np.ndarray:
-    """L(F, P) in µH, vectorised over broadcastable ``force_n`` and ``pressure_mpa``."""
-    l1, l2, l3, l4, l5 = lambdas(p, pressure_mpa)
+def _power_terms(l2, l3, l4, force_n):
+    """(F floored, F^λ4, F^λ2 · exp(λ3 F^λ4)) — the exponentials L and ∂L/∂F share, each clipped finite."""
     f = np.maximum(np.asarray(force_n, dtype=float), FORCE_FLOOR_N)
     logf = np.log(f)
     # F^λ2 · exp(λ3 F^λ4) = exp(λ2 ln F + λ3 exp(λ4 ln F)); one clipped exp keeps it finite.
-    inner = np.clip(l4 * logf, -_EXP_CLIP, _EXP_CLIP)
-    arg = np.clip(l2 * logf + l3 * np.exp(inner), -_EXP_CLIP, _EXP_CLIP)
-    return l1 * np.exp(arg) + l5
+    f_l4 = np.exp(np.clip(l4 * logf, -_EXP_CLIP, _EXP_CLIP))
+    return f, f_l4, np.exp(np.clip(l2 * logf + l3 * f_l4, -_EXP_CLIP, _EXP_CLIP))
+
+
+def _slope(l1, l2, l3, l4, f, f_l4, e):
+    # The product can still overflow to inf near F=0 for exotic exponents: clip to a huge finite.
+    return np.clip(l1 * e * (l2 + l3 * l4 * f_l4) / f, -1e300, 1e300)
+
+
+def inductance_uh(p: np.ndarray, force_n, pressure_mpa) -> np.ndarray:
+    """L(F, P) in µH, vectorised over broadcastable ``force_n`` and ``pressure_mpa``."""
+    l1, l2, l3, l4, l5 = lambdas(p, pressure_mpa)
+    return l1 * _power_terms(l2, l3, l4, force_n)[2] + l5
 
 
 def dinductance_dforce(p: np.ndarray, force_n, pressure_mpa) -> np.ndarray:
@@ -69,13 +79,16 @@ def dinductance_dforce(p: np.ndarray, force_n, pressure_mpa) -> np.ndarray:
     ∂L/∂F = λ1 F^λ2 e^(λ3 F^λ4) · (λ2/F + λ3 λ4 F^(λ4−1)).
     """
     l1, l2, l3, l4, _ = lambdas(p, pressure_mpa)
-    f = np.maximum(np.asarray(force_n, dtype=float), FORCE_FLOOR_N)
-    logf = np.log(f)
-    f_l4 = np.exp(np.clip(l4 * logf, -_EXP_CLIP, _EXP_CLIP))
-    arg = np.clip(l2 * logf + l3 * f_l4, -_EXP_CLIP, _EXP_CLIP)
-    d = l1 * np.exp(arg) * (l2 + l3 * l4 * f_l4) / f
-    # The product can still overflow to inf near F=0 for exotic exponents: clip to a huge finite.
-    return np.clip(d, -1e300, 1e300)
+    return _slope(l1, l2, l3, l4, *_power_terms(l2, l3, l4, force_n))
+
+
+def inductance_and_slope(lam, force_n) -> tuple[np.ndarray, np.ndarray]:
+    """L (µH) and ∂L/∂F (µH/N) at given λ1..λ5 (``lam``: five scalars, e.g. one pressure's :func:`lambdas`, or
+    an observer's with its swing gain folded in), vectorised over ``force_n``; the same expressions as
+    :func:`inductance_uh` and :func:`dinductance_dforce`, computing the shared exponentials once."""
+    l1, l2, l3, l4, l5 = lam
+    f, f_l4, e = _power_terms(l2, l3, l4, force_n)
+    return l1 * e + l5, _slope(l1, l2, l3, l4, f, f_l4, e)
 
 
 @dataclass(frozen=True)

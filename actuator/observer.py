@@ -912,16 +912,13 @@ class HybridObserver:
         ob = self._ob
         if ob is not None:
             inductance_uh = float(inductance_uh) - ob.update(float(inductance_uh), float(pressure_mpa), float(t_s))
-        if self._pc_shadow is not None:
-            ea = self._step1(inductance_uh, pressure_mpa, t_s)
-            if self._shape_on and not ea.rejected:
-                self._pc_buf.append((ea.t_s, inductance_uh, pressure_mpa, ea.force_n))
-            return passage_window(self, ea, self._pc_shadow._step1(inductance_uh, pressure_mpa, t_s))
         est = self._step1(inductance_uh, pressure_mpa, t_s)
-        if not self._pc_on:
-            return est
         if self._shape_on and not est.rejected:  # the raw readings the shape test fits (passage_shape)
             self._pc_buf.append((est.t_s, inductance_uh, pressure_mpa, est.force_n))
+        if self._pc_shadow is not None:
+            return passage_window(self, est, self._pc_shadow._step1(inductance_uh, pressure_mpa, t_s))
+        if not self._pc_on:
+            return est
         if not self._pc_in and abs(self._F - self._fpk) >= self._band:
             if est.filtered_inductance_uh < self._touch_l and self._touch_acc == 0.0:
                 return est  # fast path: outside the band and not in it before (_estimate refreshed the cache)

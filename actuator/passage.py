@@ -313,24 +313,29 @@ def _shape(obs, b, t: float, fpk: float) -> tuple[float, float]:
     # band entry: a rejected sample inside the band (a spike) makes the next one count as a new entry, on
     # whichever side the estimate then is (measured: a synthetic crossing whose estimate ran ahead of the force
     # "entered" from the falling side, and the shape test, told the force started there, chose the wrong side).
+    # One walk back through the buffer (time-ordered) collects the span too: everything after t_out, then back
+    # to t_out − _SHAPE_PRE_S.
     tf, w = obs._pc_tfork, obs._band
     entry = 0
-    t_out = math.nan
+    t_out = t0 = -math.inf
     inside = False  # walking back from the fork: first the sample(s) that left the band, then its dwell in it
+    rows = []
     for r in reversed(obs._pc_buf):
-        if r[0] > tf:
+        if r[0] < t0:
+            break
+        rows.append(r)
+        if entry or r[0] > tf:
             continue
         if abs(r[3] - fpk) < w:
             inside = True
         elif inside:
             entry, t_out = (1 if r[3] < fpk else -1), r[0]
-            break
-    t0 = t_out - _SHAPE_PRE_S
-    if entry == 0 or t - t0 > _SHAPE_MAX_S:
+            t0 = t_out - _SHAPE_PRE_S
+            if t - t0 > _SHAPE_MAX_S:
+                return 0.0, 0.0
+    if entry == 0 or len(rows) < _SHAPE_MIN_N or obs._pc_buf[0][0] > t_out:
         return 0.0, 0.0
-    rows = [r for r in obs._pc_buf if r[0] >= t0]
-    if len(rows) < _SHAPE_MIN_N or obs._pc_buf[0][0] > t_out:
-        return 0.0, 0.0
+    rows.reverse()
     ts, ls, ps, fs = (np.array(c) for c in zip(*rows, strict=True))
     if np.ptp(ps) > 4.0 * obs._p_dead:
         return 0.0, 0.0

@@ -19,14 +19,18 @@ the check's own white-acceleration prior (½ a² T / q_e²: without it a turnaro
 reading offset at the peak, fits as well as the crossing that really happened).  The check adds the
 difference to its velocity costs.
 
-Pure maths (numpy), no I/O; called once per passage check that runs its window out, not per sample
-(a median 6 ms, at most 18 ms, for both hypotheses from three starts each: 56 checks of a synthetic Fig. 7 on
-this 2-vCPU VM).
+Pure maths (numpy; L and ∂L/∂F from :mod:`actuator.model`, with its overflow clipping), no I/O; called once
+per passage check that runs its window out, not per sample (a median 6 ms, at most 18 ms, for both hypotheses
+from three starts each: 56 checks of a synthetic Fig. 7 on this 2-vCPU VM; the model's clipped exponentials,
+used since the sixteenth session's review instead of an unclipped copy, cost ≈ 0.6 ms of it, measured 2.7–2.9
+against 3.3–3.5 ms on one 2.5 s span).
 """
 
 from __future__ import annotations
 
 import numpy as np
+
+from actuator.model import inductance_and_slope
 
 __all__ = ["shape_costs", "explained"]
 
@@ -131,7 +135,7 @@ def shape_costs(t_s: np.ndarray, l_uh: np.ndarray, lam, entry_side: int, f_peak_
     if t.size < 4 or not span > 0.0:
         raise ValueError(f"shape_costs needs at least 4 samples over a positive span, got {t.size} over {span} s")
     b = _basis((t - t[0]) / span)
-    l1, l2, l3, l4, l5 = (float(v) for v in lam)
+    lam5 = tuple(float(v) for v in lam)
     inv = 1.0 / sigma_uh
 
     # the acceleration prior as one more residual: F'' = (4 f0 − 8 fm + 4 f1)/T² is constant over the span, and
@@ -152,12 +156,8 @@ def shape_costs(t_s: np.ndarray, l_uh: np.ndarray, lam, entry_side: int, f_peak_
         return rt, d
 
     def resjac(x):
-        f = np.maximum(b @ x, _F_MIN)
-        lf = np.log(f)
-        fl4 = np.exp(l4 * lf)
-        g = l1 * np.exp(l2 * lf + l3 * fl4)
-        d1 = g * (l2 + l3 * l4 * fl4) / f  # ∂L/∂F
-        rt, d = robust((g + l5 - y) * inv)
+        lv, d1 = inductance_and_slope(lam5, np.maximum(b @ x, _F_MIN))
+        rt, d = robust((lv - y) * inv)
         j = (d * d1 * inv)[:, None] * b
         if pri is None:
             return rt, j

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from scipy.optimize import least_squares, minimize
 
-from actuator.model import inductance_uh, lambdas
+from actuator.model import dinductance_dforce, inductance_and_slope, inductance_uh, lambdas
 from actuator.observer import peak_force_n
 from actuator.passage_shape import shape_costs
 from tests.synthetic import P_DEMO
@@ -188,3 +188,17 @@ def test_the_misfit_gate_uses_the_soft_l1_cost_moments():
     m2 = integrate.quad(lambda r: cost(r) ** 2 * pdf(r), -np.inf, np.inf)[0]
     assert ps._COST_MEAN == pytest.approx(m1, rel=1e-9) and ps._COST_VAR == pytest.approx(m2 - m1 * m1, rel=1e-9)
     assert ps.explained(300 * m1, 300) and not ps.explained(300 * 0.8, 300)
+
+
+@pytest.mark.parametrize("pres", [0.0, 0.3, 0.65])
+def test_inductance_and_slope_is_the_models_two_functions(pres):
+    """The shape test's L and ∂L/∂F at one pressure's λ are :func:`inductance_uh` and :func:`dinductance_dforce`
+    to the bit, finite at F = 0 and far outside Ω_F, and the slope is the derivative (central differences)."""
+    f = np.concatenate([[0.0, 1e-12], np.linspace(1e-3, 60.0, 400)])
+    lv, d1 = inductance_and_slope(tuple(float(v) for v in lambdas(P_DEMO, pres)), f)
+    np.testing.assert_array_equal(lv, inductance_uh(P_DEMO, f, pres))
+    np.testing.assert_array_equal(d1, dinductance_dforce(P_DEMO, f, pres))
+    assert np.all(np.isfinite(lv)) and np.all(np.isfinite(d1))
+    g, h = np.linspace(0.2, 4.5, 50), 1e-6
+    fd = (inductance_uh(P_DEMO, g + h, pres) - inductance_uh(P_DEMO, g - h, pres)) / (2 * h)
+    np.testing.assert_allclose(inductance_and_slope(tuple(lambdas(P_DEMO, pres)), g)[1], fd, rtol=1e-6, atol=1e-9)
