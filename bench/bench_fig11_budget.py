@@ -3,7 +3,7 @@ ptca's defaults.
 
 The companion of ``bench_observer_budget_map.py`` (Fig. 7) for the paper's other single-actuator result with
 a published error (Fig. 11: force RMSE 0.026 / 0.035 N, |error| ≤ 0.09 N).  Per budget point (white noise
-µH rms, drift µH rms with τ 60 s, model-form error × the shipped ``shape_cubic``) and seed: the isobaric
+µH rms, drift µH rms with τ 60 s, model-form error × ``shape_cubic``, 1 the pooled-fit amplitude) and seed: the isobaric
 calibration set at 50 Hz with that budget, ``ptca calibrate`` defaults, then ``ptca reproduce``'s two Fig. 11
 trials — (a) the length loop closed on the laser, (b) on the self-sensed length (``sim.reproduce.experiments
 .fig11``, seed S) — once with the paper's method (the hybrid observer with ptca's additions off) and once
@@ -73,7 +73,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--points", nargs="+", default=["0.010,0,0", "0.015,0.01,1"], metavar="W,D,S",
                     help="budget points: white noise uH, drift uH, model-form scale (default 0.010,0,0 and the "
-                    "shipped 0.015,0.01,1)")
+                    "pooled-fit 0.015,0.01,1)")
     ap.add_argument("--seeds", default="0,1,2,3", help="comma-separated seeds (default 0,1,2,3)")
     ap.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
     args = ap.parse_args(argv)

@@ -12,7 +12,8 @@ calibration (``ptca calibrate`` defaults on ``ptca sim dataset isobaric --rate-h
 * ``gain``: the defaults on the ``--swing-gain`` calibration;
 * ``gain+ob``: the same with ``offset_bounds=True`` (``ptca estimate --offset-bounds``).
 
-The budget's parts (the simulator ships 0.015 µH, 0.01 µH and 1):
+The budget's parts (the simulator's default since 2026-12-15: 0.009 µH, 0 and 0, where the paper's method scores
+the paper's Fig. 7 figure; its pooled-fit budget, the default before: 0.015 µH, 0.01 µH and 1):
 
 * ``--noise``: white noise of each LDC sample (µH rms; ``sensors.json`` ``ldc1614.noise_uh``);
 * ``--drift``: the slow Ornstein–Uhlenbeck drift (µH rms, τ 60 s; ``drift_sigma_uh``), in the calibration
@@ -87,7 +88,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--noise", default="0.008,0.015", help="LDC white noise values, µH rms (default 0.008,0.015)")
     ap.add_argument("--drift", default="0,0.001,0.003,0.01",
                     help="LDC drift values, µH rms, tau 60 s (default 0,0.001,0.003,0.01)")
-    ap.add_argument("--shape", default="0,1", help="scales of the model-form error (default 0,1; 1 = as shipped)")
+    ap.add_argument("--shape", default="0,1",
+                    help="scales of the model-form error (default 0,1; 1 = the pooled-fit amplitude)")
     ap.add_argument("--seeds", default="0,1,2,3", help="comma-separated seeds (default 0,1,2,3)")
     ap.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
     args = ap.parse_args(argv)

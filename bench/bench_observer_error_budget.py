@@ -1,11 +1,12 @@
 """How the simulated Fig. 7 depends on the simulator's inductance error budget (model-form error and drift).
 
-The shipped simulator (``sim/data/actuator.json``, ``sensors.json``) gives the true L(F, P) a model-form error
-(``shape_cubic``: an S-shaped pressure dependence of the swing that no λi linear in P can follow) and the LDC
-a slow drift (``drift_sigma_uh``, Ornstein–Uhlenbeck, τ 60 s).  Both were *chosen* — the former tuned so that
-one actuator's calibration scores the paper's R² ≈ 0.96, which the paper reports for one model over 27
-actuators.  This benchmark scales both by a factor α (α = 1: as shipped, α = 0: neither; white noise, EMI
-spikes and the residual L–F hysteresis always stay) and prints, per α and seed:
+The simulator's pooled-fit budget (``sim/data/ldc_pooled_fit.json`` with ``--model-form 1``: its default until
+2026-12-15) gives the true L(F, P) a model-form error (``shape_cubic``: an S-shaped pressure dependence of the
+swing that no λi linear in P can follow) and the LDC white noise 0.015 µH and a slow drift (``drift_sigma_uh``
+0.01 µH, Ornstein–Uhlenbeck, τ 60 s).  Both errors were *chosen* — the former tuned so that one actuator's
+calibration scores the paper's R² ≈ 0.96, which the paper reports for one model over 27 actuators.  This
+benchmark scales both by a factor α (α = 1: the pooled-fit budget, α = 0: neither; the pooled budget's white
+noise, EMI spikes and the residual L–F hysteresis always stay) and prints, per α and seed:
 
 * the calibration's R² and RMSE (``ptca calibrate`` defaults on ``ptca sim dataset isobaric --rate-hz 50``);
 * ``peak err``: the largest error of the fitted model's peak height max_F L(F, P) against the simulator's
@@ -88,8 +89,8 @@ def fig7_scores(est: dict, cols: dict) -> tuple[float, float, int, float]:
 
 
 def budget_params(noise_uh: float, drift_uh: float, shape: float):
-    """The shipped simulator parameters with the LDC's white noise and drift set (µH rms) and the model-form
-    error scaled by ``shape`` (also used by ``bench_observer_budget_map.py``)."""
+    """The simulator's parameters with the LDC's white noise and drift set (µH rms) and the model-form error at
+    ``shape`` × ``shape_cubic`` (1: the pooled-fit amplitude; also used by ``bench_observer_budget_map.py``)."""
     from sim.physics import load_params
 
     sp = load_params()
@@ -99,12 +100,18 @@ def budget_params(noise_uh: float, drift_uh: float, shape: float):
     return dataclasses.replace(sp, sensors=sensors).with_model_form(shape)
 
 
-def scaled_params(alpha: float, errors: str = "both"):
-    """The shipped simulator parameters with the model-form error and the drift scaled by ``alpha``
-    (``errors`` "shape": the drift off, "drift": the model-form error off)."""
-    from sim.physics import load_params
+def pooled_ldc() -> dict:
+    """The ``ldc1614`` block of ``sim/data/ldc_pooled_fit.json`` (the simulator's default budget until
+    2026-12-15; with the model-form error × 1 it scores the paper's pooled R²)."""
+    from sim.physics import DATA_DIR
 
-    ldc = load_params().sensors["ldc1614"]
+    return dict(json.loads((DATA_DIR / "ldc_pooled_fit.json").read_text())["ldc1614"])
+
+
+def scaled_params(alpha: float, errors: str = "both"):
+    """The pooled-fit budget's parameters with the model-form error and the drift scaled by ``alpha``
+    (``errors`` "shape": the drift off, "drift": the model-form error off)."""
+    ldc = pooled_ldc()
     a_shape = 0.0 if errors == "drift" else alpha
     a_drift = 0.0 if errors == "shape" else alpha
     return budget_params(float(ldc["noise_uh"]), a_drift * float(ldc.get("drift_sigma_uh", 0.0)), a_shape)
@@ -202,11 +209,12 @@ def _floats(text: str, what: str, ap: argparse.ArgumentParser, cast=float) -> li
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--alphas", default="0,0.05,0.1,0.3,1",
-                    help="scales of the model-form error and drift (default 0,0.05,0.1,0.3,1; 1 = as shipped)")
+                    help="scales of the model-form error and drift (default 0,0.05,0.1,0.3,1; 1 = the pooled-fit "
+                    "budget)")
     ap.add_argument("--seeds", default="0,1,2", help="comma-separated seeds (default 0,1,2)")
     ap.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
     ap.add_argument("--errors", choices=("both", "shape", "drift"), default="both",
-                    help="which of the simulator's errors alpha scales; the other one is off (default both)")
+                    help="which of the pooled budget's errors alpha scales; the other one is off (default both)")
     ap.add_argument("--offset-bounds", action="store_true",
                     help="run the Fig. 7 observer with ObserverConfig(offset_bounds=True) (Fig. 11 as always)")
     args = ap.parse_args(argv)

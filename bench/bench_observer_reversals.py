@@ -9,11 +9,12 @@ of :func:`actuator.observer.run_observer` in three configurations, side by side 
 
 Data sets:
 
-* ``sim``: the simulator's Fig. 7 as shipped — ``ptca sim dataset isobaric --rate-hz 50 --seed S`` →
-  ``calibrate`` → ``ptca sim dataset fig7 --seed S+10`` (100 Hz, a stage at 10 mm/s reversing at 170 %);
-* ``sim-exact``: the same without the simulator's model-form error and drift (``shape_cubic`` = 0,
-  ``drift_sigma_uh`` = 0; noise, spikes and the residual L–F hysteresis stay), to separate what the
-  observer does from what the fitted model cannot represent;
+* ``sim``: the simulator's Fig. 7 with its default budget — ``ptca sim dataset isobaric --rate-hz 50 --seed S``
+  → ``calibrate`` → ``ptca sim dataset fig7 --seed S+10`` (100 Hz, a stage at 10 mm/s reversing at 170 %; since
+  2026-12-15 no model-form error and no drift, white noise 0.009 µH);
+* ``sim-pooled``: the same on the pooled-fit budget (``sim/data/ldc_pooled_fit.json``, model-form error × 1;
+  the default until 2026-12-15), to separate what the observer does from what the fitted model cannot
+  represent;
 * ``stage``: ``tests/synthetic.stage_trace`` (demo parameters, q = 1 N/s², 100 Hz, 1 % spikes).
 
 Takes 2–7 min on 2 CPUs (``--jobs``; 6.5 min on this VM with CI running alongside).  Deterministic:
@@ -39,6 +40,7 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "bench"))
 
 CONFIGS = ("paper", "no-gain", "default")
 
@@ -68,11 +70,12 @@ def _sim_job(kind: str, seed: int) -> dict:
 
     warnings.simplefilter("ignore", RuntimeWarning)
     sp = load_params()
-    if kind == "sim-exact":
+    if kind == "sim-pooled":
+        from bench_observer_error_budget import pooled_ldc
+
         sensors = json.loads(json.dumps(sp.sensors))
-        sensors["ldc1614"]["drift_sigma_uh"] = 0.0
-        sp = dataclasses.replace(sp, inductance=dataclasses.replace(sp.inductance, shape_cubic=0.0),
-                                 sensors=sensors)
+        sensors["ldc1614"].update(pooled_ldc())
+        sp = dataclasses.replace(sp, sensors=sensors).with_model_form(1.0)
     plant.load_params = lambda d=None: sp  # this worker process only: the rig reads its physics here
     with tempfile.TemporaryDirectory() as d:
         path = os.path.join(d, "iso.csv")
@@ -117,7 +120,7 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(f"--seeds must be comma-separated integers, got {args.seeds!r}")
     if not seeds or args.jobs < 1:
         ap.error("need at least one seed and --jobs >= 1")
-    jobs = [(_sim_job, (k, s)) for k in ("sim", "sim-exact") for s in seeds]
+    jobs = [(_sim_job, (k, s)) for k in ("sim", "sim-pooled") for s in seeds]
     jobs += [(_stage_job, (n, s)) for n in (0.01, 0.015) for s in seeds[:2]]
     with ProcessPoolExecutor(args.jobs) as ex:
         rows = list(ex.map(_run, jobs))

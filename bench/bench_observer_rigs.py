@@ -16,15 +16,17 @@ paper 3.79 %), the largest force error (N; paper 0.53 N), the length NRMSE (the 
 hysteresis-aware length model, ``ptca estimate``'s default; target 5 %, paper 11.03 %) and the decision
 episodes (|force error| > 1 N for >= 0.1 s: a passage through the peak decided the wrong way).
 
-Budgets (``--budgets``): ``paper`` = white noise 0.010 µH, no drift, no model-form error (where the paper's
-method reproduces the paper's own Fig. 7 figure on the shipped actuator: docs/observer.md), ``shipped`` = the
-simulator as shipped (0.015 µH, drift 0.01 µH rms, model-form error × 1).  The model-form error scales the
-swing as on the shipped actuator.
+Budgets (``--budgets``): ``default`` = the simulator's default (since 2026-12-15: white noise 0.009 µH, no
+drift, no model-form error, where the paper's method scores the paper's own Fig. 7 figure on the shipped
+actuator: docs/sim.md), ``paper`` = white noise 0.010 µH, no drift, no model-form error (the budget of the
+earlier measurements, docs/observer.md), ``pooled`` = the pooled-fit budget (0.015 µH, drift 0.01 µH rms,
+model-form error × 1; the simulator's default until 2026-12-15).  The model-form error scales the swing as on
+the shipped actuator.
 
 Deterministic.  5-10 s per run on one CPU of this 2-vCPU VM (a 160 mm rig's take longer: the stage travels
 further at the same speed); the defaults (11 rigs, 2 budgets, 2 seeds) take about 3 min on 2 workers.
 
-    .venv/bin/python bench/bench_observer_rigs.py [--rigs all|NAME,...] [--budgets paper,shipped]
+    .venv/bin/python bench/bench_observer_rigs.py [--rigs all|NAME,...] [--budgets default,pooled]
         [--seeds 0,1] [--jobs 2] [--set FIELD=VALUE ...]
 """
 
@@ -45,8 +47,22 @@ sys.path.insert(0, str(ROOT / "bench"))
 
 from bench_observer_error_budget import _floats, fig7_scores, run_parallel  # noqa: E402
 
-#: budget name -> the LDC's white noise (µH rms), its drift (µH rms, τ 60 s), the model-form error's scale
-BUDGETS = {"paper": (0.010, 0.0, 0.0), "shipped": (0.015, 0.01, 1.0)}
+
+def _budgets() -> dict[str, tuple[float, float, float]]:
+    """budget name -> the LDC's white noise (µH rms), its drift (µH rms, τ 60 s), the model-form error's scale;
+    ``default`` and ``pooled`` read from the simulator's data files."""
+    from bench_observer_error_budget import pooled_ldc
+
+    from sim.physics import load_params
+
+    sp = load_params()
+    ldc, pooled = sp.sensors["ldc1614"], pooled_ldc()
+    return {"default": (float(ldc["noise_uh"]), float(ldc.get("drift_sigma_uh", 0.0)), sp.inductance.model_form),
+            "paper": (0.010, 0.0, 0.0),
+            "pooled": (float(pooled["noise_uh"]), float(pooled["drift_sigma_uh"]), 1.0)}
+
+
+BUDGETS = _budgets()
 
 
 def _job(rig: str, budget: str, seed: int, overrides: dict) -> dict:
@@ -84,7 +100,8 @@ def main(argv: list[str] | None = None) -> int:
                                  epilog="rigs (sim/data/rig_family.json): "
                                  + "; ".join(f"{k} ({v.x0_mm:g} mm): {v.about}" for k, v in family.items()))
     ap.add_argument("--rigs", default="all", help="comma-separated rig names, or all (default)")
-    ap.add_argument("--budgets", default="paper,shipped", help="comma-separated: paper, shipped (default both)")
+    ap.add_argument("--budgets", default="default,pooled",
+                    help="comma-separated: default, paper, pooled (default: default,pooled)")
     ap.add_argument("--seeds", default="0,1", help="comma-separated seeds (default 0,1)")
     ap.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
     ap.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",

@@ -28,12 +28,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                     "L(F, P): late-peak, small-swing, ...; default the shipped one)")
     ds.add_argument("--rate-hz", type=float, default=100.0, help="sample rate (default 100)")
     ds.add_argument("--ldc", default=None, metavar="BUDGET.json",
-                    help="the LDC's white noise, drift and spikes from this budget file (ptca noise -o) instead of "
-                    "sim/data/sensors.json")
+                    help="the LDC's white noise, drift and spikes from this budget file (ptca noise -o, or "
+                    "sim/data/ldc_pooled_fit.json) instead of sim/data/sensors.json")
     ds.add_argument("--model-form", type=float, default=None, metavar="SCALE",
                     help="scale of the simulated sample's model-form error, the part of its L(F, P) that the "
-                    "paper's model cannot follow (sim/data/actuator.json shape_cubic x SCALE; 0 = the paper's "
-                    "model exact, default 1 = as shipped)")
+                    "paper's model cannot follow (sim/data/actuator.json shape_cubic x SCALE; default 0 = the "
+                    "paper's model exact; 1 = the amplitude of the paper's pooled R^2, which with --ldc "
+                    "sim/data/ldc_pooled_fit.json is the simulator's default before 2026-12-15)")
     ds.add_argument("--duration-s", type=float, default=None, metavar="S",
                     help="length of the rest (default 600 s) and fig11 (default 120 s) data sets")
     ds.add_argument("--continuous", action="store_true",

@@ -132,8 +132,11 @@ class InductanceParams:
     residual_play_threshold_n: float = 0.4
     #: δ: largest lag of the force the inductance follows behind the true force (N), < r.
     residual_lag_n: float = 0.04
-    #: a3: relative amplitude of the S-shaped (cubic in P) deviation of the swing, |a3| ≤ 0.2.
+    #: a3: relative amplitude of the S-shaped (cubic in P) deviation of the swing, |a3 × model_form| ≤ 0.2.
     shape_cubic: float = 0.0
+    #: scale applied to ``shape_cubic`` (0: the paper's L(F, P) exact, 1: the full amplitude); the effective
+    #: amplitude is :attr:`shape_a3`.
+    model_form: float = 1.0
     #: pressure range [P_lo, P_hi] the shape deviation spans; zero outside it.
     shape_pressure_range_mpa: tuple[float, float] = (0.0, 0.65)
     ripple_amplitude_uh: float = 0.0
@@ -145,15 +148,22 @@ class InductanceParams:
             raise ValueError("inductance: p needs 10 values")
         if self.residual_play_threshold_n <= 0 or self.ripple_period_n <= 0:
             raise ValueError("inductance: residual_play_threshold_n and ripple_period_n must be > 0")
-        if not abs(self.shape_cubic) <= SHAPE_MAX:
-            raise ValueError(f"inductance: |shape_cubic| must be <= {SHAPE_MAX} (the model-form error "
-                             "would exceed 25 % of the slope of L(F))")
+        if not (math.isfinite(self.model_form) and self.model_form >= 0):
+            raise ValueError(f"inductance: model_form must be a finite number >= 0, got {self.model_form}")
+        if not abs(self.shape_cubic) <= SHAPE_MAX or not abs(self.shape_a3) <= SHAPE_MAX:
+            raise ValueError(f"inductance: |shape_cubic| and |shape_cubic x model_form| must be <= {SHAPE_MAX} "
+                             "(the model-form error would exceed 25 % of the slope of L(F))")
         if not 0.0 <= self.residual_lag_n < self.residual_play_threshold_n:
             raise ValueError("inductance: 0 <= residual_lag_n < residual_play_threshold_n is required "
                              "(else the lagged force stops rising with the force)")
         lo, hi = self.shape_pressure_range_mpa
         if not hi > lo:
             raise ValueError("inductance: shape_pressure_range_mpa must be increasing")
+
+    @property
+    def shape_a3(self) -> float:
+        """The model-form error's effective amplitude: ``shape_cubic`` × ``model_form``."""
+        return self.shape_cubic * self.model_form
 
 
 @dataclass(frozen=True)
@@ -188,9 +198,10 @@ class SimParams:
         return replace(self, inductance=replace(self.inductance, p=tuple(float(v) for v in p)))
 
     def with_model_form(self, scale: float, rig: str = "") -> SimParams:
-        """Copy with the model-form error scaled: ``shape_cubic`` × ``scale`` (0: the paper's L(F, P) exact).
-        ``ValueError`` naming the rig for a negative or non-finite scale, or one that puts ``|shape_cubic|`` above
-        ``SHAPE_MAX``."""
+        """Copy with the model-form error at ``scale`` × ``shape_cubic`` (0: the paper's L(F, P) exact; 1: the
+        amplitude tuned to the paper's pooled R², ``actuator.json``).  Replaces the file's ``model_form``; it does
+        not multiply it.  ``ValueError`` naming the rig for a negative or non-finite scale, or one that puts the
+        amplitude above ``SHAPE_MAX``."""
         if not (math.isfinite(scale) and scale >= 0):
             raise ValueError(f"rig {rig}: model_form must be a finite number >= 0, got {scale}")
         a3 = scale * self.inductance.shape_cubic
@@ -198,7 +209,7 @@ class SimParams:
             top = SHAPE_MAX / abs(self.inductance.shape_cubic) if self.inductance.shape_cubic else math.inf
             raise ValueError(f"rig {rig}: model_form {scale:g} puts shape_cubic at {a3:g}; it must be in "
                              f"0..{top:.3g} (|shape_cubic| <= {SHAPE_MAX})")
-        return replace(self, inductance=replace(self.inductance, shape_cubic=a3))
+        return replace(self, inductance=replace(self.inductance, model_form=float(scale)))
 
 
 def load_params(data_dir: str | Path | None = None) -> SimParams:
@@ -264,7 +275,7 @@ def shape_factor(ip: InductanceParams, pressure_mpa: float) -> float:
     lo, hi = ip.shape_pressure_range_mpa
     x = (pressure_mpa - lo) / (hi - lo)
     x = 0.0 if x < 0.0 else (1.0 if x > 1.0 else x)
-    return ip.shape_cubic * _B3 * x * (1.0 - x) * (2.0 * x - 1.0)
+    return ip.shape_a3 * _B3 * x * (1.0 - x) * (2.0 * x - 1.0)
 
 
 def true_inductance_uh(ip: InductanceParams, force_n, pressure_mpa):
@@ -282,7 +293,7 @@ def true_inductance_uh(ip: InductanceParams, force_n, pressure_mpa):
     u = inductance_uh(p, f, pr) - l5
     lo, hi = ip.shape_pressure_range_mpa
     x = np.clip((pr - lo) / (hi - lo), 0.0, 1.0)
-    s = ip.shape_cubic * _B3 * x * (1.0 - x) * (2.0 * x - 1.0)
+    s = ip.shape_a3 * _B3 * x * (1.0 - x) * (2.0 * x - 1.0)
     out = l5 + (1.0 + s) * u
     if ip.ripple_amplitude_uh:
         out = out + ip.ripple_amplitude_uh * np.sin(2.0 * np.pi * f / ip.ripple_period_n)

@@ -57,7 +57,7 @@ class RigConfig:
     ldc_drift_uh: float | None = None
     ldc_drift_tau_s: float | None = None
     #: scale of the model-form error (``actuator.json`` ``inductance.shape_cubic`` × this; 0 = none, the paper's
-    #: L(F, P) exact; None or 1 = as shipped)
+    #: L(F, P) exact; 1 = the amplitude tuned to the paper's pooled R²; None = the file's ``model_form``, 0)
     model_form: float | None = None
     params_dir: str | None = None
 

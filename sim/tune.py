@@ -6,8 +6,9 @@ stiffening and the pressure coefficient c (the stop weights are fixed by the loo
 ``scipy.optimize.least_squares`` until the paper's linear fit F = k(x − x0) + cP gives
 k = 38.6 N/m, c = 1.631 N/MPa and the peak force is 4.6 N (paper Sec. III-A).
 
-``python -m sim.tune inductance`` (~1 min): with the LDC noise and drift of ``sensors.json`` (chosen,
-not tuned) and the residual play fixed, finds the amplitude ``shape_cubic`` of the model-form error
+``python -m sim.tune inductance`` (~1 min): with the LDC noise and drift of ``ldc_pooled_fit.json`` (chosen,
+not tuned; the simulator's default until 2026-12-15) and the residual play fixed, finds the amplitude
+``shape_cubic`` of the model-form error
 (the S-shaped pressure dependence of the swing, :func:`sim.physics.shape_factor`) by bisection so that
 ptca's own calibration (:func:`actuator.calibration.fit_inductance_model`, default options, the
 samples ``ptca calibrate`` uses) of the isobaric data set at 50 Hz, seed 0, scores R² = 0.963
@@ -24,7 +25,7 @@ import numpy as np
 from sim import datasets
 from sim.physics import SimParams, load_params
 
-__all__ = ["linear_fit", "force_params", "inductance_fit", "with_shape", "main"]
+__all__ = ["linear_fit", "force_params", "inductance_fit", "with_shape", "pooled_budget", "main"]
 
 #: Target of the inductance tuning: ptca's calibration R² on the isobaric set (50 Hz, seed 0).
 R2_TARGET = 0.963
@@ -53,9 +54,19 @@ def linear_fit(columns: dict, x0_mm: float = 100.0) -> tuple[float, float, float
 
 
 def with_shape(base: SimParams, shape_cubic: float) -> SimParams:
-    """Copy with another model-form amplitude (3 decimals, as in the data file)."""
+    """Copy with another model-form amplitude (3 decimals, as in the data file), applied in full
+    (``model_form`` 1)."""
     return dataclasses.replace(base, inductance=dataclasses.replace(
-        base.inductance, shape_cubic=round(float(shape_cubic), 3)))
+        base.inductance, shape_cubic=round(float(shape_cubic), 3), model_form=1.0))
+
+
+def pooled_budget() -> dict:
+    """The LDC budget the amplitude is tuned with: ``sim/data/ldc_pooled_fit.json`` (its ``ldc1614`` block)."""
+    import json
+
+    from sim.physics import DATA_DIR
+
+    return dict(json.loads((DATA_DIR / "ldc_pooled_fit.json").read_text())["ldc1614"])
 
 
 def inductance_fit(columns: dict) -> tuple[float, float]:
@@ -86,12 +97,13 @@ def tune_inductance() -> None:
     from scipy.optimize import brentq
 
     base = load_params()
+    ldc = {k: v for k, v in pooled_budget().items() if k != "provenance"}
 
     def r2(a: float) -> tuple[float, float]:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)
             out = _with_params(with_shape(base, a),
-                               lambda: inductance_fit(datasets.isobaric(rate_hz=50.0, seed=0).columns))
+                               lambda: inductance_fit(datasets.isobaric(rate_hz=50.0, seed=0, ldc=ldc).columns))
         print(f"  shape_cubic {a:.3f}: R^2 {out[0]:.4f}, RMSE {out[1]:.4f} uH", flush=True)
         return out
 

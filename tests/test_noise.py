@@ -121,10 +121,12 @@ def test_peak_depth_is_where_the_model_falls_by_the_offset():
 
 
 def test_cli_measures_the_simulated_rig_and_feeds_the_simulator(tmp_path):
-    """The simulator's shipped LDC (white 0.015 µH, drift 0.01 µH / 60 s, spikes 2e-4) measured from its own
-    rest recording; the budget written, edited, fed back with --ldc and measured again."""
+    """The simulator's pooled-fit LDC budget (``sim/data/ldc_pooled_fit.json``: white 0.015 µH, drift 0.01 µH /
+    60 s, spikes 2e-4; the budget with drift the repository ships) measured from a rest recording; the budget
+    written, edited, fed back with --ldc and measured again."""
     rest = tmp_path / "rest.csv"
-    r = ptca("sim", "dataset", "rest", "-o", rest, "--rate-hz", 50, "--duration-s", 900, "--quiet", cwd=tmp_path)
+    r = ptca("sim", "dataset", "rest", "-o", rest, "--rate-hz", 50, "--duration-s", 900, "--quiet",
+             "--ldc", REPO / "sim" / "data" / "ldc_pooled_fit.json", cwd=tmp_path)
     assert r.returncode == 0, r.stderr
     budget = tmp_path / "budget.json"
     r = ptca("noise", rest, "-o", budget, cwd=tmp_path)

@@ -50,10 +50,10 @@ def test_fig11_weight_change_does_not_send_the_estimate_to_the_far_branch(cli_pa
 
 @pytest.mark.slow
 def test_fig7_targets_hold_on_a_rig_whose_reading_does_not_drift(tmp_path):
-    """Issue 2's Fig. 7 targets where the reading's error is white noise (0.008 µH) with the simulator's full
-    model-form error but no drift — the budget under which the paper's own method reproduces its rig's
-    behaviour (docs/observer.md, *Which error budget each observer survives*): the user's path, ``ptca sim
-    dataset isobaric / fig7 --ldc`` → ``ptca calibrate --swing-gain`` → the observer's defaults.  Measured
+    """Issue 2's Fig. 7 targets where the reading's error is white noise (0.008 µH) with the full model-form error
+    (``--model-form 1``, the amplitude of the pooled-fit budget) but no drift (docs/observer.md, *Which error
+    budget each observer survives*): the user's path, ``ptca sim dataset isobaric / fig7 --ldc … --model-form
+    1`` → ``ptca calibrate --swing-gain`` → the observer's defaults.  Measured
     over eight seeds: 1.61–1.73 % force, 3.38–3.44 % length, no wrong passage (held-out seeds 8–15, 2026-12-15:
     1.64–1.77 %, none either); here seed 3."""
     from actuator.calibration import CalibrationOptions
@@ -65,10 +65,10 @@ def test_fig7_targets_hold_on_a_rig_whose_reading_does_not_drift(tmp_path):
     path = os.fspath(tmp_path / "isobaric.csv")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
-        datasets.write_csv(datasets.isobaric(rate_hz=50.0, seed=3, ldc=ldc), path)
+        datasets.write_csv(datasets.isobaric(rate_hz=50.0, seed=3, ldc=ldc, model_form=1.0), path)
         params = calibrate([read_recording(path)], CalibrationOptions(fit_swing_gain=True)).params
     assert params.swing_gain is not None
-    c = datasets.fig7(seed=13, ldc=ldc).columns
+    c = datasets.fig7(seed=13, ldc=ldc, model_form=1.0).columns
     out = run_observer(params, c["t_s"], c["inductance_uH"], c["pressure_MPa"],
                        length_estimator=estimator_for(params))
     f, x = c["true_force_N"], c["true_length_mm"]
@@ -78,21 +78,24 @@ def test_fig7_targets_hold_on_a_rig_whose_reading_does_not_drift(tmp_path):
     assert force <= 2.0 and length <= 5.0 and not wrong, (force, length, wrong)
 
 
-def _paper_budget_runs(tmp_path, seed: int, configs: dict, noise_uh: float = 0.010, drift_uh: float = 0.0) -> dict:
+def _paper_budget_runs(tmp_path, seed: int, configs: dict, noise_uh: float | None = 0.010,
+                       drift_uh: float = 0.0) -> dict:
     """The user's path at a paper-consistent budget (by default white noise 0.010 µH, no drift; no model-form
-    error): ``ptca sim dataset isobaric --rate-hz 50`` of ``seed`` → ``ptca calibrate`` defaults → Fig. 7 of
-    seed + 10 with each observer config → {name: (force NRMSE %, length NRMSE %, decision episodes)}."""
+    error; ``noise_uh=None``: the simulator's default budget): ``ptca sim dataset isobaric --rate-hz 50`` of
+    ``seed`` → ``ptca calibrate`` defaults → Fig. 7 of seed + 10 with each observer config → {name: (force
+    NRMSE %, length NRMSE %, decision episodes)}."""
     from actuator.evaluation import spans
     from actuator.length import estimator_for
     from actuator.observer import run_observer
 
-    ldc = {"noise_uh": noise_uh, "drift_sigma_uh": drift_uh}
+    ldc = None if noise_uh is None else {"noise_uh": noise_uh, "drift_sigma_uh": drift_uh}
+    mf = None if noise_uh is None else 0.0
     path = os.fspath(tmp_path / "isobaric.csv")
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
-        datasets.write_csv(datasets.isobaric(rate_hz=50.0, seed=seed, ldc=ldc, model_form=0.0), path)
+        datasets.write_csv(datasets.isobaric(rate_hz=50.0, seed=seed, ldc=ldc, model_form=mf), path)
         params = calibrate([read_recording(path)]).params
-    c = datasets.fig7(seed=seed + 10, ldc=ldc, model_form=0.0).columns
+    c = datasets.fig7(seed=seed + 10, ldc=ldc, model_form=mf).columns
     f, x = c["true_force_N"], c["true_length_mm"]
     result = {}
     for name, cfg in configs.items():
@@ -119,6 +122,24 @@ def test_fig7_targets_hold_where_the_papers_method_scores_the_papers_figure(tmp_
     from actuator.observer import ObserverConfig
 
     result = _paper_budget_runs(tmp_path, 1, {"paper": ObserverConfig.paper_method(), "ptca": None})
+    assert result["paper"][2], result["paper"]  # the case the passage check is for
+    force, length, wrong = result["ptca"]
+    assert force <= 2.0 and length <= 5.0 and not wrong, result
+
+
+@pytest.mark.slow
+def test_fig7_targets_hold_on_the_default_simulator(tmp_path):
+    """Issue 2's Fig. 7 targets on the simulator as it ships (no ``--ldc``, no ``--model-form``): white noise
+    0.009 µH, no drift, no model-form error, the budget at which the paper's own method scores the paper's
+    figure (3.74 % over seeds 0–15 against 3.79 %; docs/sim.md, *The default budget*).  Measured over those
+    seeds with ptca's defaults: 1.39–1.66 % force, 3.34–3.48 % length, no decision episode in any.  Seed 1
+    here, where the paper's method loses the branch once (6.00 %)."""
+    from actuator.observer import ObserverConfig
+    from sim.physics import load_params
+
+    ldc, ip = load_params().sensors["ldc1614"], load_params().inductance
+    assert (ldc["noise_uh"], ldc["drift_sigma_uh"], ip.shape_a3) == (0.009, 0.0, 0.0)  # what the docstring says
+    result = _paper_budget_runs(tmp_path, 1, {"paper": ObserverConfig.paper_method(), "ptca": None}, noise_uh=None)
     assert result["paper"][2], result["paper"]  # the case the passage check is for
     force, length, wrong = result["ptca"]
     assert force <= 2.0 and length <= 5.0 and not wrong, result

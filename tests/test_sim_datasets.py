@@ -78,18 +78,19 @@ def test_cli_rig_sets_the_actuator_and_its_length(tmp_path):
 
 
 def test_model_form_scales_the_error_the_papers_model_cannot_follow(tmp_path, capsys):
-    """``--model-form 0`` makes the paper's L(F, P) exact for the simulated sample (the same noise otherwise):
-    the reading then differs from the shipped sample's only by the model-form error, which is zero at
+    """``--model-form 0`` (the default) makes the paper's L(F, P) exact for the simulated sample (the same noise
+    otherwise): the reading then differs from ``--model-form 1``'s only by the model-form error, which is zero at
     0 and 0.65 MPa and largest in between (sim/physics.py)."""
     from sim.physics import load_params
     from sim.plant import RigConfig, RigPlant
 
-    shipped = load_params().inductance.shape_cubic
-    assert shipped > 0
-    assert RigPlant(RigConfig(model_form=0.0)).params.inductance.shape_cubic == 0.0
-    assert RigPlant(RigConfig(model_form=0.5)).params.inductance.shape_cubic == pytest.approx(0.5 * shipped)
+    amplitude = load_params().inductance.shape_cubic
+    assert amplitude > 0 and load_params().inductance.shape_a3 == 0.0  # the default sample: none
+    assert RigPlant(RigConfig()).params.inductance.shape_a3 == 0.0
+    assert RigPlant(RigConfig(model_form=0.0)).params.inductance.shape_a3 == 0.0
+    assert RigPlant(RigConfig(model_form=0.5)).params.inductance.shape_a3 == pytest.approx(0.5 * amplitude)
     a, b = tmp_path / "a.csv", tmp_path / "b.csv"
-    assert main(["sim", "dataset", "fig7", "-o", str(a), "--rate-hz", "10", "--quiet"]) == 0
+    assert main(["sim", "dataset", "fig7", "-o", str(a), "--rate-hz", "10", "--quiet", "--model-form", "1"]) == 0
     assert main(["sim", "dataset", "fig7", "-o", str(b), "--rate-hz", "10", "--quiet", "--model-form", "0"]) == 0
     (ha, da), (_, db) = _read(a), _read(b)
     p, la, lb = da[:, ha.index("pressure_MPa")], da[:, ha.index("inductance_uH")], db[:, ha.index("inductance_uH")]

@@ -20,10 +20,13 @@ from sim.tune import inductance_fit, linear_fit
 from tests.synthetic import P_DEMO
 
 PARAMS = load_params()
+#: the model-form error in full (``--model-form 1``, the pooled-fit amplitude): the invariants of the truth are
+#: checked here, where they can fail; the default sample has none (docs/sim.md, *The default budget*)
+POOLED = PARAMS.with_model_form(1.0)
 
 
-def _act(x0=100.0):
-    return Actuator(PARAMS.force, PARAMS.inductance, x0_mm=x0)
+def _act(x0=100.0, params=POOLED):
+    return Actuator(params.force, params.inductance, x0_mm=x0)
 
 
 def test_default_inductance_is_p_demo():
@@ -114,18 +117,31 @@ def test_paper_magnitudes_from_isobaric_protocol(iso50):
     assert iso50.columns["force_N"].min() >= -0.05  # load-cell noise only
 
 
-def test_calibration_fit_statistics_match_paper(iso50):
-    """ptca's own calibration of L(F, P) on the isobaric set scores R² ≈ 0.96, RMSE ≈ 0.03 µH
-    (paper: 0.9591, 0.0294 µH); the remaining misfit is LDC noise/drift plus the model-form error.
-    (Before: the true p was checked against 0.94 < R² < 0.98 with the sinusoidal ripple.)"""
-    r2, rmse = inductance_fit(iso50.columns)
+def test_calibration_fit_statistics_match_paper():
+    """On the pooled-fit budget (``sim/data/ldc_pooled_fit.json``, the model-form error in full: what
+    ``python -m sim.tune inductance`` tuned the amplitude on) ptca's own calibration of L(F, P) on the isobaric
+    set scores R² ≈ 0.96, RMSE ≈ 0.03 µH (paper: 0.9591, 0.0294 µH, a fit pooled over 27 samples); the
+    remaining misfit is LDC noise/drift plus the model-form error.  (Before: the true p was checked against
+    0.94 < R² < 0.98 with the sinusoidal ripple.)"""
+    from sim.tune import pooled_budget
+
+    col = isobaric(rate_hz=50.0, seed=0, ldc=pooled_budget(), model_form=1.0).columns
+    r2, rmse = inductance_fit(col)
     assert 0.95 <= r2 <= 0.97
     assert 0.025 <= rmse <= 0.04
     # Without the model-form error (noise and drift only) the model fits clearly better.
-    m = np.isfinite(iso50.columns["force_N"])
-    col = iso50.columns
+    m = np.isfinite(col["force_N"])
     resid = inductance_uh(P_DEMO, col["force_N"][m], col["pressure_MPa"][m]) - col["inductance_uH"][m]
     assert np.sqrt(np.mean(resid**2)) > rmse  # the true p is not the best 10-parameter fit
+
+
+def test_default_sample_fits_to_its_white_noise(iso50):
+    """The default sample has no model-form error and no drift (docs/sim.md, *The default budget*): ptca's
+    calibration of its isobaric set leaves about the LDC's white noise (0.009 µH, plus the residual L–F
+    hysteresis and the spikes the robust loss discounts), R² above 0.99."""
+    r2, rmse = inductance_fit(iso50.columns)
+    noise = PARAMS.sensors["ldc1614"]["noise_uh"]
+    assert r2 > 0.99 and noise <= rmse <= 2.0 * noise, (r2, rmse)
 
 
 # ---- invertibility of the true inductance (one peak of L(F) at every pressure) --------------------
@@ -142,16 +158,17 @@ def _sign_changes(dl: np.ndarray) -> int:
 def test_true_inductance_is_unimodal_in_force(p_mpa):
     """At constant pressure ∂L_true/∂F changes sign exactly once over Ω_F = [0, 4.6] N: one peak, so
     the sensor is invertible on each side of it (paper Sec. IV-B: deterministic L–F)."""
-    lt = true_inductance_uh(PARAMS.inductance, OMEGA_F, p_mpa)
-    assert _sign_changes(np.diff(lt)) == 1
-    assert 1.5 < OMEGA_F[np.argmax(lt)] < 3.5
+    for ip in (PARAMS.inductance, POOLED.inductance):
+        lt = true_inductance_uh(ip, OMEGA_F, p_mpa)
+        assert _sign_changes(np.diff(lt)) == 1
+        assert 1.5 < OMEGA_F[np.argmax(lt)] < 3.5
 
 
 @pytest.mark.parametrize("p_mpa", PRESSURES)
 def test_model_form_error_is_low_frequency_with_small_slope(p_mpa):
     """The part of the truth the model with the true p does not represent is smooth (its slope changes
     sign at most once over Ω_F) and its slope is ≤ 25 % of ∂L_true/∂F outside ±0.3 N of the peak."""
-    lt = true_inductance_uh(PARAMS.inductance, OMEGA_F, p_mpa)
+    lt = true_inductance_uh(POOLED.inductance, OMEGA_F, p_mpa)
     err = lt - inductance_uh(P_DEMO, OMEGA_F, p_mpa)
     derr, dl = np.gradient(err, OMEGA_F), np.gradient(lt, OMEGA_F)
     away = np.abs(OMEGA_F - OMEGA_F[np.argmax(lt)]) > 0.3
@@ -160,14 +177,22 @@ def test_model_form_error_is_low_frequency_with_small_slope(p_mpa):
 
 
 def test_model_form_error_exists_and_is_bounded():
-    """The model-form error is there (the fit statistics need it) but its slope ratio is capped."""
-    err = np.array([true_inductance_uh(PARAMS.inductance, OMEGA_F, p) - inductance_uh(P_DEMO, OMEGA_F, p)
+    """The model-form error is there at ``--model-form 1`` (the pooled fit statistics need it), absent by
+    default, and its slope ratio is capped."""
+    err = np.array([true_inductance_uh(POOLED.inductance, OMEGA_F, p) - inductance_uh(P_DEMO, OMEGA_F, p)
                     for p in PRESSURES])
     assert 0.02 < np.max(np.abs(err)) < 0.2
-    assert abs(PARAMS.inductance.shape_cubic) <= SHAPE_MAX
+    none = np.array([true_inductance_uh(PARAMS.inductance, OMEGA_F, p) - inductance_uh(P_DEMO, OMEGA_F, p)
+                     for p in PRESSURES])
+    assert PARAMS.inductance.model_form == 0.0 and np.max(np.abs(none)) < 1e-12
+    assert abs(PARAMS.inductance.shape_cubic) <= SHAPE_MAX and abs(POOLED.inductance.shape_a3) <= SHAPE_MAX
     assert PARAMS.inductance.ripple_amplitude_uh == 0.0  # the former ripple made L(F) multimodal
     with pytest.raises(ValueError):
         InductanceParams(shape_cubic=SHAPE_MAX + 0.01)
+    with pytest.raises(ValueError, match="model_form"):
+        InductanceParams(shape_cubic=0.15, model_form=2.0)  # 0.3 > SHAPE_MAX
+    with pytest.raises(ValueError, match="model_form"):
+        InductanceParams(model_form=float("nan"))
     with pytest.raises(ValueError):
         InductanceParams(residual_lag_n=0.5, residual_play_threshold_n=0.4)
 
@@ -177,7 +202,7 @@ def test_actuator_inductance_is_static_curve_after_reset():
     for x, p in [(100.0, 0.0), (130.0, 0.3), (160.0, 0.65), (150.0, 0.1)]:
         a.reset(x, p)
         assert a.inductance_uh == pytest.approx(
-            float(true_inductance_uh(PARAMS.inductance, a.force_n, p)), abs=1e-12)
+            float(true_inductance_uh(POOLED.inductance, a.force_n, p)), abs=1e-12)
 
 
 def _branches(a, p_mpa, f_top, cycles=2, step_mm=0.02):
@@ -220,7 +245,7 @@ def test_inductance_branches_have_one_extremum(p_mpa):
 def test_partial_cycles_near_the_peak_add_no_extremum(p_mpa, dfr):
     """Reversing just before or after the peak: no branch has more than one extremum (the hysteresis
     lags the force the inductance follows; it never adds a slope of its own)."""
-    lt = true_inductance_uh(PARAMS.inductance, OMEGA_F, p_mpa)
+    lt = true_inductance_uh(POOLED.inductance, OMEGA_F, p_mpa)
     f_top = OMEGA_F[np.argmax(lt)] + dfr
     for f, ind in _branches(_act(), p_mpa, f_top, cycles=3):
         assert _branch_sign_changes(f, ind) <= 1

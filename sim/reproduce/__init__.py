@@ -76,9 +76,12 @@ def findings(results: dict, paper: dict) -> list[str]:
     out.append(f"* Fit: ptca's calibration reaches R² {fit['r2']:.4f} / RMSE {fit['rmse_uh']:.4f} µH on the "
                f"calibration set (paper {paper['fit']['r2']}, {paper['fit']['rmse_uh']} µH) and "
                f"{fit['r2_isometric']:.4f} / {fit['rmse_isometric_uh']:.4f} µH on the held-out isometric set. "
+               "The paper's figure is of one model fitted to 27 samples of nine initial lengths (Sec. IV-B), this "
+               "one of one simulated sample; the sim's default has no model-form error (docs/sim.md, *The default "
+               "budget*). "
                + ("It scores above the sim's own true parameters "
                   f"(R² {fit['r2_true_p']:.4f}) because it also absorbs part of the model-form error the sim adds."
-                  if fit["r2"] > fit["r2_true_p"] else ""))
+                  if fit["r2"] > fit["r2_true_p"] + 1e-3 else ""))
     pf = paper["fig7"]["force"]["rmse"]
     slope_fall, _ = _sim_slopes(float(np.nanmax(f7["true_force_n"])))
     fr = f7["force"]["rmse"]
