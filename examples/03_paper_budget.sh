@@ -3,7 +3,9 @@
 # published figure (3.79 %): white noise 0.010 uH, no drift, the shipped EMI spikes, and no model-form error
 # (--model-form 0). docs/observer.md, "The running report's late hysteresis", has the numbers over sixteen
 # seeds (ptca 1.57 % force NRMSE on average, 16 of 16 without a wrong passage; the paper's method 4.34 %,
-# "Which budgets reproduce the paper's own Fig. 7"); this runs seed 1 (about 10 s).
+# "Which budgets reproduce the paper's own Fig. 7"); this runs seed 1 (about 10 s). Since 2026-12-15 the
+# simulator's default budget is the neighbouring 0.009 uH of the same family (docs/sim.md, "The default budget"),
+# so `ptca sim dataset` without --ldc and --model-form gives nearly the same; this file shows how a budget is set.
 # Run from the repository root:  sh examples/03_paper_budget.sh [OUTDIR]
 set -eu
 PTCA=${PTCA:-ptca}

@@ -80,8 +80,9 @@ def findings(results: dict, paper: dict) -> list[str]:
                "one of one simulated sample; the sim's default has no model-form error (docs/sim.md, *The default "
                "budget*). "
                + ("It scores above the sim's own true parameters "
-                  f"(R² {fit['r2_true_p']:.4f}) because it also absorbs part of the model-form error the sim adds."
-                  if fit["r2"] > fit["r2_true_p"] + 1e-3 else ""))
+                  f"(R² {fit['r2_true_p']:.4f}) because it also absorbs part of what the sim adds to the paper's "
+                  "model (the residual L–F hysteresis, and the model-form error where there is one)."
+                  if fit["r2"] > fit["r2_true_p"] else ""))
     pf = paper["fig7"]["force"]["rmse"]
     slope_fall, _ = _sim_slopes(float(np.nanmax(f7["true_force_n"])))
     fr = f7["force"]["rmse"]
@@ -103,8 +104,10 @@ def findings(results: dict, paper: dict) -> list[str]:
     lr, lpi = f7["length"]["rmse"], f7["length_pi"]["rmse"]
     out.append(f"* Fig. 7 length: Eq. 1 gives {lr:.2f} mm (paper {paper['fig7']['length']['rmse']} mm); "
                f"the PI hysteresis model gives {lpi:.2f} mm on the observer's force and "
-               f"{f7['length_pi_true_force']['rmse']:.2f} mm on the true force, so most of the remaining "
-               "length error is the force estimate's.")
+               f"{f7['length_pi_true_force']['rmse']:.2f} mm on the true force, so "
+               + ("most of the remaining length error is the force estimate's."
+                  if lpi > 1.5 * f7["length_pi_true_force"]["rmse"] else
+                  "the remaining length error is the length model's (the force estimate adds little to it)."))
     fo = [r for r in t1["rows"] if r["quantity"] == "force"]
     better = all(r["metrics"]["improvement_pct"] > 0 for r in fo if r["method"] != "Open-Loop")
     out.append("* Table I force: sensor and self-sensing feedback " + ("both improve on open loop on every "
