@@ -97,7 +97,7 @@ from actuator.filters import SampleClock, SOSFilter, design_lowpass_sos, sos_dc_
 from actuator.model import FORCE_FLOOR_N
 from actuator.offset import OffsetBounds
 from actuator.params import ActuatorParams
-from actuator.passage import passage_touch, passage_watch, passage_window, reset_passage
+from actuator.passage import passage_touch, passage_watch, passage_window, reset_passage, touch_far
 
 __all__ = [
     "ObserverConfig",
@@ -155,9 +155,13 @@ class ObserverConfig:
     calibration sets q to 3 × the RMS force acceleration, so 1/3 is that RMS acceleration).
     passage_touch_s, passage_touch_sigmas: the peak touch — when the low-passed inductance has stayed within
     ``passage_touch_sigmas`` σ_f of the model's peak height for ``passage_touch_s`` (net: time below it counts
-    back) while the estimate lies on the falling side more than 1.25 band half-widths beyond the peak and moves
-    up it, the force is at the peak whatever the estimate says: the estimate is put at the band's edge with its
-    velocity reflected (:mod:`actuator.passage`; beyond the paper; ``passage_touch_s=math.inf`` switches it off).
+    back) while the estimate lies on the falling side more than :func:`actuator.passage.touch_far` band
+    half-widths beyond the peak (1.41 at one σ_f: the reading it explains is then one σ_f below the line) and
+    moves up it, the force is at the peak whatever the estimate says: the estimate is put at the band's edge with
+    its velocity reflected (:mod:`actuator.passage`; beyond the paper; ``passage_touch_s=math.inf`` switches it
+    off).  One σ_f (0.5 until 2026-12-15): a force at the peak keeps 84 % of the readings above that line; at
+    0.5 σ_f a reading whose mean sat just at the line, as the force turned round near the peak, never gathered
+    the net 0.1 s (docs/observer.md, *The touch's line at one σ_f*).
     passage_shape: at the end of a passage check, also fit a force trajectory quadratic in time to the raw
     readings from just before the band to the check's end, once ending on each hypothesis's side, and add
     the two fits' costs to the hypotheses' (:mod:`actuator.passage_shape`; beyond the paper).
@@ -206,7 +210,7 @@ class ObserverConfig:
     passage_band_factor: float = 1.0
     passage_window_s: float = 1.0
     passage_accel_fraction: float = 1.0 / 3.0
-    passage_touch_sigmas: float = 0.5
+    passage_touch_sigmas: float = 1.0
     passage_touch_s: float = 0.1
     passage_shape: bool = True
     pressure_cache_mpa: float | None = None
@@ -670,6 +674,7 @@ class HybridObserver:
         self._band_k = cfg.passage_band_factor
         self._touch_k = cfg.passage_touch_sigmas
         self._touch_s = cfg.passage_touch_s
+        self._touch_far = touch_far(cfg.passage_touch_sigmas, cfg.passage_band_factor)
         self._touch_l = math.inf
         self._pc_qe2 = (cfg.passage_accel_fraction ** 2) * self._q2
         self._p_tol = (cfg.pressure_cache_mpa if cfg.pressure_cache_mpa is not None

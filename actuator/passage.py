@@ -39,8 +39,8 @@ force turns and comes back through the peak — beyond the band the reading's re
 only ~2 σ_f above what the estimate explains, which the EKF barely follows — and then the falling reading looks
 like a force rising further on the falling side (measured on an actuator whose peak lies late in the stroke:
 docs/observer.md).  So when the low-passed reading stays at the model's peak height (within
-``passage_touch_sigmas`` σ_f) for ``passage_touch_s`` while the estimate lies on the falling side more than
-``_TOUCH_FAR`` band half-widths beyond the peak and moves up it, the estimate is put at the band's edge with
+``passage_touch_sigmas`` σ_f, default 1) for ``passage_touch_s`` while the estimate lies on the falling side more than
+:func:`touch_far` band half-widths beyond the peak and moves up it, the estimate is put at the band's edge with
 its velocity reflected, as if it had entered the band then, and a running check ends there.  Nearer the band
 a reading at the peak's height is within noise of the estimate's own; on the steep rising side the EKF follows
 the reading by itself, and there the residual L–F hysteresis can hold the reading near the peak's height while
@@ -71,7 +71,8 @@ import numpy as np
 
 from actuator.passage_shape import explained, shape_costs
 
-__all__ = ["Passage", "CLOSE_MARGIN_NATS", "reset_passage", "passage_touch", "passage_watch", "passage_window"]
+__all__ = ["Passage", "CLOSE_MARGIN_NATS", "reset_passage", "passage_touch", "passage_watch", "passage_window",
+           "touch_far"]
 
 #: a passage decided by less than this many nats (odds e:1) is a close call.  Measured on the simulated
 #: Fig. 7 (5 error budgets × 4 seeds, 545 passages judged against the true side): decisions with a margin
@@ -171,11 +172,21 @@ def _band(obs) -> tuple[float, float]:
 _TOUCH_FAR = 1.25
 
 
+def touch_far(sigmas: float, band_factor: float) -> float:
+    """How far beyond the peak (band half-widths) an estimate must lie for a touch: ``_TOUCH_FAR``, or farther
+    where the reading the estimate explains would otherwise lie less than one σ_f below the touch's line at
+    ``sigmas`` σ_f.  Near the peak L falls by (d/w)²·b²·σ_f at d from it (w the band half-width, b
+    ``passage_band_factor``), so that needs d/w ≥ sqrt(1 + sigmas)/b.  (Measured: with the line at one σ_f
+    and 1.25 half-widths, a steady crossing by 0.6 N tripped a touch with the estimate 0.03 N ahead of the
+    force, 19 % force NRMSE instead of 1.3 %.)"""
+    return max(_TOUCH_FAR, math.sqrt(1.0 + sigmas) / band_factor)
+
+
 def _far_away(obs) -> bool:
-    """The estimate is on the falling side, beyond ``_TOUCH_FAR`` band half-widths from the peak, and moving away
-    from it (up the falling side)."""
+    """The estimate is on the falling side, beyond ``obs._touch_far`` band half-widths from the peak
+    (:func:`touch_far`), and moving away from it (up the falling side)."""
     fpk, w = _band(obs)
-    return obs._F > fpk + _TOUCH_FAR * w and obs._v > 0.0
+    return obs._F > fpk + obs._touch_far * w and obs._v > 0.0
 
 
 def _touch_due(obs, est) -> bool:

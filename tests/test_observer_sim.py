@@ -219,3 +219,47 @@ def test_peak_touch_on_an_actuator_whose_peak_lies_late(tmp_path):
     assert off[1] >= 4, off  # the case the touch is for
     assert obs.stats.peak_touches >= 3
     assert on[0] < 0.6 * off[0] and on[1] <= off[1] - 2, (off, on)
+
+
+@pytest.mark.slow
+def test_peak_touch_counts_a_reading_within_one_sigma_of_the_peak(tmp_path):
+    """The late-peak actuator again, seed 1, on the simulator's default budget (white 0.009 µH).  At 35.3 s the
+    force turns round 0.7 N beyond the peak and comes back through it at 36 s while the estimate, kept on the
+    falling side by the check that ended at 36.1 s, is still 0.5 N up that side.  The low-passed reading then sat
+    at the peak's height for 0.7 s, its mean about half a σ_f below it: with the touch's line at 0.5 σ_f (the
+    default until 2026-12-15) the net time above it never reached 0.1 s, and the estimate rode the falling side
+    to Ω_F's top (4.84 N, a 1.5 s episode, the force at 1.3 N; measured: 6.37 %, 5 episodes).  At one σ_f (with
+    the estimate then needed 1.41 band half-widths out) the touch acts (4.20 %, 2 episodes); on the shipped
+    actuator's 16 seeds, at both paper-consistent budgets and on the synthetic traces nothing else changes
+    (docs/observer.md, *The touch's line at one σ_f*)."""
+    from actuator.evaluation import spans
+    from actuator.observer import HybridObserver, ObserverConfig, run_observer
+    from sim.physics import load_rig_family
+
+    rig = load_rig_family()["late-peak"]
+    kw = dict(x0_mm=rig.x0_mm, inductance_p=rig.inductance_p)
+    path = os.fspath(tmp_path / "isobaric.csv")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        datasets.write_csv(datasets.isobaric(rate_hz=50.0, seed=1, **kw), path)
+        params = calibrate([read_recording(path)]).params
+    c = datasets.fig7(seed=11, **kw).columns
+    f, t = c["true_force_N"], c["t_s"]
+
+    def episodes(est):
+        return spans(np.abs(est - f) > 1.0, t, min_s=0.1, merge_s=0.5)
+
+    est_half = run_observer(params, t, c["inductance_uH"], c["pressure_MPa"],
+                            ObserverConfig(passage_touch_sigmas=0.5))["force_n"]
+    half = episodes(est_half)
+    assert ObserverConfig().passage_touch_sigmas == 1.0
+    obs = HybridObserver(params)
+    est = np.array([obs.step(a, b, s).force_n for a, b, s in
+                    zip(c["inductance_uH"].tolist(), c["pressure_MPa"].tolist(), t.tolist(), strict=True)])
+    one = episodes(est)
+    assert any(a < 37.0 < b for a, b in half), half  # the ride up the falling side the line is for
+    assert not any(a < 37.0 < b for a, b in one), one
+    assert len(one) <= len(half) - 2, (half, one)
+    there = (t > 36.0) & (t < 38.0)
+    assert np.max(np.abs(est_half - f)[there]) > 3.0 and np.max(np.abs(est - f)[there]) < 1.5
+    assert np.sqrt(np.mean((est - f) ** 2)) / np.ptp(f) < 0.05
