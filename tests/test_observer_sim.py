@@ -182,6 +182,22 @@ def test_the_running_report_holds_its_side_late_in_the_window(tmp_path, monkeypa
     assert force < off[0], (on, off)
 
 
+def _rig_run(tmp_path, name: str, seed: int, **budget):
+    """A ``sim/data/rig_family.json`` actuator through the user's path: ``ptca sim dataset isobaric --rig NAME
+    --rate-hz 50 --seed S`` (``budget``: ``ldc=`` / ``model_form=`` as ``--ldc`` / ``--model-form``) → ``ptca
+    calibrate`` defaults; → (params, the Fig. 7 columns of seed S + 10)."""
+    from sim.physics import load_rig_family
+
+    rig = load_rig_family()[name]
+    kw = dict(x0_mm=rig.x0_mm, inductance_p=rig.inductance_p, **budget)
+    path = os.fspath(tmp_path / "isobaric.csv")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        datasets.write_csv(datasets.isobaric(rate_hz=50.0, seed=seed, **kw), path)
+        params = calibrate([read_recording(path)]).params
+    return params, datasets.fig7(seed=seed + 10, **kw).columns
+
+
 @pytest.mark.slow
 def test_peak_touch_on_an_actuator_whose_peak_lies_late(tmp_path):
     """An independent rig (``sim/data/rig_family.json``'s late-peak actuator: 90 mm, the peak of L(F) at 2.8 N
@@ -194,17 +210,8 @@ def test_peak_touch_on_an_actuator_whose_peak_lies_late(tmp_path):
 
     from actuator.evaluation import spans
     from actuator.observer import HybridObserver, ObserverConfig, run_observer
-    from sim.physics import load_rig_family
 
-    rig = load_rig_family()["late-peak"]
-    kw = dict(x0_mm=rig.x0_mm, ldc={"noise_uh": 0.010, "drift_sigma_uh": 0.0}, model_form=0.0,
-              inductance_p=rig.inductance_p)
-    path = os.fspath(tmp_path / "isobaric.csv")
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)
-        datasets.write_csv(datasets.isobaric(rate_hz=50.0, seed=0, **kw), path)
-        params = calibrate([read_recording(path)]).params
-    c = datasets.fig7(seed=10, **kw).columns
+    params, c = _rig_run(tmp_path, "late-peak", 0, ldc={"noise_uh": 0.010, "drift_sigma_uh": 0.0}, model_form=0.0)
     f, t = c["true_force_N"], c["t_s"]
 
     def score(est):
@@ -234,16 +241,8 @@ def test_peak_touch_counts_a_reading_within_one_sigma_of_the_peak(tmp_path):
     (docs/observer.md, *The touch's line at one σ_f*)."""
     from actuator.evaluation import spans
     from actuator.observer import HybridObserver, ObserverConfig, run_observer
-    from sim.physics import load_rig_family
 
-    rig = load_rig_family()["late-peak"]
-    kw = dict(x0_mm=rig.x0_mm, inductance_p=rig.inductance_p)
-    path = os.fspath(tmp_path / "isobaric.csv")
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)
-        datasets.write_csv(datasets.isobaric(rate_hz=50.0, seed=1, **kw), path)
-        params = calibrate([read_recording(path)]).params
-    c = datasets.fig7(seed=11, **kw).columns
+    params, c = _rig_run(tmp_path, "late-peak", 1)  # the simulator's default budget
     f, t = c["true_force_N"], c["t_s"]
 
     def episodes(est):
