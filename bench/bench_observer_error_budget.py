@@ -100,17 +100,11 @@ def budget_params(noise_uh: float, drift_uh: float, shape: float):
     return dataclasses.replace(sp, sensors=sensors).with_model_form(shape)
 
 
-def pooled_ldc() -> dict:
-    """The ``ldc1614`` block of ``sim/data/ldc_pooled_fit.json`` (the simulator's default budget until
-    2026-12-15; with the model-form error × 1 it scores the paper's pooled R²)."""
-    from sim.physics import DATA_DIR
-
-    return dict(json.loads((DATA_DIR / "ldc_pooled_fit.json").read_text())["ldc1614"])
-
-
 def scaled_params(alpha: float, errors: str = "both"):
     """The pooled-fit budget's parameters with the model-form error and the drift scaled by ``alpha``
     (``errors`` "shape": the drift off, "drift": the model-form error off)."""
+    from sim.physics import pooled_ldc
+
     ldc = pooled_ldc()
     a_shape = 0.0 if errors == "drift" else alpha
     a_drift = 0.0 if errors == "shape" else alpha

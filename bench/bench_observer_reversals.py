@@ -40,7 +40,6 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "bench"))
 
 CONFIGS = ("paper", "no-gain", "default")
 
@@ -71,7 +70,7 @@ def _sim_job(kind: str, seed: int) -> dict:
     warnings.simplefilter("ignore", RuntimeWarning)
     sp = load_params()
     if kind == "sim-pooled":
-        from bench_observer_error_budget import pooled_ldc
+        from sim.physics import pooled_ldc
 
         sensors = json.loads(json.dumps(sp.sensors))
         sensors["ldc1614"].update(pooled_ldc())

@@ -51,9 +51,7 @@ from bench_observer_error_budget import _floats, fig7_scores, run_parallel  # no
 def _budgets() -> dict[str, tuple[float, float, float]]:
     """budget name -> the LDC's white noise (µH rms), its drift (µH rms, τ 60 s), the model-form error's scale;
     ``default`` and ``pooled`` read from the simulator's data files."""
-    from bench_observer_error_budget import pooled_ldc
-
-    from sim.physics import load_params
+    from sim.physics import load_params, pooled_ldc
 
     sp = load_params()
     ldc, pooled = sp.sensors["ldc1614"], pooled_ldc()

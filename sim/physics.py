@@ -212,6 +212,18 @@ class SimParams:
         return replace(self, inductance=replace(self.inductance, model_form=float(scale)))
 
 
+#: the LDC budget the simulator had by default until 2026-12-15 (a ``ptca noise -o`` file; docs/sim.md)
+POOLED_BUDGET = DATA_DIR / "ldc_pooled_fit.json"
+
+
+def pooled_ldc() -> dict[str, float]:
+    """The ``ldc1614`` block of :data:`POOLED_BUDGET`, read and validated as ``ptca sim dataset --ldc`` reads it
+    (:func:`actuator.noise_cli.read_budget`): with the model-form error × 1 it scores the paper's pooled R²."""
+    from actuator.noise_cli import read_budget
+
+    return read_budget(str(POOLED_BUDGET))
+
+
 def load_params(data_dir: str | Path | None = None) -> SimParams:
     """Read ``actuator.json``, ``itv1050.json`` and ``sensors.json`` from ``data_dir`` (default: the
     packaged ``sim/data``)."""

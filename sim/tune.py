@@ -23,9 +23,9 @@ import dataclasses
 import numpy as np
 
 from sim import datasets
-from sim.physics import SimParams, load_params
+from sim.physics import SimParams, load_params, pooled_ldc
 
-__all__ = ["linear_fit", "force_params", "inductance_fit", "with_shape", "pooled_budget", "main"]
+__all__ = ["linear_fit", "force_params", "inductance_fit", "with_shape", "main"]
 
 #: Target of the inductance tuning: ptca's calibration R² on the isobaric set (50 Hz, seed 0).
 R2_TARGET = 0.963
@@ -60,15 +60,6 @@ def with_shape(base: SimParams, shape_cubic: float) -> SimParams:
         base.inductance, shape_cubic=round(float(shape_cubic), 3), model_form=1.0))
 
 
-def pooled_budget() -> dict:
-    """The LDC budget the amplitude is tuned with: ``sim/data/ldc_pooled_fit.json`` (its ``ldc1614`` block)."""
-    import json
-
-    from sim.physics import DATA_DIR
-
-    return dict(json.loads((DATA_DIR / "ldc_pooled_fit.json").read_text())["ldc1614"])
-
-
 def inductance_fit(columns: dict) -> tuple[float, float]:
     """(R², RMSE µH) of ptca's calibration of L(F, P) on the rows with a load-cell force, as
     ``ptca calibrate`` does (default options)."""
@@ -97,7 +88,7 @@ def tune_inductance() -> None:
     from scipy.optimize import brentq
 
     base = load_params()
-    ldc = {k: v for k, v in pooled_budget().items() if k != "provenance"}
+    ldc = pooled_ldc()
 
     def r2(a: float) -> tuple[float, float]:
         with warnings.catch_warnings():

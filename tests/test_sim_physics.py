@@ -123,9 +123,9 @@ def test_calibration_fit_statistics_match_paper():
     set scores R² ≈ 0.96, RMSE ≈ 0.03 µH (paper: 0.9591, 0.0294 µH, a fit pooled over 27 samples); the
     remaining misfit is LDC noise/drift plus the model-form error.  (Before: the true p was checked against
     0.94 < R² < 0.98 with the sinusoidal ripple.)"""
-    from sim.tune import pooled_budget
+    from sim.physics import pooled_ldc
 
-    col = isobaric(rate_hz=50.0, seed=0, ldc=pooled_budget(), model_form=1.0).columns
+    col = isobaric(rate_hz=50.0, seed=0, ldc=pooled_ldc(), model_form=1.0).columns
     r2, rmse = inductance_fit(col)
     assert 0.95 <= r2 <= 0.97
     assert 0.025 <= rmse <= 0.04

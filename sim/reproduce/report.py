@@ -205,6 +205,18 @@ def _process_section(pp: dict | None, tables: dict) -> list[str]:
     ]
 
 
+def _budget_words() -> str:
+    """The simulator's default reading budget in words, from its data files (``sensors.json``, ``actuator.json``)."""
+    from sim.physics import load_params
+
+    sp = load_params()
+    ldc, a3 = sp.sensors["ldc1614"], sp.inductance.shape_a3
+    drift = float(ldc.get("drift_sigma_uh", 0.0))
+    return (f"white noise {float(ldc['noise_uh']):g} µH, "
+            + (f"drift {drift:g} µH rms" if drift else "no drift") + ", "
+            + (f"model-form error × {sp.inductance.model_form:g}" if a3 else "no model-form error"))
+
+
 def write_report(results: dict, figures: dict[str, str], out: Path, *, command: str) -> Path:
     out = Path(out)
     paper = load_paper_numbers()
@@ -215,6 +227,7 @@ def write_report(results: dict, figures: dict[str, str], out: Path, *, command: 
     imp = {m: [r["metrics"]["improvement_pct"] for r in _force_rows(t1, m)] for m in ("Sensor FB", "Self-Sensing")}
     len_rows = {(r["trajectory"], r["method"]): r["metrics"] for r in t1["rows"] if r["quantity"] == "length"}
     pim = ch["pi_model"]
+    budget = _budget_words()
     lines = [
         "# `ptca reproduce`: the paper's experiments on the simulated rig",
         "",
@@ -235,9 +248,9 @@ def write_report(results: dict, figures: dict[str, str], out: Path, *, command: 
         "and drift. Its parameters (`sim/data/actuator.json`, `itv1050.json`, `sensors.json`, each block "
         "with its provenance) were **chosen or tuned so that the sim shows the paper's magnitudes**: the "
         "force law was fitted so that the isobaric protocol gives the paper's k = 38.6 N/m and "
-        "c = 1.631 N/MPa, and the inductance reading's error budget (white noise 0.009 µH, no drift, no "
-        "model-form error) so that the paper's own method, run by ptca, scores on the simulated Fig. 7 what "
-        "the paper reports for it (3.74 % over 16 seeds against 3.79 %; docs/sim.md, *The default budget*). "
+        f"c = 1.631 N/MPa, and the inductance reading's error budget ({budget}) so that the paper's own "
+        "method, run by ptca, scores on the simulated Fig. 7 what the paper reports for it (measured over 16 "
+        "seeds in docs/sim.md, *The default budget*). "
         "The paper's R² (Sec. IV-B) is of one model fitted to 27 samples of nine initial lengths; the fit "
         "below is of one simulated sample, so it scores higher. "
         "Agreement with the paper's magnitudes therefore comes from those parameters: this report "
