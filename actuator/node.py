@@ -644,7 +644,7 @@ class ActuatorNode:
             health |= _H_OBSERVER_REJECTED
         if est is not None and est.confidence < 0.2:
             health |= _H_OBSERVER_LOW_CONFIDENCE
-        if est is not None and self.observer.side_uncertain:
+        if est is not None and est.side_uncertain:
             health |= _H_BRANCH_UNCERTAIN
         if est is not None:
             oor = self.range_check(est.filtered_inductance_uh, s.pressure_mpa, est.force_n)

@@ -296,6 +296,9 @@ class Estimate(NamedTuple):
     to the EKF update (z = prior, R = 0 when no pseudo-measurement was formed).
     branch_probability: 1 if the reported estimate is on the rising side of the peak, else 0.
     hypotheses: 1, or 2 while a passage check runs (see :mod:`actuator.passage`).
+    side_uncertain: the estimate's side of the peak of L(F) (``branch``) is not known from the readings at
+    this sample — it lies inside the passage band, a passage check runs, or the last one was a close call
+    (:attr:`HybridObserver.side_uncertain`).
     """
 
     t_s: float
@@ -317,6 +320,7 @@ class Estimate(NamedTuple):
     measurement_var_n2: float = 0.0
     branch_probability: float = 1.0
     hypotheses: int = 1
+    side_uncertain: bool = False
 
 
 _tuple_new = tuple.__new__
@@ -792,11 +796,13 @@ class HybridObserver:
 
     @property
     def side_uncertain(self) -> bool:
-        """True while a passage check runs, and after one that was a close call (decided by less than
-        :data:`actuator.passage.CLOSE_MARGIN_NATS`) until the next check or a re-acquisition: the estimate's
-        side of the peak of L(F) is then a coin toss weighted e : 1 at best (the live process's health flag
-        ``BRANCH_UNCERTAIN``)."""
-        return self._pc_shadow is not None or self._side_close
+        """True while the estimate lies inside the passage band (|F̂ − F_peak(P)| < the band half-width: there
+        the readings do not tell the two sides of the peak of L(F) apart, so ``branch`` is the side the motion
+        carried the estimate to, not a measurement), while a passage check runs, and after one that was a close
+        call (decided by less than :data:`actuator.passage.CLOSE_MARGIN_NATS`: a coin toss weighted e : 1 at
+        best) until the next check or a re-acquisition.  The live process's health flag ``BRANCH_UNCERTAIN``;
+        per sample :attr:`Estimate.side_uncertain`."""
+        return self._pc_shadow is not None or self._side_close or abs(self._F - self._fpk) < self._band
 
     @property
     def last_passage(self):
@@ -839,23 +845,34 @@ class HybridObserver:
         fpk = peak_force_n(lam[1], lam[2], lam[3])
         return _ind(fpk, *lam) if self._lo < fpk < self._hi else math.inf
 
-    def _peak_at(self, pres: float) -> None:
-        """Cache F_peak(P) and the passage band half-width at pressure ``pres``."""
-        self._cp = pres
+    def passage_band(self, pressure_mpa: float) -> tuple[float, float]:
+        """(F_peak(P), the passage band's half-width) in N at pressure ``pressure_mpa`` (MPa): within the band
+        the readings do not tell the two sides of the peak of L(F) apart (``Estimate.side_uncertain``).
+        The half-width is 0 where the peak lies outside Ω_F; until the sample rate is known (and so the
+        low-pass filter) it is set by the raw reading's noise instead of the low-passed σ_f, so it is wider."""
+        fpk, band, _ = self._peak_band(float(pressure_mpa))
+        return fpk, band
+
+    def _peak_band(self, pres: float) -> tuple[float, float, float]:
+        """F_peak(P), the passage band half-width, and the peak touch's line (µH; inf when off)."""
         lam = self._lams_of(pres)
         fpk = peak_force_n(lam[1], lam[2], lam[3])
         band = 0.0
-        self._touch_l = math.inf
+        touch_l = math.inf
         if self._lo < fpk < self._hi:
             if self._touch_s != math.inf:
-                self._touch_l = _ind(fpk, *lam) - self._touch_k * self._sig_f
+                touch_l = _ind(fpk, *lam) - self._touch_k * self._sig_f
             curv = abs(_ind3(fpk, *lam)[2])
             if curv > 0.0 and math.isfinite(curv):
                 band = self._band_k * math.sqrt(2.0 * self._sig_f / curv)
             else:
                 band = self._band_k * 0.1 * (self._hi - self._lo)
-        self._fpk = fpk
-        self._band = band
+        return fpk, band, touch_l
+
+    def _peak_at(self, pres: float) -> None:
+        """Cache F_peak(P) and the passage band half-width at pressure ``pres``."""
+        self._cp = pres
+        self._fpk, self._band, self._touch_l = self._peak_band(pres)
 
     # ------------------------------------------------------------------ outputs
     def _estimate(self, t: float, pres: float, pseudo: float, lfilt: float, innov: float, nis: float,
@@ -876,8 +893,10 @@ class HybridObserver:
         if rn > 3.0:
             conf *= 3.0 / rn
         bp = 1.0 if branch == 1 else 0.0
+        nh = self._nh
+        unc = nh == 2 or self._side_close or abs(f - self._fpk) < self._band
         return _tuple_new(Estimate, (t, f, self._v, math.sqrt(p00), length, pseudo, lfilt, innov, nis, slope,
-                                     branch, conf, rejected, gap, nis_l, f if z is None else z, r, bp, self._nh))
+                                     branch, conf, rejected, gap, nis_l, f if z is None else z, r, bp, nh, unc))
 
     def _start(self, lraw: float, praw: float, t: float, gap: bool) -> Estimate:
         """First valid sample: initialise the filters and the EKF state (start-up branch rule)."""
@@ -1201,6 +1220,7 @@ class HybridObserver:
 
 # ------------------------------------------------------------------------------------------ batch
 _FIELDS = Estimate._fields
+_BOOL_FIELDS = ("rejected", "gap", "side_uncertain")
 
 
 def _as_arrays(t_s, inductance_uh, pressure_mpa) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -1226,7 +1246,7 @@ def run_observer(params: ActuatorParams, t_s, inductance_uh, pressure_mpa,
     out: dict[str, np.ndarray] = {}
     for name in _FIELDS:
         vals = [getattr(r, name) for r in rows]
-        dtype = bool if name in ("rejected", "gap") else (np.int8 if name == "branch" else float)
+        dtype = bool if name in _BOOL_FIELDS else (np.int8 if name == "branch" else float)
         out[name] = np.array(vals, dtype=dtype)
     return out
 
@@ -1270,7 +1290,7 @@ def smooth_rts(params: ActuatorParams, t_s, inductance_uh, pressure_mpa, config:
         ps[k] = p
     out: dict[str, np.ndarray] = {}
     for name in _FIELDS:
-        dtype = bool if name in ("rejected", "gap") else (np.int8 if name == "branch" else float)
+        dtype = bool if name in _BOOL_FIELDS else (np.int8 if name == "branch" else float)
         out[name] = np.array([getattr(r, name) for r in rows], dtype=dtype)
     if offsets is not None:
         out["offset_uh"] = offsets  # the forward pass's offset (causal; the smoother does not revisit it)

@@ -184,10 +184,11 @@ def estimate_columns(names) -> dict[str, str]:
     return out
 
 
-def branch_report(params, t_s, force_est, force_meas, pressure_mpa) -> str | None:
+def branch_report(params, t_s, force_est, force_meas, pressure_mpa, side_uncertain=None) -> str | None:
     """The ``branch:`` line of ``ptca estimate`` (None when the recording has no load-cell force): spans
     on the other side of the peak of L(F) than the load cell, judged where the measured force is more than
-    10 % of the calibrated force range from the model's peak (:func:`actuator.evaluation.branch_check`)."""
+    10 % of the calibrated force range from the model's peak (:func:`actuator.evaluation.branch_check`),
+    and how much of them the observer flagged (``side_uncertain``, bool per sample, when given)."""
     import textwrap
 
     import numpy as np
@@ -213,11 +214,22 @@ def branch_report(params, t_s, force_est, force_meas, pressure_mpa) -> str | Non
         text = (head + f"the estimate was on the other side in {len(bc.spans_s)} span"
                 f"{'s' if len(bc.spans_s) > 1 else ''}, {bc.wrong_s:.1f} s in all ({100.0 * bc.wrong_s / span_t:.1f} % "
                 f"of the time; longest {b - a:.1f} s from t = {a:.1f} s)"
+                + _flagged_words(bc.inside, side_uncertain)
                 + (f"; force NRMSE outside them {m['nrmse_pct']:.2f} %" if m is not None else "")
                 # the usual cause, measured on the simulator (docs/observer.md): the reading's drift at the peak
                 + ". The usual cause is the reading's drift at the peak: measure it on a rest recording with "
                 "ptca noise (docs/observer.md, 'Which error budget each observer survives')")
     return textwrap.fill(text, 110, subsequent_indent="          ")
+
+
+def _flagged_words(inside, side_uncertain) -> str:
+    """"; side_uncertain on for X % of them" for the samples of the wrong spans (``inside``), or ""."""
+    import numpy as np
+
+    if side_uncertain is None or not np.any(inside):
+        return ""
+    on = float(np.mean(np.asarray(side_uncertain, bool)[inside]))
+    return f"; the observer flagged its side as uncertain (side_uncertain) for {100.0 * on:.0f} % of them"
 
 
 #: the estimate CSV's passage_margin_nats saturates here (a decision by pinning: inf in HybridObserver.passages)
@@ -367,7 +379,8 @@ def _cmd_estimate(args: argparse.Namespace) -> int:
             print("  against the recording's sensors:")
             print(f"  {'':<7}{'n':>8} {'RMSE':>10} {'MAE':>10} {'max':>10} {'NRMSE':>10}")
             print("\n".join(lines))
-            branch = branch_report(params, rec.t_s, cols["force_n"], rec.force_n, rec.pressure_mpa)
+            branch = branch_report(params, rec.t_s, cols["force_n"], rec.force_n, rec.pressure_mpa,
+                                   np.asarray(cols["side_uncertain"], bool))
             if branch is not None:
                 print(branch)
         else:

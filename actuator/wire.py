@@ -136,7 +136,7 @@ class Health(IntFlag):
     CROSSTALK_STALE = 1 << 9
     PRESSURE_LIMITED = 1 << 10  # the controller's output was clamped at the limit
     LENGTH_DISAGREES = 1 << 11
-    BRANCH_UNCERTAIN = 1 << 12  # a passage check runs, or the estimate's side of the peak was a close call
+    BRANCH_UNCERTAIN = 1 << 12  # the side of the peak of L(F) is not known: in the band, a check runs, or a close call
 
 
 class ReplyCode(IntEnum):

@@ -39,6 +39,13 @@ def branch_flips(est_branch, force, pres) -> int:
     return flips
 
 
+def silent_flips(out, force, pres) -> int:
+    """:func:`branch_flips` counting only the samples where the observer's ``side_uncertain`` flag was off:
+    a wrong side reported as known."""
+    tb, _ = truth_branch(force, pres)
+    return branch_flips(np.where(out["side_uncertain"], tb, out["branch"]), force, pres)
+
+
 def nrmse(est, truth) -> float:
     return float(np.sqrt(np.mean((est - truth) ** 2)) / (truth.max() - truth.min()))
 
@@ -300,6 +307,21 @@ def test_target_fig7_at_0p01_uh_no_flips(fig7_noisy):
     assert nrmse(out["force_n"], tr.force_n) <= 0.02
 
 
+@pytest.mark.slow
+def test_every_flip_on_fig7_at_0p01_uh_is_flagged(fig7_noisy):
+    """The one flip above (the estimate lags through the band while the force crosses the peak) is reported
+    with ``side_uncertain`` on for all of it: no wrong side is reported as known.  The paper's method (ptca's
+    additions off) has its flip with the flag off (measured: 1 flip, 1 silent, NRMSE 6.82 %; ptca 1 flip,
+    none silent, 1.10 %; the flag on for 20.7 % of the samples, which spend that long in the band)."""
+    tr = fig7_noisy
+    pr = demo_params(force_process_n_per_s2=1.0)
+    out = run_observer(pr, tr.t_s, tr.inductance_uh, tr.pressure_mpa)
+    assert silent_flips(out, tr.force_n, tr.pressure_mpa) == 0
+    assert out["side_uncertain"].mean() < 0.3  # a flag that is always on would say nothing
+    paper = run_observer(pr, tr.t_s, tr.inductance_uh, tr.pressure_mpa, ObserverConfig.paper_method())
+    assert silent_flips(paper, tr.force_n, tr.pressure_mpa) > 0
+
+
 @pytest.mark.xfail(strict=True, reason="issue 2 target not met yet: a turnaround 0.1 N below the peak flips")
 def test_target_turnaround_0p1_below_the_peak_no_flips():
     tr = turnaround_trace(-0.1, noise_uh=0.01, spike_prob=0.01, seed=0)
@@ -510,20 +532,30 @@ def test_passage_checks_are_logged_with_their_margin(fig7):
 
 
 @pytest.mark.slow
-def test_side_uncertain_while_a_check_runs_and_after_a_close_call(fig7):
-    """``side_uncertain`` (the live process's BRANCH_UNCERTAIN flag): on during every passage check, and after
-    one that ended by less than 1 nat until the next check starts; off after a clear one.  (The shape test is
+def test_side_uncertain_in_the_band_while_a_check_runs_and_after_a_close_call(fig7):
+    """``side_uncertain`` (per sample ``Estimate.side_uncertain``, the live process's BRANCH_UNCERTAIN flag): on
+    while the estimate lies inside the passage band, during every passage check, and after one that ended by
+    less than 1 nat until the next check starts; off outside the band after a clear one.  (The shape test is
     off: with it no check on this trace is a close call, measured.)"""
     from actuator.passage import CLOSE_MARGIN_NATS
 
     tr = fig7
     obs = HybridObserver(demo_params(), ObserverConfig(passage_shape=False))
-    flags, hyp = [], []
+    flags, rows = [], []
     for a, b, c in zip(tr.inductance_uh.tolist(), tr.pressure_mpa.tolist(), tr.t_s.tolist(), strict=True):
-        e = obs.step(a, b, c)
+        rows.append(obs.step(a, b, c))
         flags.append(obs.side_uncertain)
-        hyp.append(e.hypotheses)
-    flags, hyp = np.array(flags), np.array(hyp)
+    flags = np.array(flags)
+    hyp = np.array([r.hypotheses for r in rows])
+    # the per-sample field is the property after the step, except on the samples where a check opens or ends
+    # (the estimate reported there was formed before: its ``hypotheses`` is still the old count too)
+    odd = tr.t_s[np.array([r.side_uncertain for r in rows]) != flags]
+    assert set(odd.tolist()) <= {x for p in obs.passages for x in (p.t_fork_s, p.t_s)}
+    # where the estimate is, in band half-widths from the peak (at the trace's pressure; the observer uses the
+    # low-passed one, hence the 5 % either side of the edge left out below)
+    fpk, w = np.array([obs.passage_band(p) for p in tr.pressure_mpa]).T
+    depth = np.abs(np.array([r.force_n for r in rows]) - fpk) / w
+    assert flags[depth < 0.95].all() and (depth < 0.95).sum() > 1000
     ps = obs.passages
     ends = np.isin(tr.t_s, [p.t_s for p in ps])  # the sample that ends a check still reports two hypotheses
     assert (hyp == 2).sum() > 100 and flags[(hyp == 2) & ~ends].all()
@@ -531,7 +563,7 @@ def test_side_uncertain_while_a_check_runs_and_after_a_close_call(fig7):
     assert any(close) and not all(close)
     t = tr.t_s
     for p, q, c in zip(ps, [*ps[1:], None], close, strict=True):
-        after = (t > p.t_s) & (t < (q.t_fork_s if q is not None else t[-1] + 1.0))
+        after = (t > p.t_s) & (t < (q.t_fork_s if q is not None else t[-1] + 1.0)) & (depth > 1.05)
         assert after.any()
         assert (flags[after] == c).all(), (p, c)
 

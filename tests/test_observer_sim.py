@@ -78,15 +78,38 @@ def test_fig7_targets_hold_on_a_rig_whose_reading_does_not_drift(tmp_path):
     assert force <= 2.0 and length <= 5.0 and not wrong, (force, length, wrong)
 
 
+#: a wrong-side run counts as a branch flip when it lasts more than 20 ms (as tests/test_observer_robustness.py
+#: counts them) while the true force is more than 0.3 N from the true peak
+FLIP_MIN_S, FLIP_MARGIN_N = 0.02, 0.3
+
+
+def branch_flips(t_s, branch, side_uncertain, true_force, true_peak) -> tuple[int, int]:
+    """(flips, silent flips): runs longer than FLIP_MIN_S of ``branch`` on the wrong side of ``true_peak``
+    while the true force is more than FLIP_MARGIN_N from it; *silent* counts the runs of such samples where
+    the observer's ``side_uncertain`` flag was also off (the wrong side reported as known)."""
+    wrong = (branch != np.where(true_force < true_peak, 1, -1)) & (np.abs(true_force - true_peak) > FLIP_MARGIN_N)
+    n = int(round(FLIP_MIN_S / np.median(np.diff(t_s))))
+    counts = []
+    for bad in (wrong, wrong & ~side_uncertain):
+        runs, run = 0, 0
+        for b in bad.tolist():
+            run = run + 1 if b else 0
+            runs += run == n + 1
+        counts.append(runs)
+    return counts[0], counts[1]
+
+
 def _paper_budget_runs(tmp_path, seed: int, configs: dict, noise_uh: float | None = 0.010,
                        drift_uh: float = 0.0) -> dict:
     """The user's path at a paper-consistent budget (by default white noise 0.010 µH, no drift; no model-form
     error; ``noise_uh=None``: the simulator's default budget): ``ptca sim dataset isobaric --rate-hz 50`` of
     ``seed`` → ``ptca calibrate`` defaults → Fig. 7 of seed + 10 with each observer config → {name: (force
-    NRMSE %, length NRMSE %, decision episodes)}."""
+    NRMSE %, length NRMSE %, decision episodes, branch flips, silent branch flips)}, the flips against the
+    simulator's true peak of L(F) at the true pressure (:func:`branch_flips`)."""
     from actuator.evaluation import spans
     from actuator.length import estimator_for
-    from actuator.observer import run_observer
+    from actuator.observer import peak_force_n, run_observer
+    from sim.physics import load_params
 
     ldc = None if noise_uh is None else {"noise_uh": noise_uh, "drift_sigma_uh": drift_uh}
     mf = None if noise_uh is None else 0.0
@@ -97,13 +120,16 @@ def _paper_budget_runs(tmp_path, seed: int, configs: dict, noise_uh: float | Non
         params = calibrate([read_recording(path)]).params
     c = datasets.fig7(seed=seed + 10, ldc=ldc, model_form=mf).columns
     f, x = c["true_force_N"], c["true_length_mm"]
+    q = load_params().inductance.p  # the simulated actuator's own L(F, P), not the fitted one
+    fpk = np.array([peak_force_n(q[2] * p + q[3], q[4] * p + q[5], q[6] * p + q[7]) for p in c["true_pressure_MPa"]])
     result = {}
     for name, cfg in configs.items():
         out = run_observer(params, c["t_s"], c["inductance_uH"], c["pressure_MPa"], cfg,
                            length_estimator=estimator_for(params))
         result[name] = (100.0 * np.sqrt(np.mean((out["force_n"] - f) ** 2)) / np.ptp(f),
                         100.0 * np.sqrt(np.mean((out["length_mm"] - x) ** 2)) / np.ptp(x),
-                        spans(np.abs(out["force_n"] - f) > 1.0, c["t_s"], min_s=0.1, merge_s=0.5))
+                        spans(np.abs(out["force_n"] - f) > 1.0, c["t_s"], min_s=0.1, merge_s=0.5),
+                        *branch_flips(c["t_s"], out["branch"], out["side_uncertain"], f, fpk))
     return result
 
 
@@ -123,7 +149,7 @@ def test_fig7_targets_hold_where_the_papers_method_scores_the_papers_figure(tmp_
 
     result = _paper_budget_runs(tmp_path, 1, {"paper": ObserverConfig.paper_method(), "ptca": None})
     assert result["paper"][2], result["paper"]  # the case the passage check is for
-    force, length, wrong = result["ptca"]
+    force, length, wrong, _, _ = result["ptca"]
     assert force <= 2.0 and length <= 5.0 and not wrong, result
 
 
@@ -133,16 +159,23 @@ def test_fig7_targets_hold_on_the_default_simulator(tmp_path):
     0.009 µH, no drift, no model-form error, the budget at which the paper's own method scores the paper's
     figure (3.74 % over seeds 0–15 against 3.79 %; docs/sim.md, *The default budget*).  Measured over those
     seeds with ptca's defaults: 1.39–1.66 % force, 3.34–3.48 % length, no decision episode in any.  Seed 1
-    here, where the paper's method loses the branch once (6.00 %)."""
+    here, where the paper's method loses the branch once (6.00 %).
+
+    Branch flips: ptca's ``branch`` is on the wrong side once here (0.18 s at 128.6 s, the estimate 0.05 N
+    from the model's peak while the force has crossed it accelerating: lag through the band, where the reading
+    cannot tell the sides apart), and ``side_uncertain`` is on throughout it; no flip is *silent*.  (Seeds
+    0–15: 9 flips in 8 runs, none silent; docs/observer.md, *Which flips the flag covers*.)  The paper's method
+    flips silently: its side is reported as known outside the band while it is wrong."""
     from actuator.observer import ObserverConfig
     from sim.physics import load_params
 
     ldc, ip = load_params().sensors["ldc1614"], load_params().inductance
     assert (ldc["noise_uh"], ldc["drift_sigma_uh"], ip.shape_a3) == (0.009, 0.0, 0.0)  # what the docstring says
     result = _paper_budget_runs(tmp_path, 1, {"paper": ObserverConfig.paper_method(), "ptca": None}, noise_uh=None)
-    assert result["paper"][2], result["paper"]  # the case the passage check is for
-    force, length, wrong = result["ptca"]
+    assert result["paper"][2] and result["paper"][4] > 0, result["paper"]  # the case the passage check is for
+    force, length, wrong, flips, silent = result["ptca"]
     assert force <= 2.0 and length <= 5.0 and not wrong, result
+    assert silent == 0, result
 
 
 @pytest.mark.slow
@@ -157,7 +190,7 @@ def test_shape_test_decides_the_held_out_seeds_accelerating_crossing(tmp_path):
 
     result = _paper_budget_runs(tmp_path, 8, {"off": ObserverConfig(passage_shape=False), "on": None})
     assert result["off"][2], result["off"]  # the case the shape test is for
-    force, length, wrong = result["on"]
+    force, length, wrong, _, _ = result["on"]
     assert force <= 2.0 and length <= 5.0 and not wrong, result
 
 
@@ -177,7 +210,7 @@ def test_the_running_report_holds_its_side_late_in_the_window(tmp_path, monkeypa
     monkeypatch.setattr(passage, "_REPORT_HYST_LATE", passage._REPORT_HYST)
     off = _paper_budget_runs(tmp_path, 7, {"off": None}, noise_uh=0.008, drift_uh=0.001)["off"]
     assert off[2], off  # the case the late hysteresis is for
-    force, length, wrong = on
+    force, length, wrong, _, _ = on
     assert force <= 2.0 and length <= 5.0 and not wrong, (on, off)
     assert force < off[0], (on, off)
 

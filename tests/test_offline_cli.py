@@ -76,7 +76,7 @@ def test_round_trip_calibrate_then_estimate_on_the_example_data(params, tmp_path
     header = est.read_text().splitlines()[0].split(",")
     assert header[:3] == ["t_s", "force_est_N", "length_est_mm"]
     for col in ("force_std_N", "pseudo_force_N", "filtered_inductance_uH", "innovation_N", "nis", "branch",
-                "confidence", "rejected", "gap", "force_N", "length_mm"):
+                "confidence", "rejected", "gap", "side_uncertain", "force_N", "length_mm"):
         assert col in header
     rec = read_recording(VAL)
     np.testing.assert_allclose(out.t_s, rec.t_s)
@@ -111,6 +111,9 @@ def test_estimate_reports_the_spans_on_the_wrong_side_of_the_peak(params, tmp_pa
     assert m, r.stdout
     assert float(m[1]) == pytest.approx(1.99, abs=0.011) and float(m[3]) == pytest.approx(rec.t_s[start], abs=0.011)
     assert "force NRMSE outside them" in text
+    # the estimate sat far from the peak, where the observer is sure of its side: the report says so
+    m = re.search(r"flagged its side as uncertain \(side_uncertain\) for (\d+) % of them", text)
+    assert m and int(m[1]) == 0, r.stdout
     assert "ptca noise" in text  # the wrong spans come with the usual cause and the tool that measures it
 
 
