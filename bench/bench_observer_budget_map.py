@@ -119,12 +119,15 @@ def main(argv: list[str] | None = None) -> int:
     for r in rows:
         n, d, s = r["point"]
         print(f"{n:8.3f} {d:9.4f} {s:6.2f} {r['seed']:5d}" + "".join(f"{r[o][3]:10.2f}" for o in OBSERVERS))
-    print("\nsummary: mean force NRMSE % (seeds without a decision episode / seeds), mean length NRMSE %")
-    print("noise uH  drift uH  shape" + "".join(f"{name:>22}" for name in OBSERVERS))
+    print("\nsummary: mean force NRMSE % (seeds without a decision episode / seeds), mean length NRMSE %, branch "
+          "flips / silent ones in all (the wrong side for > 20 ms while the true force is > 0.3 N from the true "
+          "peak / of them with side_uncertain off)")
+    print("noise uH  drift uH  shape" + "".join(f"{name:>30}" for name in OBSERVERS))
     for point in dict.fromkeys(r["point"] for r in rows):
         sel = [r for r in rows if r["point"] == point]
         cells = "".join(f"{np.mean([r[o][0] for r in sel]):9.2f} ({sum(r[o][2] == 0 for r in sel)}/{len(sel)}) "
-                        f"{np.mean([r[o][3] for r in sel]):5.2f}" for o in OBSERVERS)
+                        f"{np.mean([r[o][3] for r in sel]):5.2f} {sum(r[o][4] for r in sel):3d}/"
+                        f"{sum(r[o][5] for r in sel):<3d}" for o in OBSERVERS)
         print(f"{point[0]:8.3f} {point[1]:9.4f} {point[2]:6.2f}{cells}")
     return 0
 

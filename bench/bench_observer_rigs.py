@@ -14,7 +14,9 @@ with the CLI's defaults and nothing tuned:
 Per rig, budget and seed it prints the calibration's R², the force NRMSE (% of the true range; target 2 %,
 paper 3.79 %), the largest force error (N; paper 0.53 N), the length NRMSE (the calibration's
 hysteresis-aware length model, ``ptca estimate``'s default; target 5 %, paper 11.03 %) and the decision
-episodes (|force error| > 1 N for >= 0.1 s: a passage through the peak decided the wrong way).
+episodes (|force error| > 1 N for >= 0.1 s: a passage through the peak decided the wrong way), and the branch
+flips (the estimate's side of the peak wrong for > 20 ms while the true force is > 0.3 N from it) with how many
+of them were silent (``side_uncertain`` off: docs/observer.md, *Which flips the flag covers*).
 
 Budgets (``--budgets``): ``default`` = the simulator's default (since 2026-12-15: white noise 0.009 µH, no
 drift, no model-form error, where the paper's method scores the paper's own Fig. 7 figure on the shipped
@@ -86,7 +88,7 @@ def _job(rig: str, budget: str, seed: int, overrides: dict) -> dict:
     for name, fit in (("ptca", fits[False]), ("gain", fits[True])):
         e = run_observer(fit.params, c["t_s"], c["inductance_uH"], c["pressure_MPa"], ObserverConfig(**overrides),
                          length_estimator=estimator_for(fit.params))
-        out[name] = fig7_scores(e, c)
+        out[name] = fig7_scores(e, c, r.inductance_p)
     return out
 
 
@@ -134,11 +136,19 @@ def main(argv: list[str] | None = None) -> int:
         ap.error("--jobs must be >= 1")
     jobs = [(r, b, s, overrides) for b in budgets for r in rigs for s in seeds]
     rows = run_parallel(_job, jobs, args.jobs)
-    print(f"{'budget':8} {'rig':12} {'seed':>4} {'R2':>6}   {'ptca: force %  max N  ep  length %':>36}"
-          f"   {'--swing-gain: force %  max N  ep  length %':>44}")
+    print(f"{'budget':8} {'rig':12} {'seed':>4} {'R2':>6}   {'ptca: force %  max N  ep  length %  flips':>43}"
+          f"   {'--swing-gain: force %  max N  ep  length %  flips':>51}")
     for r in rows:
-        cells = "".join(f"   {r[o][0]:15.2f} {r[o][1]:6.2f} {r[o][2]:3d} {r[o][3]:9.2f}" for o in ("ptca", "gain"))
+        cells = "".join(f"   {r[o][0]:15.2f} {r[o][1]:6.2f} {r[o][2]:3d} {r[o][3]:9.2f} {r[o][4]:3d}/{r[o][5]:<2d}"
+                        for o in ("ptca", "gain"))
         print(f"{r['budget']:8} {r['rig']:12} {r['seed']:4d} {r['r2']:6.3f}{cells}")
+    print("(flips: branch flips / silent ones — the wrong side for > 20 ms while the true force is > 0.3 N from the "
+          "true peak / of them with side_uncertain off)")
+    for b in budgets:
+        sel = [r for r in rows if r["budget"] == b]
+        print(f"{b:8} flips in all: " + "   ".join(
+            f"{o} {sum(r[o][4] for r in sel)} in {sum(r[o][4] > 0 for r in sel)} runs, {sum(r[o][5] for r in sel)} "
+            f"silent" for o in ("ptca", "gain")))
     print("\nsummary per budget and rig: mean force NRMSE % (seeds without an episode / seeds), mean length NRMSE %")
     for b in budgets:
         for rig in rigs:
