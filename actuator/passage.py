@@ -27,7 +27,8 @@ q, q being 3 × the RMS acceleration after calibration):
 The check ends when the window is over, when the primary comes back into the band, or when one
 hypothesis is pinned; the cheaper one is kept (it becomes the observer's state), the other dropped.
 During the window the reported estimate is the hypothesis that is cheaper *so far* (kink + drift up to
-this sample), with a hysteresis of ``_REPORT_HYST`` nats against flicker — the running MAP choice — raised to
+this sample; at the fork, the one with the smaller kink), with a hysteresis of ``_REPORT_HYST`` nats against
+flicker in its changes — the running MAP choice — raised to
 ``_REPORT_HYST_LATE`` in the window's second half, where the end's decision (with the shape test, below) is
 near and late changes of the report were mostly undone by it (measured); the decision at the end of the window
 is unchanged.  Cost: a copy of the observer's state per passage and
@@ -287,7 +288,12 @@ def _fork(obs, t: float, fpk: float) -> None:
     b._pc_k = (b._v - obs._pc_vin) ** 2 / den
     obs._pc_v0, b._pc_v0 = obs._v, b._v
     obs._pc_tfork = t
-    obs._pc_rep = 0  # the hypothesis reported during the window: 0 primary, 1 mirror
+    # the hypothesis reported during the window (0 primary, 1 mirror): from the fork on, the cheaper one.  The
+    # hysteresis is against flicker in the report's *changes*; the first report is the MAP at the fork, not the
+    # primary by default.  (Until 2026-12-15 it was the primary, which the mirror then had to beat by 0.25 nats:
+    # on the synthetic traces the report showed a stalled primary's wrong side for the first part of the window,
+    # 17 -> 14 flips and 9.85 -> 9.29 % mean NRMSE over 20 traces; docs/observer.md.)
+    obs._pc_rep = 1 if b._pc_k < obs._pc_k else 0
     obs._pc_shadow = b
     obs._splits += 1
     obs._nh = b._nh = 2
