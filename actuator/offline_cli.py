@@ -223,7 +223,8 @@ def branch_report(params, t_s, force_est, force_meas, pressure_mpa, side_uncerta
 
 
 def _flagged_words(inside, side_uncertain) -> str:
-    """"; side_uncertain on for X % of them" for the samples of the wrong spans (``inside``), or ""."""
+    """The branch line's words on how much of the wrong spans (``inside``, bool per sample) the observer's
+    ``side_uncertain`` flag covered; "" without the flag or without a wrong span."""
     import numpy as np
 
     if side_uncertain is None or not np.any(inside):

@@ -255,6 +255,11 @@ def passage_watch(obs, est):
         obs._pc_tin = est.t_s
     elif obs._pc_in and not inside and last < w:  # left by moving, not by the band narrowing
         _fork(obs, est.t_s, fpk)
+        if obs._pc_shadow is not None:
+            obs._pc_in = inside
+            # the check starts with this sample: its flag says so (no one-sample gap between the band and the
+            # window in BRANCH_UNCERTAIN); the estimate itself was formed before the fork (hypotheses still 1)
+            return est._replace(side_uncertain=True)
     obs._pc_in = inside
     return est
 

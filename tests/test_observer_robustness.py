@@ -547,10 +547,13 @@ def test_side_uncertain_in_the_band_while_a_check_runs_and_after_a_close_call(fi
         flags.append(obs.side_uncertain)
     flags = np.array(flags)
     hyp = np.array([r.hypotheses for r in rows])
-    # the per-sample field is the property after the step, except on the samples where a check opens or ends
-    # (the estimate reported there was formed before: its ``hypotheses`` is still the old count too)
-    odd = tr.t_s[np.array([r.side_uncertain for r in rows]) != flags]
-    assert set(odd.tolist()) <= {x for p in obs.passages for x in (p.t_fork_s, p.t_s)}
+    # the per-sample field is the property after the step, except on the samples where a check ends (the
+    # estimate reported there was formed before: its ``hypotheses`` is still 2 too); on the fork's sample the
+    # field is already on, so that the flag has no gap between the band and the window
+    per_sample = np.array([r.side_uncertain for r in rows])
+    odd = tr.t_s[per_sample != flags]
+    assert set(odd.tolist()) <= {p.t_s for p in obs.passages}
+    assert per_sample[np.isin(tr.t_s, [p.t_fork_s for p in obs.passages])].all()
     # where the estimate is, in band half-widths from the peak (at the trace's pressure; the observer uses the
     # low-passed one, hence the 5 % either side of the edge left out below)
     fpk, w = np.array([obs.passage_band(p) for p in tr.pressure_mpa]).T
