@@ -9,6 +9,9 @@ What ``ptca estimate`` prints when the recording has a load cell or a laser, and
   which lasts until a later passage or a bound of Ω_F puts it back.  On the simulated Fig. 7 protocol a
   few such spans are what separates a 2 % run from a 15 % one (``bench/bench_observer_error_budget.py``),
   so they are counted apart from the error on the right side.
+* :func:`branch_flips` — against a *known* true force and peak (a simulated run): the strict count of the
+  tests and benchmarks, wrong-side runs longer than 20 ms while the force is more than 0.3 N from the peak,
+  and how many of them the observer's ``side_uncertain`` flag left off (a wrong side reported as known).
 * :func:`spans` — runs of flagged samples as time spans (shared by both).
 
 The peak's force comes from the parameter file (the model the observer used), the side from the measured
@@ -23,7 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["tracking_metrics", "spans", "span_mask", "peak_forces", "BranchCheck", "branch_check"]
+__all__ = ["tracking_metrics", "spans", "span_mask", "peak_forces", "BranchCheck", "branch_check", "branch_flips"]
 
 
 def tracking_metrics(estimate, measured) -> dict[str, float] | None:
@@ -146,3 +149,30 @@ def branch_check(t_s, force_est_n, force_meas_n, peak_force_n, *, margin_n: floa
     passages = int(np.count_nonzero(np.diff(sides))) if sides.size else 0
     return BranchCheck(spans_s=found, passages=passages, judged_samples=int(judged.sum()),
                        wrong_s=float(sum(b - a for a, b in found)), inside=inside, margin_n=float(margin_n))
+
+
+def branch_flips(t_s, branch, true_force_n, true_peak_n, side_uncertain=None, *, min_s: float = 0.02,
+                 margin_n: float = 0.3) -> tuple[int, int]:
+    """Branch flips of an estimate against a known truth (a simulated run): runs of more than ``min_s`` (s; in
+    samples at the median sample interval of ``t_s``) with ``branch`` (+1 rising, −1 falling side, shape (n,))
+    on the other side of ``true_peak_n`` (N, per sample) than ``true_force_n`` (N) while the true force is more
+    than ``margin_n`` (N) from it.  Returns (flips, silent): *silent* counts the runs of those samples that
+    have ``side_uncertain`` (bool, shape (n,)) off — a wrong side reported as known (= flips without it)."""
+    t = np.asarray(t_s, dtype=float).ravel()
+    br = np.asarray(branch).ravel()
+    f = np.asarray(true_force_n, dtype=float).ravel()
+    fp = np.asarray(true_peak_n, dtype=float).ravel()
+    if not (t.shape == br.shape == f.shape == fp.shape):
+        raise ValueError("t_s, branch, true_force_n and true_peak_n must have the same length")
+    if not (math.isfinite(min_s) and min_s >= 0 and math.isfinite(margin_n) and margin_n >= 0):
+        raise ValueError(f"min_s and margin_n must be finite numbers >= 0, got {min_s!r}, {margin_n!r}")
+    wrong = (br != np.where(f < fp, 1, -1)) & (np.abs(f - fp) > margin_n)
+    n = int(round(min_s / float(np.median(np.diff(t))))) if t.size > 1 else 0
+    unc = np.zeros(t.shape, bool) if side_uncertain is None else np.asarray(side_uncertain, bool).ravel()
+    if unc.shape != t.shape:
+        raise ValueError("side_uncertain must have the length of t_s")
+    out = []
+    for bad in (wrong, wrong & ~unc):
+        d = np.diff(np.concatenate(([0], bad.view(np.int8), [0])))
+        out.append(int(np.count_nonzero(np.flatnonzero(d == -1) - np.flatnonzero(d == 1) > n)))
+    return out[0], out[1]

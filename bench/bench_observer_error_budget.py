@@ -79,29 +79,18 @@ def run_parallel(job, jobs: list[tuple], workers: int) -> list:
     return rows
 
 
-def branch_flips(est: dict, cols: dict, inductance_p=None, *, min_s: float = 0.02,
-                 margin_n: float = 0.3) -> tuple[int, int]:
-    """Branch flips of a run against a simulated truth, counted as ``tests/test_observer_robustness.py`` counts
-    them: runs of more than ``min_s`` (s) with the estimate's ``branch`` on the other side of the true peak of
-    L(F) (at the true pressure, from the simulated actuator's ``inductance_p``; default the shipped one — the
-    model-form error scales the swing, so it does not move the peak) while the true force is more than
-    ``margin_n`` (N) from it.  Returns (flips, silent flips): *silent* counts the runs of such samples with the
-    observer's ``side_uncertain`` off, a wrong side reported as known."""
+def branch_flips(est: dict, cols: dict, inductance_p=None) -> tuple[int, int]:
+    """:func:`actuator.evaluation.branch_flips` of a run against a simulated Fig. 7's truth: the true peak of L(F)
+    at the true pressure, from the simulated actuator's ``inductance_p`` (default the shipped one; the
+    model-form error scales the swing, so it does not move the peak).  Returns (flips, silent flips)."""
+    from actuator.evaluation import branch_flips as count
     from actuator.observer import peak_force_n
     from sim.physics import load_params
 
     q = load_params().inductance.p if inductance_p is None else inductance_p
-    pr = np.asarray(cols["true_pressure_MPa"], float)
-    f = np.asarray(cols["true_force_N"], float)
-    levels, inv = np.unique(pr, return_inverse=True)
+    levels, inv = np.unique(np.asarray(cols["true_pressure_MPa"], float), return_inverse=True)
     fpk = np.array([peak_force_n(q[2] * p + q[3], q[4] * p + q[5], q[6] * p + q[7]) for p in levels])[inv]
-    wrong = (est["branch"] != np.where(f < fpk, 1, -1)) & (np.abs(f - fpk) > margin_n)
-    n = int(round(min_s / float(np.median(np.diff(cols["t_s"])))))
-    out = []
-    for bad in (wrong, wrong & ~np.asarray(est["side_uncertain"], bool)):
-        d = np.diff(np.concatenate(([0], bad.view(np.int8), [0])))
-        out.append(int(np.count_nonzero(np.flatnonzero(d == -1) - np.flatnonzero(d == 1) > n)))
-    return out[0], out[1]
+    return count(cols["t_s"], est["branch"], cols["true_force_N"], fpk, est["side_uncertain"])
 
 
 def fig7_scores(est: dict, cols: dict, inductance_p=None) -> tuple[float, float, int, float, int, int]:

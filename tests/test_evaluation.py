@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from actuator.evaluation import BranchCheck, branch_check, peak_forces, span_mask, spans, tracking_metrics
+from actuator.evaluation import BranchCheck, branch_check, branch_flips, peak_forces, span_mask, spans, tracking_metrics
 from actuator.observer import lams_function, peak_force_n
 from tests.test_observer import demo_params
 
@@ -85,3 +85,31 @@ def test_tracking_metrics_moved_here():
     ref = np.array([0.0, 1.0, 2.0, 3.0])
     m = tracking_metrics(ref + 0.1, ref)
     assert m["rmse"] == pytest.approx(0.1) and m["nrmse_pct"] == pytest.approx(100 * 0.1 / 3)
+
+
+def test_branch_flips_count_wrong_runs_away_from_the_peak_and_the_silent_ones():
+    """100 Hz, peak at 2 N.  The truth crosses to 3 N and back; the estimate's branch is wrong in three runs:
+    5 samples (50 ms) with the truth 1 N past the peak (a flip), 2 samples (20 ms: not longer than min_s) and
+    30 samples while the truth is within 0.3 N of the peak (not judged).  The flag covers the first run only
+    partly, so it is silent; with the flag on throughout none is."""
+    t = np.arange(400) / 100.0
+    f = np.concatenate([np.linspace(1.0, 3.0, 200), np.linspace(3.0, 1.0, 200)])
+    pk = np.full(t.size, 2.0)
+    br = np.where(f < pk, 1, -1)
+    far = np.flatnonzero(np.abs(f - 3.0) < 0.05)[:5]  # the truth near 3 N: 1 N past the peak
+    br[far] = 1
+    near_far = np.flatnonzero(np.abs(f - 1.0) < 0.02)[-2:]  # 2 samples near 1 N
+    br[near_far] = -1
+    band = np.flatnonzero(np.abs(f - pk) < 0.25)[:30]
+    br[band] = -br[band]
+    assert branch_flips(t, br, f, pk) == (1, 1)
+    unc = np.zeros(t.size, bool)
+    unc[far[:2]] = True
+    assert branch_flips(t, br, f, pk, unc) == (1, 1)  # partly flagged: the rest is still a run > 20 ms
+    unc[far] = True
+    assert branch_flips(t, br, f, pk, unc) == (1, 0)
+    assert branch_flips(t, br, f, pk, margin_n=2.0) == (0, 0)
+    with pytest.raises(ValueError, match="same length"):
+        branch_flips(t, br[:-1], f, pk)
+    with pytest.raises(ValueError, match="min_s"):
+        branch_flips(t, br, f, pk, min_s=-1.0)

@@ -78,35 +78,14 @@ def test_fig7_targets_hold_on_a_rig_whose_reading_does_not_drift(tmp_path):
     assert force <= 2.0 and length <= 5.0 and not wrong, (force, length, wrong)
 
 
-#: a wrong-side run counts as a branch flip when it lasts more than 20 ms (as tests/test_observer_robustness.py
-#: counts them) while the true force is more than 0.3 N from the true peak
-FLIP_MIN_S, FLIP_MARGIN_N = 0.02, 0.3
-
-
-def branch_flips(t_s, branch, side_uncertain, true_force, true_peak) -> tuple[int, int]:
-    """(flips, silent flips): runs longer than FLIP_MIN_S of ``branch`` on the wrong side of ``true_peak``
-    while the true force is more than FLIP_MARGIN_N from it; *silent* counts the runs of such samples where
-    the observer's ``side_uncertain`` flag was also off (the wrong side reported as known)."""
-    wrong = (branch != np.where(true_force < true_peak, 1, -1)) & (np.abs(true_force - true_peak) > FLIP_MARGIN_N)
-    n = int(round(FLIP_MIN_S / np.median(np.diff(t_s))))
-    counts = []
-    for bad in (wrong, wrong & ~side_uncertain):
-        runs, run = 0, 0
-        for b in bad.tolist():
-            run = run + 1 if b else 0
-            runs += run == n + 1
-        counts.append(runs)
-    return counts[0], counts[1]
-
-
 def _paper_budget_runs(tmp_path, seed: int, configs: dict, noise_uh: float | None = 0.010,
                        drift_uh: float = 0.0) -> dict:
     """The user's path at a paper-consistent budget (by default white noise 0.010 µH, no drift; no model-form
     error; ``noise_uh=None``: the simulator's default budget): ``ptca sim dataset isobaric --rate-hz 50`` of
     ``seed`` → ``ptca calibrate`` defaults → Fig. 7 of seed + 10 with each observer config → {name: (force
     NRMSE %, length NRMSE %, decision episodes, branch flips, silent branch flips)}, the flips against the
-    simulator's true peak of L(F) at the true pressure (:func:`branch_flips`)."""
-    from actuator.evaluation import spans
+    simulator's true peak of L(F) at the true pressure (:func:`actuator.evaluation.branch_flips`)."""
+    from actuator.evaluation import branch_flips, spans
     from actuator.length import estimator_for
     from actuator.observer import peak_force_n, run_observer
     from sim.physics import load_params
@@ -129,7 +108,7 @@ def _paper_budget_runs(tmp_path, seed: int, configs: dict, noise_uh: float | Non
         result[name] = (100.0 * np.sqrt(np.mean((out["force_n"] - f) ** 2)) / np.ptp(f),
                         100.0 * np.sqrt(np.mean((out["length_mm"] - x) ** 2)) / np.ptp(x),
                         spans(np.abs(out["force_n"] - f) > 1.0, c["t_s"], min_s=0.1, merge_s=0.5),
-                        *branch_flips(c["t_s"], out["branch"], out["side_uncertain"], f, fpk))
+                        *branch_flips(c["t_s"], out["branch"], f, fpk, out["side_uncertain"]))
     return result
 
 
