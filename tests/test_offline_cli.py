@@ -88,6 +88,11 @@ def test_round_trip_calibrate_then_estimate_on_the_example_data(params, tmp_path
     m = re.search(r"branch: the load cell went through the peak of L\(F\) (\d+) times", r.stdout)
     assert m and int(m[1]) >= 14, r.stdout
     assert "the estimate was on its side throughout" in r.stdout
+    # the share of samples whose side the observer flagged, and the column it is the mean of
+    m = re.search(r"not known from the readings .* in ([\d.]+) % of the samples", " ".join(r.stdout.split()))
+    assert m, r.stdout
+    assert float(m[1]) == pytest.approx(100.0 * out.extra["side_uncertain"].mean(), abs=0.051)
+    assert 0.0 < float(m[1]) < 50.0  # the example's strokes go through the peak, and not only that
 
 
 def test_estimate_reports_the_spans_on_the_wrong_side_of_the_peak(params, tmp_path):
