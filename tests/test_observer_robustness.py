@@ -299,7 +299,7 @@ def fig7_noisy():
 
 @pytest.mark.slow
 @pytest.mark.xfail(strict=True, reason="issue 2 target not met yet: one passage still flips for < 1 s at 0.01 µH "
-                   "(NRMSE 1.1 %; docs/observer.md, Limits)")
+                   "(NRMSE 1.1 %; docs/observer.md, Limits), with side_uncertain on throughout it (the test below)")
 def test_target_fig7_at_0p01_uh_no_flips(fig7_noisy):
     tr = fig7_noisy
     out = run_observer(demo_params(force_process_n_per_s2=1.0), tr.t_s, tr.inductance_uh, tr.pressure_mpa)
