@@ -802,7 +802,7 @@ class HybridObserver:
         call (decided by less than :data:`actuator.passage.CLOSE_MARGIN_NATS`: a coin toss weighted e : 1 at
         best) until the next check or a re-acquisition.  The live process's health flag ``BRANCH_UNCERTAIN``;
         per sample :attr:`Estimate.side_uncertain`."""
-        return self._pc_shadow is not None or self._side_close or abs(self._F - self._fpk) < self._band
+        return self._nh == 2 or self._side_close or abs(self._F - self._fpk) < self._band  # as in _estimate
 
     @property
     def last_passage(self):

@@ -249,19 +249,18 @@ def passage_watch(obs, est):
         obs._pc_in = False
         return est
     inside = d < w
+    forked = False
     if inside and not obs._pc_in:
         obs._pc_vin = obs._v
         obs._pc_pin = obs._p11
         obs._pc_tin = est.t_s
     elif obs._pc_in and not inside and last < w:  # left by moving, not by the band narrowing
         _fork(obs, est.t_s, fpk)
-        if obs._pc_shadow is not None:
-            obs._pc_in = inside
-            # the check starts with this sample: its flag says so (no one-sample gap between the band and the
-            # window in BRANCH_UNCERTAIN); the estimate itself was formed before the fork (hypotheses still 1)
-            return est._replace(side_uncertain=True)
+        forked = obs._pc_shadow is not None
     obs._pc_in = inside
-    return est
+    # a check that starts with this sample: its flag says so (no one-sample gap between the band and the window
+    # in BRANCH_UNCERTAIN); the estimate itself was formed before the fork (hypotheses still 1)
+    return est._replace(side_uncertain=True) if forked else est
 
 
 def _fork(obs, t: float, fpk: float) -> None:

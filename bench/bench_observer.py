@@ -36,7 +36,8 @@ from filterpy.kalman import KalmanFilter  # noqa: E402
 from scipy.optimize import minimize_scalar  # noqa: E402
 
 import actuator.observer as om  # noqa: E402
-from actuator.model import InductanceModel, dinductance_dforce, inductance_uh  # noqa: E402
+from actuator.evaluation import branch_flips as count_flips  # noqa: E402
+from actuator.model import InductanceModel, dinductance_dforce, inductance_uh, peak_forces_n  # noqa: E402
 from actuator.params import ActuatorParams, NoiseLevels  # noqa: E402
 from tests.synthetic import DYN_DEMO, P_DEMO, fig7_trace  # noqa: E402
 
@@ -168,15 +169,9 @@ def time_per_sample(step, ind, pres, t, block: int = 50):
 
 
 def branch_flips(est_branch, force, pres, min_samples=10, margin=0.3):
-    p = P_DEMO
-    fpk = np.array([om.peak_force_n(p[2] * q + p[3], p[4] * q + p[5], p[6] * q + p[7]) for q in pres])
-    tb = np.where(force < fpk, 1, -1)
-    bad = (est_branch != tb) & (np.abs(force - fpk) > margin)
-    flips = run = 0
-    for b in bad:
-        run = run + 1 if b else 0
-        flips += run == min_samples + 1
-    return int(flips)
+    """Flips as the robustness tests count them (time in samples): :func:`actuator.evaluation.branch_flips`."""
+    return count_flips(np.arange(len(force)), est_branch, force, peak_forces_n(P_DEMO, pres), min_s=min_samples,
+                       margin_n=margin)[0]
 
 
 def metrics(est, truth):

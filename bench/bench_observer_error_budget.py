@@ -84,12 +84,11 @@ def branch_flips(est: dict, cols: dict, inductance_p=None) -> tuple[int, int]:
     at the true pressure, from the simulated actuator's ``inductance_p`` (default the shipped one; the
     model-form error scales the swing, so it does not move the peak).  Returns (flips, silent flips)."""
     from actuator.evaluation import branch_flips as count
-    from actuator.observer import peak_force_n
+    from actuator.model import peak_forces_n
     from sim.physics import load_params
 
     q = load_params().inductance.p if inductance_p is None else inductance_p
-    levels, inv = np.unique(np.asarray(cols["true_pressure_MPa"], float), return_inverse=True)
-    fpk = np.array([peak_force_n(q[2] * p + q[3], q[4] * p + q[5], q[6] * p + q[7]) for p in levels])[inv]
+    fpk = peak_forces_n(q, cols["true_pressure_MPa"])
     return count(cols["t_s"], est["branch"], cols["true_force_N"], fpk, est["side_uncertain"])
 
 

@@ -361,3 +361,19 @@ def test_global_argmin_equals_a_dense_search():
                               1325.6999957853163, 9.0, 1.2309118743823593, 0.0242319, 1e-07)
     assert abs(fs - 0.0077401) < 1e-6
     assert len(corner) > 50 and max(j for j, _ in corner) < 0.1 and max(f for _, f in corner) < 0.02
+
+
+def test_peak_forces_n_is_the_scalar_peak_at_each_pressure():
+    """actuator.model.peak_forces_n (vectorised, per distinct pressure) gives bit for bit what the observer's
+    scalar peak_force_n gives, in the shape of the pressures; inf where L(F) has no peak."""
+    from actuator.model import peak_forces_n
+    from actuator.observer import peak_force_n
+
+    pr = np.linspace(-0.1, 0.8, 91)
+    want = np.array([peak_force_n(P_DEMO[2] * q + P_DEMO[3], P_DEMO[4] * q + P_DEMO[5], P_DEMO[6] * q + P_DEMO[7])
+                     for q in pr])
+    np.testing.assert_array_equal(peak_forces_n(P_DEMO, pr), want)
+    assert peak_forces_n(P_DEMO, pr.reshape(7, 13)).shape == (7, 13)
+    flat = np.array(P_DEMO, float)
+    flat[[4, 5]] = 0.0  # λ3 = 0: no stationary point
+    assert np.all(np.isinf(peak_forces_n(flat, [0.0, 0.3])))

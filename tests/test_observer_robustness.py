@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 import actuator.observer as obs_mod
-from actuator.model import inductance_uh
+from actuator.evaluation import branch_flips as count_flips
+from actuator.model import inductance_uh, peak_forces_n
 from actuator.observer import HybridObserver, ObserverConfig, peak_force_n, run_observer, smooth_rts
 from tests.synthetic import DYN_DEMO, P_DEMO, fig7_trace, stage_trace
 from tests.test_observer import demo_params
@@ -22,21 +23,16 @@ FLIP_MARGIN_N = 0.3
 
 
 def truth_branch(force, pres):
-    p = P_DEMO
-    fpk = np.array([peak_force_n(p[2] * q + p[3], p[4] * q + p[5], p[6] * q + p[7]) for q in pres])
+    fpk = peak_forces_n(P_DEMO, pres)
     return np.where(force < fpk, 1, -1), fpk
 
 
 def branch_flips(est_branch, force, pres) -> int:
-    """Episodes of > FLIP_MIN_SAMPLES consecutive samples on the wrong side while truth is away from the peak."""
-    tb, fpk = truth_branch(force, pres)
-    bad = (est_branch != tb) & (np.abs(force - fpk) > FLIP_MARGIN_N)
-    flips, run = 0, 0
-    for b in bad:
-        run = run + 1 if b else 0
-        if run == FLIP_MIN_SAMPLES + 1:
-            flips += 1
-    return flips
+    """Episodes of > FLIP_MIN_SAMPLES consecutive samples on the wrong side while truth is away from the peak
+    (:func:`actuator.evaluation.branch_flips` with the time counted in samples)."""
+    _, fpk = truth_branch(force, pres)
+    return count_flips(np.arange(len(force)), est_branch, force, fpk, min_s=FLIP_MIN_SAMPLES,
+                       margin_n=FLIP_MARGIN_N)[0]
 
 
 def silent_flips(out, force, pres) -> int:
@@ -238,8 +234,7 @@ def turnaround_trace(d_n: float, *, levels=(0.0, 0.3, 0.6), rate_hz: float = RAT
     n = int(round(cycle_s * rate_hz))
     t = np.arange(n * len(levels)) / rate_hz
     pres = np.repeat(np.asarray(levels, float), n)
-    p = P_DEMO
-    fpk = np.array([peak_force_n(p[2] * q + p[3], p[4] * q + p[5], p[6] * q + p[7]) for q in pres])
+    fpk = peak_forces_n(P_DEMO, pres)
     k_mm = DYN_DEMO.k_n_per_m * 1e-3
     amp = (fpk + d_n - DYN_DEMO.c_n_per_mpa * pres) / k_mm
     x = DYN_DEMO.x0_mm + amp * 0.5 * (1 - np.cos(2 * np.pi * (t % cycle_s) / cycle_s))

@@ -87,7 +87,8 @@ def _paper_budget_runs(tmp_path, seed: int, configs: dict, noise_uh: float | Non
     simulator's true peak of L(F) at the true pressure (:func:`actuator.evaluation.branch_flips`)."""
     from actuator.evaluation import branch_flips, spans
     from actuator.length import estimator_for
-    from actuator.observer import peak_force_n, run_observer
+    from actuator.model import peak_forces_n
+    from actuator.observer import run_observer
     from sim.physics import load_params
 
     ldc = None if noise_uh is None else {"noise_uh": noise_uh, "drift_sigma_uh": drift_uh}
@@ -99,8 +100,7 @@ def _paper_budget_runs(tmp_path, seed: int, configs: dict, noise_uh: float | Non
         params = calibrate([read_recording(path)]).params
     c = datasets.fig7(seed=seed + 10, ldc=ldc, model_form=mf).columns
     f, x = c["true_force_N"], c["true_length_mm"]
-    q = load_params().inductance.p  # the simulated actuator's own L(F, P), not the fitted one
-    fpk = np.array([peak_force_n(q[2] * p + q[3], q[4] * p + q[5], q[6] * p + q[7]) for p in c["true_pressure_MPa"]])
+    fpk = peak_forces_n(load_params().inductance.p, c["true_pressure_MPa"])  # the simulated actuator's own L(F, P)
     result = {}
     for name, cfg in configs.items():
         out = run_observer(params, c["t_s"], c["inductance_uH"], c["pressure_MPa"], cfg,
