@@ -56,13 +56,16 @@ def lambdas(p: np.ndarray, pressure_mpa: float | np.ndarray) -> np.ndarray:
 
 def peak_forces_n(p: np.ndarray, pressure_mpa) -> np.ndarray:
     """F_peak(P) (N), the force of the peak of L(F) at each pressure (shape of ``pressure_mpa``): the stationary
-    point (−λ2/(λ3 λ4))^(1/λ4) of F^λ2·exp(λ3 F^λ4); inf where there is none.  Vectorised
+    point (−λ2/(λ3 λ4))^(1/λ4) of F^λ2·exp(λ3 F^λ4); inf where there is none, NaN at a non-finite pressure.  Vectorised
     :func:`actuator.observer.peak_force_n` (the same float operations, so the same values), one evaluation per
     distinct pressure."""
     pres = np.asarray(pressure_mpa, dtype=float)
     vals, inv = np.unique(pres, return_inverse=True)
     out = []
     for l2, l3, l4 in lambdas(p, vals)[1:4].T.tolist():  # Python floats: numpy's vector pow differs by an ulp
+        if not (math.isfinite(l2) and math.isfinite(l3) and math.isfinite(l4)):
+            out.append(math.nan)  # a non-finite pressure has no peak force, not an infinite one
+            continue
         ratio = -l2 / (l3 * l4) if l3 != 0.0 and l4 != 0.0 else 0.0
         try:
             out.append(ratio ** (1.0 / l4) if ratio > 0.0 else math.inf)

@@ -377,3 +377,4 @@ def test_peak_forces_n_is_the_scalar_peak_at_each_pressure():
     flat = np.array(P_DEMO, float)
     flat[[4, 5]] = 0.0  # λ3 = 0: no stationary point
     assert np.all(np.isinf(peak_forces_n(flat, [0.0, 0.3])))
+    assert np.isnan(peak_forces_n(P_DEMO, [np.nan, 0.3])[0])
