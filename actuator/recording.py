@@ -201,7 +201,12 @@ def read_recording(path: str | os.PathLike[str]) -> Recording:
         seen[h] = j
     for name in REQUIRED_COLUMNS:
         if name not in seen:
-            raise InputError(f"missing required column (header has: {', '.join(header)})", path=spath,
+            # a spreadsheet's export in a locale whose list separator is ';' (or a tab-separated file) reads as
+            # one column: say so, rather than leave the user to spot it in the echoed header
+            sep = next((c for c in (";", "\t") if len(header) == 1 and c in header[0]), None)
+            hint = "" if sep is None else (f"; the header is {'semicolon' if sep == ';' else 'tab'}-separated, "
+                                           "ptca reads comma-separated CSV with '.' as the decimal point")
+            raise InputError(f"missing required column (header has: {', '.join(header)}){hint}", path=spath,
                              line=header_line, column=name)
     if not body:
         raise InputError("no data rows after the header", path=spath, line=header_line + 1)

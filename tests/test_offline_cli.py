@@ -181,6 +181,9 @@ def bad_recording(tmp_path, body: str) -> Path:
         (HEADER + "\n0,10,0,1,100\n0.1,10.1,zero,1,100\n", ("bad.csv:3:", "column 'pressure_MPa'", "'zero'")),
         (HEADER + "\n0,10,0,1,100\n0.2,10,0,1,100\n0.1,10,0,1,100\n", ("bad.csv:4:", "column 't_s'",
                                                                       "does not increase")),
+        # a spreadsheet's export with ';' as the list separator: the error says what the file is
+        (HEADER.replace(",", ";") + "\n0;10;0;1;100\n", ("bad.csv:1:", "column 't_s'", "semicolon-separated")),
+        (HEADER.replace(",", "\t") + "\n0\t10\t0\t1\t100\n", ("bad.csv:1:", "tab-separated")),
     ],
 )
 def test_bad_recordings_exit_2_with_one_line(tmp_path, params, command, body, where):
