@@ -34,6 +34,7 @@ __all__ = [
     "DynamicModel",
     "SwingGain",
     "lambdas",
+    "peak_force_n",
     "peak_forces_n",
     "inductance_uh",
     "dinductance_dforce",
@@ -54,23 +55,29 @@ def lambdas(p: np.ndarray, pressure_mpa: float | np.ndarray) -> np.ndarray:
     return np.stack([p[2 * i] * pres + p[2 * i + 1] for i in range(5)])
 
 
+def peak_force_n(l2: float, l3: float, l4: float) -> float:
+    """Force of the stationary point (−λ2/(λ3 λ4))^(1/λ4) of F^λ2·exp(λ3 F^λ4) (the peak of L(F)); inf if there
+    is none.  Scalar (the observer's per-pressure cache); :func:`peak_forces_n` over pressures."""
+    if l4 == 0.0 or l3 == 0.0:
+        return math.inf
+    ratio = -l2 / (l3 * l4)
+    if ratio <= 0.0:
+        return math.inf
+    try:
+        return ratio ** (1.0 / l4)
+    except OverflowError:
+        return math.inf
+
+
 def peak_forces_n(p: np.ndarray, pressure_mpa) -> np.ndarray:
-    """F_peak(P) (N), the force of the peak of L(F) at each pressure (shape of ``pressure_mpa``): the stationary
-    point (−λ2/(λ3 λ4))^(1/λ4) of F^λ2·exp(λ3 F^λ4); inf where there is none, NaN at a non-finite pressure.  Vectorised
-    :func:`actuator.observer.peak_force_n` (the same float operations, so the same values), one evaluation per
-    distinct pressure."""
+    """F_peak(P) (N), the force of the peak of L(F) at each pressure (shape of ``pressure_mpa``): inf where there
+    is none, NaN at a non-finite pressure.  :func:`peak_force_n` once per distinct pressure (on Python floats:
+    numpy's vector pow differs from it by an ulp)."""
     pres = np.asarray(pressure_mpa, dtype=float)
     vals, inv = np.unique(pres, return_inverse=True)
-    out = []
-    for l2, l3, l4 in lambdas(p, vals)[1:4].T.tolist():  # Python floats: numpy's vector pow differs by an ulp
-        if not (math.isfinite(l2) and math.isfinite(l3) and math.isfinite(l4)):
-            out.append(math.nan)  # a non-finite pressure has no peak force, not an infinite one
-            continue
-        ratio = -l2 / (l3 * l4) if l3 != 0.0 and l4 != 0.0 else 0.0
-        try:
-            out.append(ratio ** (1.0 / l4) if ratio > 0.0 else math.inf)
-        except OverflowError:
-            out.append(math.inf)
+    fin = math.isfinite
+    out = [peak_force_n(l2, l3, l4) if fin(l2) and fin(l3) and fin(l4) else math.nan  # no pressure, no peak force
+           for l2, l3, l4 in lambdas(p, vals)[1:4].T.tolist()]
     return np.asarray(out, dtype=float)[inv].reshape(pres.shape)
 
 

@@ -94,7 +94,7 @@ from typing import NamedTuple, Protocol
 import numpy as np
 
 from actuator.filters import SampleClock, SOSFilter, design_lowpass_sos, sos_dc_group_delay_s
-from actuator.model import FORCE_FLOOR_N
+from actuator.model import FORCE_FLOOR_N, peak_force_n  # noqa: F401  (peak_force_n: also this module's name)
 from actuator.offset import OffsetBounds
 from actuator.params import ActuatorParams
 from actuator.passage import passage_touch, passage_watch, passage_window, reset_passage, touch_far
@@ -404,19 +404,6 @@ def lams_function(params: ActuatorParams) -> Callable[[float], tuple[float, floa
         return ((a1 * pres + b1) * g, a2 * pres + b2, a3 * pres + b3, a4 * pres + b4, a5 * pres + b5 + o)
 
     return lams
-
-
-def peak_force_n(l2: float, l3: float, l4: float) -> float:
-    """Force of the stationary point of F^λ2·exp(λ3 F^λ4) (the peak of L(F)); inf if there is none."""
-    if l4 == 0.0 or l3 == 0.0:
-        return math.inf
-    ratio = -l2 / (l3 * l4)
-    if ratio <= 0.0:
-        return math.inf
-    try:
-        return ratio ** (1.0 / l4)
-    except OverflowError:
-        return math.inf
 
 
 def _ind(f: float, l1: float, l2: float, l3: float, l4: float, l5: float) -> float:
