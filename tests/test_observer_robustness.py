@@ -37,9 +37,10 @@ def branch_flips(est_branch, force, pres) -> int:
 
 def silent_flips(out, force, pres) -> int:
     """:func:`branch_flips` counting only the samples where the observer's ``side_uncertain`` flag was off:
-    a wrong side reported as known."""
-    tb, _ = truth_branch(force, pres)
-    return branch_flips(np.where(out["side_uncertain"], tb, out["branch"]), force, pres)
+    a wrong side reported as known (the second count of :func:`actuator.evaluation.branch_flips`)."""
+    _, fpk = truth_branch(force, pres)
+    return count_flips(np.arange(len(force)), out["branch"], force, fpk, out["side_uncertain"],
+                       min_s=FLIP_MIN_SAMPLES, margin_n=FLIP_MARGIN_N)[1]
 
 
 def nrmse(est, truth) -> float:
