@@ -384,7 +384,7 @@ def _cmd_estimate(args: argparse.Namespace) -> int:
             print(f"  {'':<7}{'n':>8} {'RMSE':>10} {'MAE':>10} {'max':>10} {'NRMSE':>10}")
             print("\n".join(lines))
             branch = branch_report(params, rec.t_s, cols["force_n"], rec.force_n, rec.pressure_mpa,
-                                   np.asarray(cols["side_uncertain"], bool))
+                                   cols["side_uncertain"])
             if branch is not None:
                 print(branch)
         else:
