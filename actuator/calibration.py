@@ -43,8 +43,8 @@ from actuator.errors import InputError
 from actuator.length import LengthFit, identify_length_model
 from actuator.model import FORCE_FLOOR_N, N_PARAMS, DynamicModel, InductanceModel, SwingGain, inductance_uh, lambdas
 from actuator.params import ActuatorParams, NoiseLevels, Ranges
-from actuator.ranges import sample_rate_warning
-from actuator.recording import FORCE_COL, Recording
+from actuator.ranges import sample_rate_warning, unit_warnings
+from actuator.recording import FORCE_COL, LENGTH_COL, Recording, optional_column_hints
 from actuator.stop_length import StopLengthModel, fit_stop_length
 
 __all__ = [
@@ -890,9 +890,15 @@ def calibrate(recordings: Sequence[Recording], options: CalibrationOptions | Non
     noise_sources: dict[str, str] = {}
     fparts, pparts, lparts = [], [], []
     for r in recs:
+        warnings += unit_warnings(str(r.path), inductance_uh=r.inductance_uh, force_n=r.force_n,
+                                  length_mm=r.length_mm)
+        near = optional_column_hints(r)
+        if LENGTH_COL in near:
+            warnings.append(f"{r.path}: no length_mm values ({near[LENGTH_COL]})")
         m = np.isfinite(r.force_n)
         if not m.any():
-            warnings.append(f"{r.path}: no force_N values, not used for the inductance fit")
+            warnings.append(f"{r.path}: no force_N values, not used for the inductance fit"
+                            + (f" ({near[FORCE_COL]})" if FORCE_COL in near else ""))
             continue
         if (~m).any():
             warnings.append(f"{r.path}: {int((~m).sum())} rows without force_N left out of the "
@@ -901,8 +907,9 @@ def calibrate(recordings: Sequence[Recording], options: CalibrationOptions | Non
         pparts.append(r.pressure_mpa[m])
         lparts.append(r.inductance_uh[m])
     if not fparts:
-        raise InputError("no force_N values in any recording: calibration needs load-cell forces",
-                         path=recs[0].path, column=FORCE_COL)
+        near = next((h for r in recs if (h := optional_column_hints(r).get(FORCE_COL))), "")
+        raise InputError("no force_N values in any recording: calibration needs load-cell forces"
+                         + (f" ({near})" if near else ""), path=recs[0].path, column=FORCE_COL)
     force, pres, ind = np.concatenate(fparts), np.concatenate(pparts), np.concatenate(lparts)
     if force.size < 20 or np.ptp(force) <= 0:
         raise InputError(f"only {force.size} force samples with a force span of {np.ptp(force):.3g} N: "

@@ -264,8 +264,8 @@ def _cmd_estimate(args: argparse.Namespace) -> int:
     from actuator.length import estimator_for
     from actuator.observer import Estimate, HybridObserver, ObserverConfig, smooth_rts
     from actuator.params import ActuatorParams
-    from actuator.ranges import RangeCheck, range_warnings, sample_rate_warning
-    from actuator.recording import read_recording, write_recording
+    from actuator.ranges import RangeCheck, range_warnings, sample_rate_warning, unit_warnings
+    from actuator.recording import optional_column_hints, read_recording, write_recording
 
     _check_output(args.output, [args.recording, args.params])
     params = ActuatorParams.load(args.params)
@@ -352,8 +352,11 @@ def _cmd_estimate(args: argparse.Namespace) -> int:
         print("  length model: " + (f"{name} (the parameter file's hysteresis section)"
                                     if length_model == "pi" else "dynamic, x = x0 + (F - cP)/k (Eq. 1)"))
         rate_w = sample_rate_warning(rec.t_s, str(rec.path))
+        near = [f"{rec.path}: no {name} values ({h})"
+                for name, h in optional_column_hints(rec).items()]
         for w in ([rate_w] if rate_w else []) + range_warnings(RangeCheck(params), cols["filtered_inductance_uh"],
-                                                              rec.pressure_mpa, cols["force_n"]):
+                                                              rec.pressure_mpa, cols["force_n"]) + near + \
+                unit_warnings(str(rec.path), force_n=rec.force_n, length_mm=rec.length_mm):
             print(f"  warning: {w}")
         if not args.smooth:
             _print_passages(*checks)

@@ -25,11 +25,22 @@ from enum import IntFlag
 
 import numpy as np
 
-__all__ = ["OutOfRange", "RangeCheck", "range_warnings", "sample_rate_warning", "PLAUSIBLE_RATE_HZ"]
+__all__ = ["OutOfRange", "RangeCheck", "range_warnings", "sample_rate_warning", "unit_warnings", "PLAUSIBLE_RATE_HZ",
+           "PLAUSIBLE_INDUCTANCE_UH", "PLAUSIBLE_FORCE_N", "PLAUSIBLE_LENGTH_MM"]
 
 #: sample rates outside this range (Hz) are named as a probable unit mistake of ``t_s`` (the paper's rig and
 #: the simulator run at 50–500 Hz; the LDC1614 converts at up to a few kHz)
 PLAUSIBLE_RATE_HZ = (5.0, 20000.0)
+
+#: median inductance readings outside this range (µH) are named as a probable unit mistake: the paper's nickel
+#: winding and the simulator read ≈ 10 µH, so a column in nH (or raw LDC codes, or the sensor frequency in Hz) reads
+#: 10^3–10^8, one in mH or H 10^-2–10^-5
+PLAUSIBLE_INDUCTANCE_UH = (0.05, 1000.0)
+#: forces above this (N) are named as a probable unit mistake (g or mN): the paper's FR-PTCA pulls up to ≈ 5 N
+PLAUSIBLE_FORCE_N = 100.0
+#: median lengths outside this range (mm) are named as a probable unit mistake: the paper's actuators are 80–160 mm
+#: long and stretched to 170 %, so a column in m or cm reads below 30, one in µm above 10^4
+PLAUSIBLE_LENGTH_MM = (30.0, 5000.0)
 
 _SIGMAS = 5.0
 _P_TOL_MPA = 0.01
@@ -170,3 +181,40 @@ def sample_rate_warning(t_s, label: str) -> str | None:
         return (f"{label}: the samples are {1.0 / rate:.3g} s apart ({rate:.4g} Hz): is t_s in minutes instead of "
                 "seconds? (the low-pass, the process noise and the gates are per second)")
     return None
+
+
+def unit_warnings(label: str, *, inductance_uh=None, force_n=None, length_mm=None) -> list[str]:
+    """Warning lines for columns whose values are a unit factor off what an FR-PTCA reads (the median inductance
+    outside :data:`PLAUSIBLE_INDUCTANCE_UH`, a force above :data:`PLAUSIBLE_FORCE_N`, the median length outside
+    :data:`PLAUSIBLE_LENGTH_MM`): such a column fits and runs without an error, with every figure wrong.  A column
+    that is None or has no finite value is not judged.  ``label`` names the recording."""
+    out = []
+
+    def finite(v):
+        a = np.asarray(v, dtype=float).ravel() if v is not None else np.empty(0)
+        return a[np.isfinite(a)]
+
+    ell, f, x = finite(inductance_uh), finite(force_n), finite(length_mm)
+    if ell.size:
+        med = float(np.median(ell))
+        lo, hi = PLAUSIBLE_INDUCTANCE_UH
+        if med > hi:
+            out.append(f"{label}: inductance_uH is about {med:.4g}, above {hi:g} uH: is the column in nH (or raw LDC "
+                       "codes, or the sensor frequency in Hz) instead of uH?")
+        elif med < lo:
+            out.append(f"{label}: inductance_uH is about {med:.4g}, below {lo:g} uH: is the column in mH or H instead "
+                       "of uH?")
+    if f.size:
+        top = float(np.max(np.abs(f)))
+        if top > PLAUSIBLE_FORCE_N:
+            out.append(f"{label}: force_N reaches {top:.4g}, above {PLAUSIBLE_FORCE_N:g} N: is the column in g or mN "
+                       "instead of N?")
+    if x.size:
+        med = float(np.median(x))
+        lo, hi = PLAUSIBLE_LENGTH_MM
+        if med < lo:
+            out.append(f"{label}: length_mm is about {med:.4g}, below {lo:g} mm: is the column in m or cm instead of "
+                       "mm?")
+        elif med > hi:
+            out.append(f"{label}: length_mm is about {med:.4g}, above {hi:g} mm: is the column in um instead of mm?")
+    return out

@@ -26,6 +26,7 @@ import csv
 import hashlib
 import math
 import os
+import re
 import time
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -50,6 +51,8 @@ __all__ = [
     "read_recording",
     "write_recording",
     "RecordingWriter",
+    "column_hint",
+    "optional_column_hints",
 ]
 
 T_COL = "t_s"
@@ -60,6 +63,13 @@ LENGTH_COL = "length_mm"
 REQUIRED_COLUMNS = (T_COL, INDUCTANCE_COL, PRESSURE_COL)
 OPTIONAL_COLUMNS = (FORCE_COL, LENGTH_COL)
 STANDARD_COLUMNS = REQUIRED_COLUMNS + OPTIONAL_COLUMNS
+
+#: What each column is often called elsewhere (lower case; a header cell's part before its first '_', ' ', '(' or
+#: '['), for the hint of a missing column: a rig's own logger may write ``time_ms`` or ``inductance_nH``.
+_STEMS = {T_COL: ("t", "time"), INDUCTANCE_COL: ("inductance", "ind", "l"), PRESSURE_COL: ("pressure", "p"),
+          FORCE_COL: ("force", "f"), LENGTH_COL: ("length", "len", "x")}
+_UNITS = {T_COL: "s", INDUCTANCE_COL: "uH", PRESSURE_COL: "MPa", FORCE_COL: "N", LENGTH_COL: "mm"}
+_STEM_END = re.compile(r"[_ (\[]")
 
 _MISSING = frozenset({"", "nan", "NaN", "NAN"})
 #: A non-finite cell of a %-formatted row (``%.10g`` writes nan, inf, -inf).
@@ -206,6 +216,8 @@ def read_recording(path: str | os.PathLike[str]) -> Recording:
             sep = next((c for c in (";", "\t") if len(header) == 1 and c in header[0]), None)
             hint = "" if sep is None else (f"; the header is {'semicolon' if sep == ';' else 'tab'}-separated, "
                                            "ptca reads comma-separated CSV with '.' as the decimal point")
+            near = column_hint(name, header) if sep is None else ""
+            hint += f"; {near}" if near else ""
             raise InputError(f"missing required column (header has: {', '.join(header)}){hint}", path=spath,
                              line=header_line, column=name)
     if not body:
@@ -250,6 +262,33 @@ def read_recording(path: str | os.PathLike[str]) -> Recording:
         line_numbers=lines,
         sha256=hashlib.sha256(raw).hexdigest(),
     )
+
+
+def column_hint(name: str, header: Iterable[str]) -> str:
+    """'' or one clause naming the cell of ``header`` that is probably the standard column ``name`` in another
+    case (``T_S``) or under another unit or name (``time_ms``, ``inductance_nH``, ``Pressure (kPa)``)."""
+    cells = [h for h in header if h not in STANDARD_COLUMNS]
+    for h in cells:
+        if h.strip().lower() == name.lower():
+            return f"the header has {h!r}: column names are case-sensitive, rename it {name!r}"
+    stems = _STEMS.get(name, ())
+    for h in cells:
+        if _STEM_END.split(h.strip().lower(), maxsplit=1)[0] in stems:
+            unit = _UNITS[name]
+            return (f"the header has {h!r}: ptca reads {name!r}, in {unit}; convert the values to {unit}, or rename "
+                    f"the column if they already are in {unit}")
+    return ""
+
+
+def optional_column_hints(rec: Recording) -> dict[str, str]:
+    """For each optional column (``force_N``, ``length_mm``) with no values in ``rec`` while another of its columns
+    looks like it (:func:`column_hint`: the load cell's column under another unit or case), that column's hint."""
+    out = {}
+    for name, values in ((FORCE_COL, rec.force_n), (LENGTH_COL, rec.length_mm)):
+        near = "" if np.isfinite(values).any() else column_hint(name, rec.extra)
+        if near:
+            out[name] = near
+    return out
 
 
 # ---------------------------------------------------------------------------------------------- writing

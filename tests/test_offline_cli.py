@@ -14,7 +14,7 @@ import pytest
 
 from actuator.evaluation import tracking_metrics
 from actuator.offline_cli import ProgressBar, estimate_columns
-from actuator.recording import STANDARD_COLUMNS, read_recording
+from actuator.recording import STANDARD_COLUMNS, read_recording, write_recording
 
 ROOT = Path(__file__).resolve().parent.parent
 PTCA = Path(sys.executable).parent / "ptca"
@@ -184,6 +184,12 @@ def bad_recording(tmp_path, body: str) -> Path:
         # a spreadsheet's export with ';' as the list separator: the error says what the file is
         (HEADER.replace(",", ";") + "\n0;10;0;1;100\n", ("bad.csv:1:", "column 't_s'", "semicolon-separated")),
         (HEADER.replace(",", "\t") + "\n0\t10\t0\t1\t100\n", ("bad.csv:1:", "tab-separated")),
+        # a rig logger's own names: the error names the cell that is probably the column, and what to do
+        (HEADER.replace("inductance_uH", "inductance_nH") + "\n0,10000,0,1,100\n",
+         ("bad.csv:1:", "column 'inductance_uH'", "the header has 'inductance_nH'", "convert the values to uH")),
+        (HEADER.replace("t_s", "time_ms") + "\n0,10,0,1,100\n", ("column 't_s'", "'time_ms'", "to s")),
+        (HEADER.replace("pressure_MPa", "Pressure (kPa)") + "\n0,10,0,1,100\n", ("'Pressure (kPa)'", "to MPa")),
+        (HEADER.upper() + "\n0,10,0,1,100\n", ("column 't_s'", "'T_S'", "case-sensitive")),
     ],
 )
 def test_bad_recordings_exit_2_with_one_line(tmp_path, params, command, body, where):
@@ -202,6 +208,41 @@ def test_calibrate_without_force_names_the_column(tmp_path):
     rec = bad_recording(tmp_path, "t_s,inductance_uH,pressure_MPa\n" + "".join(
         f"{i * 0.01},{10 + 0.001 * i},0.1\n" for i in range(100)))
     assert_one_line_error(ptca("calibrate", rec, "-o", tmp_path / "p.json"), "bad.csv", "column 'force_N'")
+
+
+@pytest.mark.parametrize(("column", "factor", "words"), [
+    ("inductance_uH", 1000.0, ("inductance_uH is about 1.0", "in nH")),
+    ("force_N", 1000.0, ("force_N reaches", "in g or mN")),
+    ("length_mm", 0.001, ("length_mm is about 0.1", "in m or cm")),
+])
+def test_calibrate_names_a_column_a_unit_factor_off(tmp_path, column, factor, words):
+    """Such a column fits without an error, with every figure wrong: the report says which column and why."""
+    rec = read_recording(CAL)
+    cols = {"t_s": rec.t_s, "inductance_uH": rec.inductance_uh, "pressure_MPa": rec.pressure_mpa,
+            "force_N": rec.force_n, "length_mm": rec.length_mm}
+    cols[column] = cols[column] * factor
+    path = tmp_path / "units.csv"
+    write_recording(path, cols)
+    r = ptca("calibrate", path, "-o", tmp_path / "p.json")
+    assert r.returncode == 0, r.stderr
+    hits = [ln for ln in (r.stdout + r.stderr).splitlines() if "instead of" in ln]
+    assert len(hits) == 1 and all(w in hits[0] for w in words), hits
+    assert "units.csv" in hits[0]
+
+
+def test_the_example_recordings_have_no_unit_warning(params):
+    assert "instead of" not in params[1].stdout + params[1].stderr
+
+
+def test_force_under_another_name_is_named_by_calibrate_and_estimate(tmp_path, params):
+    text = VAL.read_text().replace("force_N", "force_mN", 1)
+    path = tmp_path / "mn.csv"
+    path.write_text(text)
+    assert_one_line_error(ptca("calibrate", path, "-o", tmp_path / "p.json"), "mn.csv", "column 'force_N'",
+                          "no force_N values", "the header has 'force_mN'")
+    r = ptca("estimate", path, "--params", params[0], "-o", tmp_path / "e.csv")
+    assert r.returncode == 0, r.stderr
+    assert "warning: " + str(path) + ": no force_N values (the header has 'force_mN'" in r.stdout
 
 
 def test_params_of_another_version(tmp_path, params):

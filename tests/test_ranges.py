@@ -93,3 +93,17 @@ def test_a_time_column_in_other_units_is_named():
     jittered = t + np.random.default_rng(0).uniform(0, 0.002, t.size)  # jitter and a gap are fine
     assert sample_rate_warning(np.r_[jittered[:1000], jittered[1000:] + 5.0], "r.csv") is None
     assert sample_rate_warning(np.array([0.0]), "r.csv") is None
+
+
+def test_unit_warnings_name_each_column_a_unit_factor_off_and_nothing_else():
+    from actuator.ranges import unit_warnings
+
+    ok = dict(inductance_uh=np.full(50, 10.0), force_n=np.linspace(0, 4.6, 50), length_mm=np.linspace(100, 170, 50))
+    assert unit_warnings("r.csv", **ok) == []
+    assert unit_warnings("r.csv") == []  # nothing given, nothing judged
+    assert unit_warnings("r.csv", force_n=np.full(5, np.nan), length_mm=np.full(5, np.nan)) == []
+    for key, factor, words in (("inductance_uh", 1e3, "in nH"), ("inductance_uh", 1e-3, "in mH or H"),
+                               ("force_n", 1e3, "in g or mN"), ("length_mm", 1e-3, "in m or cm"),
+                               ("length_mm", 1e3, "in um")):
+        w = unit_warnings("r.csv", **dict(ok, **{key: ok[key] * factor}))
+        assert len(w) == 1 and words in w[0] and w[0].startswith("r.csv: "), (key, factor, w)

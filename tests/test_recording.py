@@ -226,3 +226,16 @@ def test_writer_leaves_a_readable_file_when_the_disk_fills(tmp_path):
     rec = read_recording(path)  # no torn last row
     assert rec.n_rows > 100
     assert rec.t_s[-1] == pytest.approx((rec.n_rows - 1) * 0.01)
+
+
+def test_column_hint_names_the_cell_in_another_case_or_unit_and_nothing_else():
+    from actuator.recording import column_hint
+
+    assert "case-sensitive" in column_hint("t_s", ["T_S", "inductance_uH"])
+    assert "'inductance_nH'" in column_hint("inductance_uH", ["t_s", "inductance_nH"])
+    assert "'Pressure [bar]'" in column_hint("pressure_MPa", ["Pressure [bar]"])
+    assert "'time'" in column_hint("t_s", ["time", "x"])
+    assert column_hint("force_N", ["t_s", "inductance_uH", "pressure_MPa", "length_mm", "temperature_C"]) == ""
+    # a standard column is never taken for another one ('length_mm' is not the inductance 'l')
+    assert column_hint("inductance_uH", ["length_mm", "load_N"]) == ""
+    assert "'L_nH'" in column_hint("inductance_uH", ["length_mm", "L_nH"])
