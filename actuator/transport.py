@@ -30,7 +30,7 @@ from actuator import protocol as p
 from actuator.errors import PtcaError
 
 __all__ = ["TransportError", "Disconnected", "HandshakeError", "TransportStats", "Transport",
-           "SerialTransport", "PipeTransport", "RigClient"]
+           "SerialTransport", "PipeTransport", "RigClient", "serial_ports", "open_hint"]
 
 
 _HOST_SEEN = int(p.SampleStatus.HOST_SEEN)
@@ -61,6 +61,34 @@ class TransportStats:
     reopens: int = 0
     last_error: str | None = None
     decoder: p.DecoderStats = field(default_factory=p.DecoderStats)
+
+
+def serial_ports() -> list[str]:
+    """The serial ports this machine has now (device paths, sorted; pyserial's ``list_ports``: USB adapters and
+    Arduinos, not pseudo-terminals)."""
+    from serial.tools import list_ports
+
+    try:
+        return sorted(port.device for port in list_ports.comports())
+    except OSError:  # no sysfs (a container): nothing to suggest
+        return []
+
+
+def open_hint(port: str, exc: BaseException) -> str:
+    """'' or a clause after a failed open of serial ``port``: what to do about the usual causes (a wrong or
+    missing device, a port without permission, a port another program holds)."""
+    errno_ = getattr(exc, "errno", None)
+    text = str(exc)
+    if errno_ == 2 or "No such file" in text:
+        ports = serial_ports()
+        return (f"; serial ports here now: {', '.join(ports)}" if ports else
+                "; this machine shows no serial port now: is the rig plugged in (and its USB cable one for data)?")
+    if errno_ == 13 or "Permission denied" in text:
+        return ("; the port's group may read it (ls -l " + port + "): add your user to it, e.g. "
+                "'sudo usermod -aG dialout $USER', then log in again")
+    if errno_ == 16 or "busy" in text.lower() or "exclusively lock" in text:
+        return "; another program holds the port (a serial monitor, the Arduino IDE, another ptca process)"
+    return ""
 
 
 class Transport(ABC):
@@ -306,7 +334,7 @@ class SerialTransport(Transport):
         try:
             ser = serial.Serial(self.port, self.baudrate, timeout=0.1, write_timeout=1.0)
         except (OSError, serial.SerialException, ValueError) as exc:
-            raise TransportError(f"cannot open serial port {self.port!r}: {exc}") from None
+            raise TransportError(f"cannot open serial port {self.port!r}: {exc}{open_hint(self.port, exc)}") from None
         self._ser = ser
         if self.reader_thread:
             self._thread = threading.Thread(target=self._reader, args=(ser,), name=f"ptca-rx {self.port}",
@@ -471,9 +499,18 @@ class RigClient:
                         self._pending.append(frame)
                     return frame
                 self._pending.append(frame)
-        bad = self.transport.stats.decoder.last_bad_version
+        stats = self.transport.stats
+        bad = stats.decoder.last_bad_version
         why = f"rig speaks protocol version {bad}, host {p.PROTOCOL_VERSION}" if bad is not None else \
             f"no HELLO_REPLY after {self.retries} tries of {self.hello_timeout_s * 1e3:.0f} ms"
+        if bad is None and isinstance(self.transport, SerialTransport):
+            # the usual causes on a real rig, told apart by what did arrive
+            if stats.bytes_rx == 0:
+                why += (": nothing arrived — is ptca's sketch (firmware/) flashed on this board, and is it the rig's "
+                        "port?")
+            elif stats.decoder.frames_ok == 0:
+                why += (f": {stats.bytes_rx} bytes arrived that are not ptca frames — another sketch, or a baud rate "
+                        f"other than {self.transport.baudrate}?")
         raise HandshakeError(f"{self.transport}: {why}")
 
     def reconnect(self, port: str | None = None) -> p.HelloReply:

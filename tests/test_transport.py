@@ -14,6 +14,7 @@ import time
 import tty
 
 import pytest
+import serial
 
 from actuator import protocol as p
 from actuator.transport import (
@@ -267,8 +268,44 @@ def test_pty_loop_driven_heartbeat_feeds_watchdog_without_a_thread(rig):
 
 
 def test_serial_open_missing_port_is_a_transport_error():
-    with pytest.raises(TransportError, match="cannot open"):
+    with pytest.raises(TransportError, match="cannot open") as err:
         SerialTransport("/dev/does-not-exist-ptca").open()
+    # the error says what to do: the ports this machine has, or that it has none
+    assert "serial ports here now: " in str(err.value) or "shows no serial port now" in str(err.value)
+
+
+def test_open_hint_names_the_usual_causes():
+    """The three usual failures of opening a rig's port.  Only the missing device is produced for real above: the
+    tests run as root (no permission error) and no other program holds a port here, so these are the errors
+    pyserial raises for them, built by hand."""
+    from actuator.transport import open_hint
+
+    denied = serial.SerialException(13, "could not open port /dev/ttyACM0: [Errno 13] Permission denied")
+    assert "usermod -aG dialout" in open_hint("/dev/ttyACM0", denied)
+    busy = serial.SerialException(16, "could not open port /dev/ttyACM0: [Errno 16] Device or resource busy")
+    assert "another program holds the port" in open_hint("/dev/ttyACM0", busy)
+    assert open_hint("/dev/ttyACM0", ValueError("baudrate out of range")) == ""
+
+
+def test_handshake_on_a_real_pty_says_whether_anything_arrived():
+    """A board without ptca's sketch (nothing comes back) and one with another sketch or baud rate (bytes that are
+    not frames) fail the handshake with different advice."""
+    master, slave, name = make_pty()
+    try:
+        client = RigClient(SerialTransport(name), hello_timeout_s=0.02, retries=2, heartbeat_thread=False)
+        with pytest.raises(HandshakeError, match="nothing arrived"):
+            client.connect()
+        os.write(master, b"Hello from another sketch\r\n" * 4)  # no 0x00 delimiter: an overlong, not a frame
+        os.write(master, b"\x00")
+        deadline = time.monotonic() + 5.0
+        while client.transport.stats.bytes_rx == 0 and time.monotonic() < deadline:
+            time.sleep(0.005)  # poll with a deadline: the reader thread takes the bytes
+        with pytest.raises(HandshakeError, match=r"bytes arrived that are not ptca frames .* baud rate other than"):
+            client.connect()
+        client.close()
+    finally:
+        os.close(master)
+        os.close(slave)
 
 
 # ---- in-process pipe ---------------------------------------------------------------------------------
