@@ -64,12 +64,14 @@ REQUIRED_COLUMNS = (T_COL, INDUCTANCE_COL, PRESSURE_COL)
 OPTIONAL_COLUMNS = (FORCE_COL, LENGTH_COL)
 STANDARD_COLUMNS = REQUIRED_COLUMNS + OPTIONAL_COLUMNS
 
-#: What each column is often called elsewhere (lower case; a header cell's part before its first '_', ' ', '(' or
-#: '['), for the hint of a missing column: a rig's own logger may write ``time_ms`` or ``inductance_nH``.
+#: What each column is often called elsewhere (lower case), for the hint of a missing column: a rig's own logger
+#: may write ``time_ms``, ``inductance_nH`` or ``Pressure (kPa)`` — a name and at most one unit after it.
 _STEMS = {T_COL: ("t", "time"), INDUCTANCE_COL: ("inductance", "ind", "l"), PRESSURE_COL: ("pressure", "p"),
           FORCE_COL: ("force", "f"), LENGTH_COL: ("length", "len", "x")}
 _UNITS = {T_COL: "s", INDUCTANCE_COL: "uH", PRESSURE_COL: "MPa", FORCE_COL: "N", LENGTH_COL: "mm"}
-_STEM_END = re.compile(r"[_ (\[]")
+#: a header cell that is a name and at most one unit: ``time_ms``, ``Pressure (kPa)``, ``L [uH]``, ``force`` — not
+#: ``force_est_N`` or ``pressure_setpoint_MPa`` (other quantities of the same kind, as ptca's own outputs have)
+_NAME_UNIT = re.compile(r"\s*([A-Za-z]+)\s*(?:(?:[_ ]\s*)?[(\[]|[_ ])?\s*([A-Za-zµ%/^0-9]{0,6})\s*[)\]]?\s*")
 
 _MISSING = frozenset({"", "nan", "NaN", "NAN"})
 #: A non-finite cell of a %-formatted row (``%.10g`` writes nan, inf, -inf).
@@ -273,7 +275,8 @@ def column_hint(name: str, header: Iterable[str]) -> str:
             return f"the header has {h!r}: column names are case-sensitive, rename it {name!r}"
     stems = _STEMS.get(name, ())
     for h in cells:
-        if _STEM_END.split(h.strip().lower(), maxsplit=1)[0] in stems:
+        m = _NAME_UNIT.fullmatch(h)
+        if m is not None and m.group(1).lower() in stems:
             unit = _UNITS[name]
             return (f"the header has {h!r}: ptca reads {name!r}, in {unit}; convert the values to {unit}, or rename "
                     f"the column if they already are in {unit}")

@@ -238,4 +238,8 @@ def test_column_hint_names_the_cell_in_another_case_or_unit_and_nothing_else():
     assert column_hint("force_N", ["t_s", "inductance_uH", "pressure_MPa", "length_mm", "temperature_C"]) == ""
     # a standard column is never taken for another one ('length_mm' is not the inductance 'l')
     assert column_hint("inductance_uH", ["length_mm", "load_N"]) == ""
+    # other quantities of the same kind, as ptca's own outputs have them, are not taken for the column
+    assert column_hint("force_N", ["force_est_N", "force_std_N", "force_setpoint_N"]) == ""
+    assert column_hint("pressure_MPa", ["pressure_setpoint_MPa"]) == ""
+    assert "'Time [s]'" in column_hint("t_s", ["Time [s]"])
     assert "'L_nH'" in column_hint("inductance_uH", ["length_mm", "L_nH"])
