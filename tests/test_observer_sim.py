@@ -79,12 +79,13 @@ def test_fig7_targets_hold_on_a_rig_whose_reading_does_not_drift(tmp_path):
 
 
 def _paper_budget_runs(tmp_path, seed: int, configs: dict, noise_uh: float | None = 0.010,
-                       drift_uh: float = 0.0) -> dict:
+                       drift_uh: float = 0.0, rate_hz: float = 100.0) -> dict:
     """The user's path at a paper-consistent budget (by default white noise 0.010 µH, no drift; no model-form
     error; ``noise_uh=None``: the simulator's default budget): ``ptca sim dataset isobaric --rate-hz 50`` of
     ``seed`` → ``ptca calibrate`` defaults → Fig. 7 of seed + 10 with each observer config → {name: (force
     NRMSE %, length NRMSE %, decision episodes, branch flips, silent branch flips)}, the flips against the
-    simulator's true peak of L(F) at the true pressure (:func:`actuator.evaluation.branch_flips`)."""
+    simulator's true peak of L(F) at the true pressure (:func:`actuator.evaluation.branch_flips`); ``rate_hz``: the
+    Fig. 7 run's sample rate."""
     from actuator.evaluation import branch_flips, spans
     from actuator.length import estimator_for
     from actuator.model import peak_forces_n
@@ -98,7 +99,7 @@ def _paper_budget_runs(tmp_path, seed: int, configs: dict, noise_uh: float | Non
         warnings.simplefilter("ignore", RuntimeWarning)
         datasets.write_csv(datasets.isobaric(rate_hz=50.0, seed=seed, ldc=ldc, model_form=mf), path)
         params = calibrate([read_recording(path)]).params
-    c = datasets.fig7(seed=seed + 10, ldc=ldc, model_form=mf).columns
+    c = datasets.fig7(seed=seed + 10, ldc=ldc, model_form=mf, rate_hz=rate_hz).columns
     f, x = c["true_force_N"], c["true_length_mm"]
     fpk = peak_forces_n(load_params().inductance.p, c["true_pressure_MPa"])  # the simulated actuator's own L(F, P)
     result = {}
@@ -155,6 +156,17 @@ def test_fig7_targets_hold_on_the_default_simulator(tmp_path):
     force, length, wrong, flips, silent = result["ptca"]
     assert force <= 2.0 and length <= 5.0 and not wrong, result
     assert silent == 0, result
+
+
+@pytest.mark.slow
+def test_fig7_at_the_firmwares_rate_has_no_branch_flip(tmp_path):
+    """The same seed with the Fig. 7 run sampled at 200 Hz, the firmware's own rate and ``ptca record``'s default,
+    the noise per sample unchanged (the LDC's conversion time is fixed): the estimate is never on the wrong side of
+    the peak (the strict count), and the 100 Hz run's flip (the test above) is gone.  Measured over seeds 0–15:
+    1.38–1.49 % force, no flip in any (docs/observer.md, *The sample rate*)."""
+    result = _paper_budget_runs(tmp_path, 1, {"ptca": None}, noise_uh=None, rate_hz=200.0)
+    force, length, wrong, flips, silent = result["ptca"]
+    assert force <= 2.0 and length <= 5.0 and not wrong and flips == 0, result
 
 
 @pytest.mark.slow
