@@ -54,10 +54,10 @@ def register(sub) -> None:
     p.add_argument("-o", "--output", required=True, metavar="REC.csv", help="recording to write")
     p.add_argument("--overwrite", action="store_true", help="replace an existing output file")
     p.add_argument("--sample-rate", dest="sample_rate_hz", type=int, default=200,
-                   help="SAMPLE rate asked of the rig, Hz (default 200, the firmware's own rate, at which 'ptca "
-                        "actuator' runs; the firmware takes 10-500). The LDC's conversion time is fixed, so a "
-                        "faster rate is more evidence per second at each passage through the peak of L(F) "
-                        "(docs/observer.md, 'The sample rate')")
+                   help="SAMPLE rate asked of the rig, Hz (default 200: the firmware's own rate, at which 'ptca "
+                        "actuator' runs, so a validation run is scored at the rate the live estimates are made at; "
+                        "the firmware takes 10-500; below 100 Hz passages through the peak of L(F) go wrong more "
+                        "often: docs/observer.md, 'The sample rate')")
     g = p.add_argument_group("isobaric / fig7")
     g.add_argument("--x0-mm", type=float, default=None,
                    help="the actuator's initial length, mm (required: the stretch goes to --top-frac x it)")
