@@ -264,7 +264,7 @@ def _cmd_estimate(args: argparse.Namespace) -> int:
     from actuator.length import estimator_for
     from actuator.observer import Estimate, HybridObserver, ObserverConfig, smooth_rts
     from actuator.params import ActuatorParams
-    from actuator.ranges import RangeCheck, range_warnings, sample_rate_warning, unit_warnings
+    from actuator.ranges import RangeCheck, low_rate_note, range_warnings, sample_rate_warning, unit_warnings
     from actuator.recording import optional_column_hints, read_recording, write_recording
 
     _check_output(args.output, [args.recording, args.params])
@@ -358,6 +358,9 @@ def _cmd_estimate(args: argparse.Namespace) -> int:
                                                               rec.pressure_mpa, cols["force_n"]) + near + \
                 unit_warnings(str(rec.path), force_n=rec.force_n, length_mm=rec.length_mm):
             print(f"  warning: {w}")
+        slow = low_rate_note(rec.t_s, str(rec.path))
+        if slow:
+            print(f"  note: {slow}")
         if not args.smooth:
             _print_passages(*checks)
             unc = float(np.mean(cols["side_uncertain"])) if rec.n_rows else 0.0

@@ -25,12 +25,17 @@ from enum import IntFlag
 
 import numpy as np
 
-__all__ = ["OutOfRange", "RangeCheck", "range_warnings", "sample_rate_warning", "unit_warnings", "PLAUSIBLE_RATE_HZ",
+__all__ = ["OutOfRange", "RangeCheck", "range_warnings", "sample_rate_warning", "low_rate_note", "unit_warnings",
+           "PLAUSIBLE_RATE_HZ", "PASSAGE_RATE_HZ",
            "PLAUSIBLE_INDUCTANCE_UH", "PLAUSIBLE_FORCE_N", "PLAUSIBLE_LENGTH_MM"]
 
 #: sample rates outside this range (Hz) are named as a probable unit mistake of ``t_s`` (the paper's rig and
 #: the simulator run at 50–500 Hz; the LDC1614 converts at up to a few kHz)
 PLAUSIBLE_RATE_HZ = (5.0, 20000.0)
+#: below this rate (Hz; a little under 100 for a jittered clock) ``ptca estimate`` notes that passages through the peak
+#: of L(F) are decided wrong more often: on the simulated Fig. 7, 3 of 8 runs at 50 Hz against none of 16 at 100 or
+#: 200 Hz, the noise per sample the same (docs/observer.md, *The sample rate*)
+PASSAGE_RATE_HZ = 95.0
 
 #: median inductance readings outside this range (µH) are named as a probable unit mistake: the paper's nickel
 #: winding and the simulator read ≈ 10 µH, so a column in nH (or raw LDC codes, or the sensor frequency in Hz) reads
@@ -181,6 +186,22 @@ def sample_rate_warning(t_s, label: str) -> str | None:
         return (f"{label}: the samples are {1.0 / rate:.3g} s apart ({rate:.4g} Hz): is t_s in minutes instead of "
                 "seconds? (the low-pass, the process noise and the gates are per second)")
     return None
+
+
+def low_rate_note(t_s, label: str) -> str | None:
+    """A note when a recording's rate (1 / median positive interval of ``t_s``) is plausible but below
+    :data:`PASSAGE_RATE_HZ`, else None: the estimate is right, but its passages through the peak of L(F) rest on
+    fewer readings.  ``label`` names the recording."""
+    d = np.diff(np.asarray(t_s, dtype=float))
+    d = d[np.isfinite(d) & (d > 0)]
+    if d.size < 2:
+        return None
+    rate = 1.0 / float(np.median(d))
+    if not PLAUSIBLE_RATE_HZ[0] <= rate < PASSAGE_RATE_HZ:
+        return None
+    return (f"{label} is sampled at {rate:.3g} Hz: below 100 Hz the passages through the peak of L(F) are decided "
+            "wrong more often (docs/observer.md, 'The sample rate'); on a ptca rig record at its own rate (ptca "
+            "record's default, 200 Hz)")
 
 
 def unit_warnings(label: str, *, inductance_uh=None, force_n=None, length_mm=None) -> list[str]:

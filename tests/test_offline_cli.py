@@ -230,6 +230,12 @@ def test_calibrate_names_a_column_a_unit_factor_off(tmp_path, column, factor, wo
     assert "units.csv" in hits[0]
 
 
+def test_estimate_notes_a_rate_below_100_hz(tmp_path, params):
+    r = ptca("estimate", CAL, "--params", params[0], "-o", tmp_path / "e50.csv")  # the 50 Hz calibration sweeps
+    assert r.returncode == 0, r.stderr
+    assert "note: " + str(CAL) + " is sampled at 50 Hz: below 100 Hz" in r.stdout
+
+
 def test_the_example_recordings_have_no_unit_warning(params):
     assert "instead of" not in params[1].stdout + params[1].stderr
 

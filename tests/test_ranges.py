@@ -107,3 +107,13 @@ def test_unit_warnings_name_each_column_a_unit_factor_off_and_nothing_else():
                                ("length_mm", 1e3, "in um")):
         w = unit_warnings("r.csv", **dict(ok, **{key: ok[key] * factor}))
         assert len(w) == 1 and words in w[0] and w[0].startswith("r.csv: "), (key, factor, w)
+
+
+def test_low_rate_note_only_for_a_plausible_rate_below_100_hz():
+    from actuator.ranges import low_rate_note
+
+    assert "sampled at 50 Hz" in low_rate_note(np.arange(200) / 50.0, "r.csv")
+    assert low_rate_note(np.arange(200) / 100.0, "r.csv") is None
+    assert low_rate_note(np.arange(200) / 500.0, "r.csv") is None
+    assert low_rate_note(np.arange(200) * 20.0, "r.csv") is None  # ms as s: the unit warning's case, not this
+    assert low_rate_note(np.array([0.0]), "r.csv") is None
