@@ -56,7 +56,7 @@ from bench_observer_error_budget import _floats, budget_params, fig7_scores, run
 OBSERVERS = ("paper", "ptca", "gain", "gain+ob")
 
 
-def _job(noise_uh: float, drift_uh: float, shape: float, seed: int) -> dict:
+def _job(noise_uh: float, drift_uh: float, shape: float, seed: int, rate_hz: float = 100.0) -> dict:
     from actuator.calibration import CalibrationOptions, calibrate
     from actuator.length import estimator_for
     from actuator.observer import ObserverConfig, run_observer
@@ -71,7 +71,7 @@ def _job(noise_uh: float, drift_uh: float, shape: float, seed: int) -> dict:
         datasets.write_csv(datasets.isobaric(rate_hz=50.0, seed=seed), path)
         rec = read_recording(path)
         fits = {g: calibrate([rec], CalibrationOptions(fit_swing_gain=g)) for g in (False, True)}
-    c = datasets.fig7(seed=seed + 10).columns
+    c = datasets.fig7(seed=seed + 10, rate_hz=rate_hz).columns
     paper = ObserverConfig.paper_method()
     runs = {"paper": (fits[False], paper), "ptca": (fits[False], None), "gain": (fits[True], None),
             "gain+ob": (fits[True], ObserverConfig(offset_bounds=True))}
@@ -92,6 +92,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="scales of the model-form error (default 0,1; 1 = the pooled-fit amplitude)")
     ap.add_argument("--seeds", default="0,1,2,3", help="comma-separated seeds (default 0,1,2,3)")
     ap.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
+    ap.add_argument("--rate-hz", type=float, default=100.0,
+                    help="the Fig. 7 run's sample rate, Hz (default 100; the calibration stays at 50: "
+                    "docs/observer.md, 'The sample rate')")
     args = ap.parse_args(argv)
     noise = _floats(args.noise, "--noise", ap)
     drift = _floats(args.drift, "--drift", ap)
@@ -105,7 +108,9 @@ def main(argv: list[str] | None = None) -> int:
         ap.error("--drift values must lie in [0, 0.1] uH")
     if any(not 0.0 <= v <= 1.0 for v in shape):
         ap.error("--shape values must lie in [0, 1] (the simulator enforces |shape_cubic| <= 0.2)")
-    jobs = [(n, d, s, seed) for n in noise for d in drift for s in shape for seed in seeds]
+    if not 20.0 <= args.rate_hz <= 2000.0:
+        ap.error("--rate-hz must lie in [20, 2000]")
+    jobs = [(n, d, s, seed, args.rate_hz) for n in noise for d in drift for s in shape for seed in seeds]
     rows = run_parallel(_job, jobs, args.jobs)
     head = "".join(f"{name:>24}" for name in OBSERVERS)
     print("noise uH  drift uH  shape  seed    R2" + head)

@@ -65,7 +65,7 @@ def _budgets() -> dict[str, tuple[float, float, float]]:
 BUDGETS = _budgets()
 
 
-def _job(rig: str, budget: str, seed: int, overrides: dict) -> dict:
+def _job(rig: str, budget: str, seed: int, overrides: dict, rate_hz: float = 100.0) -> dict:
     from actuator.calibration import CalibrationOptions, calibrate
     from actuator.length import estimator_for
     from actuator.observer import ObserverConfig, run_observer
@@ -83,7 +83,7 @@ def _job(rig: str, budget: str, seed: int, overrides: dict) -> dict:
         datasets.write_csv(datasets.isobaric(rate_hz=50.0, seed=seed, **kw), path)
         rec = read_recording(path)
         fits = {g: calibrate([rec], CalibrationOptions(fit_swing_gain=g)) for g in (False, True)}
-    c = datasets.fig7(seed=seed + 10, **kw).columns
+    c = datasets.fig7(seed=seed + 10, rate_hz=rate_hz, **kw).columns
     out: dict = {"rig": rig, "budget": budget, "seed": seed, "r2": fits[False].inductance.r2}
     for name, fit in (("ptca", fits[False]), ("gain", fits[True])):
         e = run_observer(fit.params, c["t_s"], c["inductance_uH"], c["pressure_MPa"], ObserverConfig(**overrides),
@@ -104,6 +104,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="comma-separated: default, paper, pooled (default: default,pooled)")
     ap.add_argument("--seeds", default="0,1", help="comma-separated seeds (default 0,1)")
     ap.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
+    ap.add_argument("--rate-hz", type=float, default=100.0,
+                    help="the Fig. 7 run's sample rate, Hz (default 100; the calibration stays at 50: "
+                    "docs/observer.md, 'The sample rate')")
     ap.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
                     help="an ObserverConfig field to override: a number, inf, true or false, e.g. passage_touch_s=inf "
                     "(repeatable)")
@@ -134,7 +137,9 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(f"unknown budget {bad[0]!r}; known: {', '.join(BUDGETS)}")
     if args.jobs < 1:
         ap.error("--jobs must be >= 1")
-    jobs = [(r, b, s, overrides) for b in budgets for r in rigs for s in seeds]
+    if not 20.0 <= args.rate_hz <= 2000.0:
+        ap.error("--rate-hz must lie in [20, 2000]")
+    jobs = [(r, b, s, overrides, args.rate_hz) for b in budgets for r in rigs for s in seeds]
     rows = run_parallel(_job, jobs, args.jobs)
     print(f"{'budget':8} {'rig':12} {'seed':>4} {'R2':>6}   {'ptca: force %  max N  ep  length %  flips':>43}"
           f"   {'--swing-gain: force %  max N  ep  length %  flips':>51}")
