@@ -169,15 +169,20 @@ def range_warnings(check: RangeCheck, inductance_uh, pressure_mpa, force_n, *, m
     return out
 
 
+def _median_rate_hz(t_s) -> float | None:
+    """1 / the median positive, finite interval of ``t_s`` (Hz); None with fewer than two such intervals."""
+    d = np.diff(np.asarray(t_s, dtype=float))
+    d = d[np.isfinite(d) & (d > 0)]
+    return 1.0 / float(np.median(d)) if d.size >= 2 else None
+
+
 def sample_rate_warning(t_s, label: str) -> str | None:
     """A warning when a recording's rate (1 / median positive interval of ``t_s``) is outside
     :data:`PLAUSIBLE_RATE_HZ` — the observer's filter, process noise and gates are per second, so a time
     column in ms makes every figure wrong without an error — else None.  ``label`` names the recording."""
-    d = np.diff(np.asarray(t_s, dtype=float))
-    d = d[np.isfinite(d) & (d > 0)]
-    if d.size < 2:
+    rate = _median_rate_hz(t_s)
+    if rate is None:
         return None
-    rate = 1.0 / float(np.median(d))
     lo, hi = PLAUSIBLE_RATE_HZ
     if rate < lo:
         return (f"{label}: the samples are {1.0 / rate:.4g} s apart ({rate:.3g} Hz): is t_s in ms or us instead of "
@@ -192,12 +197,8 @@ def low_rate_note(t_s, label: str) -> str | None:
     """A note when a recording's rate (1 / median positive interval of ``t_s``) is plausible but below
     :data:`PASSAGE_RATE_HZ`, else None: the estimate is right, but its passages through the peak of L(F) rest on
     fewer readings.  ``label`` names the recording."""
-    d = np.diff(np.asarray(t_s, dtype=float))
-    d = d[np.isfinite(d) & (d > 0)]
-    if d.size < 2:
-        return None
-    rate = 1.0 / float(np.median(d))
-    if not PLAUSIBLE_RATE_HZ[0] <= rate < PASSAGE_RATE_HZ:
+    rate = _median_rate_hz(t_s)
+    if rate is None or not PLAUSIBLE_RATE_HZ[0] <= rate < PASSAGE_RATE_HZ:
         return None
     return (f"{label} is sampled at {rate:.3g} Hz: below 100 Hz the passages through the peak of L(F) are decided "
             "wrong more often (docs/observer.md, 'The sample rate'); on a ptca rig record at its own rate (ptca "
