@@ -889,6 +889,7 @@ def calibrate(recordings: Sequence[Recording], options: CalibrationOptions | Non
     warnings: list[str] = []
     noise_sources: dict[str, str] = {}
     fparts, pparts, lparts = [], [], []
+    force_hint = ""  # the first recording's hint for a load cell under another name, for the error below
     for r in recs:
         warnings += unit_warnings(str(r.path), inductance_uh=r.inductance_uh, force_n=r.force_n,
                                   length_mm=r.length_mm)
@@ -897,6 +898,7 @@ def calibrate(recordings: Sequence[Recording], options: CalibrationOptions | Non
             warnings.append(f"{r.path}: no length_mm values ({near[LENGTH_COL]})")
         m = np.isfinite(r.force_n)
         if not m.any():
+            force_hint = force_hint or near.get(FORCE_COL, "")
             warnings.append(f"{r.path}: no force_N values, not used for the inductance fit"
                             + (f" ({near[FORCE_COL]})" if FORCE_COL in near else ""))
             continue
@@ -907,9 +909,8 @@ def calibrate(recordings: Sequence[Recording], options: CalibrationOptions | Non
         pparts.append(r.pressure_mpa[m])
         lparts.append(r.inductance_uh[m])
     if not fparts:
-        near = next((h for r in recs if (h := optional_column_hints(r).get(FORCE_COL))), "")
         raise InputError("no force_N values in any recording: calibration needs load-cell forces"
-                         + (f" ({near})" if near else ""), path=recs[0].path, column=FORCE_COL)
+                         + (f" ({force_hint})" if force_hint else ""), path=recs[0].path, column=FORCE_COL)
     force, pres, ind = np.concatenate(fparts), np.concatenate(pparts), np.concatenate(lparts)
     if force.size < 20 or np.ptp(force) <= 0:
         raise InputError(f"only {force.size} force samples with a force span of {np.ptp(force):.3g} N: "
