@@ -15,6 +15,7 @@
 from __future__ import annotations
 
 import collections
+import errno
 import os
 import queue
 import random
@@ -77,16 +78,16 @@ def serial_ports() -> list[str]:
 def open_hint(port: str, exc: BaseException) -> str:
     """'' or a clause after a failed open of serial ``port``: what to do about the usual causes (a wrong or
     missing device, a port without permission, a port another program holds)."""
-    errno_ = getattr(exc, "errno", None)
+    code = getattr(exc, "errno", None)
     text = str(exc)
-    if errno_ == 2 or "No such file" in text:
+    if code == errno.ENOENT or "No such file" in text:
         ports = serial_ports()
         return (f"; serial ports here now: {', '.join(ports)}" if ports else
                 "; this machine shows no serial port now: is the rig plugged in (and its USB cable one for data)?")
-    if errno_ == 13 or "Permission denied" in text:
+    if code == errno.EACCES or "Permission denied" in text:
         return ("; the port's group may read it (ls -l " + port + "): add your user to it, e.g. "
                 "'sudo usermod -aG dialout $USER', then log in again")
-    if errno_ == 16 or "busy" in text.lower() or "exclusively lock" in text:
+    if code == errno.EBUSY or "busy" in text.lower() or "exclusively lock" in text:
         return "; another program holds the port (a serial monitor, the Arduino IDE, another ptca process)"
     return ""
 
