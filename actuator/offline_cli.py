@@ -351,14 +351,15 @@ def _cmd_estimate(args: argparse.Namespace) -> int:
         name = "Prandtl-Ishlinskii" if kind == "pi-length" else "forward stop operators"
         print("  length model: " + (f"{name} (the parameter file's hysteresis section)"
                                     if length_model == "pi" else "dynamic, x = x0 + (F - cP)/k (Eq. 1)"))
-        rate_w = sample_rate_warning(rec.t_s, str(rec.path))
-        near = [f"{rec.path}: no {name} values ({h})"
-                for name, h in optional_column_hints(rec).items()]
-        for w in ([rate_w] if rate_w else []) + range_warnings(RangeCheck(params), cols["filtered_inductance_uh"],
-                                                              rec.pressure_mpa, cols["force_n"]) + near + \
-                unit_warnings(str(rec.path), force_n=rec.force_n, length_mm=rec.length_mm):
+        label = str(rec.path)
+        rate_w = sample_rate_warning(rec.t_s, label)
+        warns = [rate_w] if rate_w else []
+        warns += range_warnings(RangeCheck(params), cols["filtered_inductance_uh"], rec.pressure_mpa, cols["force_n"])
+        warns += [f"{label}: no {col} values ({h})" for col, h in optional_column_hints(rec).items()]
+        warns += unit_warnings(label, force_n=rec.force_n, length_mm=rec.length_mm)
+        for w in warns:
             print(f"  warning: {w}")
-        slow = low_rate_note(rec.t_s, str(rec.path))
+        slow = low_rate_note(rec.t_s, label)
         if slow:
             print(f"  note: {slow}")
         if not args.smooth:
