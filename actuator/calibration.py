@@ -218,8 +218,9 @@ class CalibrationResult:
                else f"  (defaults kept: {d.note})"),
             _length_report_line(self.length),
             *_swing_report_lines(self.swing),
-            f"noise: inductance {p.noise.inductance_uh:.4g} uH, pressure {p.noise.pressure_mpa:.4g} MPa, "
-            f"force process {p.noise.force_process_n_per_s2:.4g} N/s^2",
+            f"noise: inductance {p.noise.inductance_uh:.4g} uH"
+            + ("" if p.noise.inductance_white_uh is None else f" (white {p.noise.inductance_white_uh:.4g} uH)")
+            + f", pressure {p.noise.pressure_mpa:.4g} MPa, force process {p.noise.force_process_n_per_s2:.4g} N/s^2",
             f"ranges: force {p.ranges.force_n[0]:.4g}..{p.ranges.force_n[1]:.4g} N, pressure "
             f"{p.ranges.pressure_mpa[0]:.4g}..{p.ranges.pressure_mpa[1]:.4g} MPa, length "
             f"{p.ranges.length_mm[0]:.4g}..{p.ranges.length_mm[1]:.4g} mm",
@@ -697,6 +698,16 @@ def _pressure_noise(recs: Sequence[Recording]) -> float:
     return robust_std(d) / math.sqrt(2) if d.size else math.nan
 
 
+def _inductance_white_noise(recs: Sequence[Recording]) -> float:
+    """The white part of the inductance noise (µH per sample): 1.4826·MAD of the raw reading's second
+    differences / √6. A second difference cancels the motion (linear over three samples) and keeps the
+    sample-to-sample noise (white: variance 6σ²); the MAD leaves out pressure steps and EMI spikes. NaN
+    when fewer than 50 second differences were recorded."""
+    d = np.concatenate([np.diff(r.inductance_uh, 2) for r in recs if r.n_rows > 2] or [np.empty(0)])
+    d = d[np.isfinite(d)]
+    return robust_std(d) / math.sqrt(6.0) if d.size >= 50 else math.nan
+
+
 def _force_process_noise(recs: Sequence[Recording]) -> float:
     """FORCE_PROCESS_FACTOR × the RMS force acceleration (N/s²) of the motion: second difference of the
     force after a zero-phase 3rd-order Butterworth at FORCE_MOTION_BAND_HZ, leaving out ±1/f_c around
@@ -1031,8 +1042,18 @@ def calibrate(recordings: Sequence[Recording], options: CalibrationOptions | Non
         else:
             n_q = d.force_process_n_per_s2
             noise_sources["force_process_n_per_s2"] = "default (no continuous force record)"
+    n_w = _inductance_white_noise(recs)
+    if math.isfinite(n_w) and n_w > 0:
+        noise_sources["inductance_white_uh"] = "1.4826*MAD of the inductance's second differences / sqrt(6)"
+        if n_w > n_ind:
+            n_w = n_ind
+            noise_sources["inductance_white_uh"] += " (capped at inductance_uh: the residual is all white)"
+    else:
+        n_w = None
+        noise_sources["inductance_white_uh"] = "not measured (too few samples): inductance_uh taken as white"
     noise = NoiseLevels(inductance_uh=float(n_ind), pressure_mpa=float(n_p),
-                        force_process_n_per_s2=float(n_q))
+                        force_process_n_per_s2=float(n_q),
+                        inductance_white_uh=None if n_w is None else float(n_w))
 
     # Ranges.
     f_lo, f_hi = _padded(float(max(force.min(), 0.0)), float(force.max()), opt.range_margin, 1e-3)

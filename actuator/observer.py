@@ -123,6 +123,18 @@ _SQRT2PI = math.sqrt(2.0 * math.pi)
 
 
 # ----------------------------------------------------------------------------------------- config
+def _noise_gain(sos) -> float:
+    """sqrt(Σ h²) of the filter's impulse response: σ of white noise after it, per σ before (1 without a
+    filter)."""
+    if sos is None:
+        return 1.0
+    from scipy.signal import sosfilt
+
+    imp = np.zeros(4096)
+    imp[0] = 1.0
+    return float(np.sqrt(np.sum(sosfilt(sos, imp) ** 2)))
+
+
 @dataclass(frozen=True)
 class ObserverConfig:
     """Observer settings.  ``None`` means *derive from the parameter file* (see the module docstring).
@@ -165,6 +177,10 @@ class ObserverConfig:
     passage_shape: at the end of a passage check, also fit a force trajectory quadratic in time to the raw
     readings from just before the band to the check's end, once ending on each hypothesis's side, and add
     the two fits' costs to the hypotheses' (:mod:`actuator.passage_shape`; beyond the paper).
+    passage_reference_rate_hz: the sample rate at which ``passage_band_factor`` and ``passage_touch_sigmas``
+    were set (Hz). At other rates σ_f scales as the low-passed error does, the model's error (slow, not
+    averaged by the filter) apart from the white noise (``noise.inductance_white_uh``; docs/observer.md,
+    *The sample rate*).
     pressure_cache_mpa: the peak and band are recomputed when the filtered pressure moved by more
     than this (MPa; None → 0.1 % of the calibrated pressure range: F_peak moves by < 1e-3 N).
     manoeuvre_nis: manoeuvre-adaptive process noise: when the running NIS over ``manoeuvre_window_s``
@@ -213,6 +229,7 @@ class ObserverConfig:
     passage_touch_sigmas: float = 1.0
     passage_touch_s: float = 0.1
     passage_shape: bool = True
+    passage_reference_rate_hz: float = 100.0
     pressure_cache_mpa: float | None = None
     manoeuvre_nis: float = 2.0
     manoeuvre_window_s: float = 0.1
@@ -235,7 +252,8 @@ class ObserverConfig:
         if self.step_after_s != math.inf:  # inf switches the step detector off
             pos("step_after_s")
         for name in ("cutoff_hz", "spike_nis_threshold", "reacquire_after_s", "newton_tol_n", "nis_window_s",
-                     "passage_band_factor", "passage_window_s", "passage_accel_fraction"):
+                     "passage_band_factor", "passage_window_s", "passage_accel_fraction",
+                     "passage_reference_rate_hz"):
             pos(name)
         if self.passage_touch_s != math.inf:  # inf switches the peak-touch rule off
             pos("passage_touch_s")
@@ -632,6 +650,8 @@ class HybridObserver:
         self.lambda_reg = float(w["lambda_reg"])
         self.gamma_per_n2 = float(w["gamma_per_n2"])
         self._sig2 = params.noise.inductance_uh ** 2
+        wh = params.noise.inductance_white_uh
+        self._white2 = self._sig2 if wh is None else min(wh * wh, self._sig2)
         self._step_spread = _STEP_SPREAD_SIGMAS * params.noise.inductance_uh
         self._q2 = params.noise.force_process_n_per_s2 ** 2
         self._p_dead = 3.0 * math.sqrt(2.0) * params.noise.pressure_mpa
@@ -809,15 +829,27 @@ class HybridObserver:
                 np.array([[self._p00, self._p01], [self._p01, self._p11]]))
 
     def _set_noise_gain(self, sos) -> None:
-        """σ of the low-passed inductance noise, σ_f = σ_L·sqrt(Σ h²) (sets the passage band)."""
-        g = 1.0
-        if sos is not None:
-            from scipy.signal import sosfilt
+        """σ_f, the low-passed inductance noise that sets the passage band and the touch's line (µH).
 
-            imp = np.zeros(4096)
-            imp[0] = 1.0
-            g = float(np.sqrt(np.sum(sosfilt(sos, imp) ** 2)))
-        self._sig_f = math.sqrt(self._sig2) * g
+        The band's and the line's factors were set at ``passage_reference_rate_hz`` (100 Hz) with σ_f = σ_L·g,
+        g = sqrt(Σ h²) the filter's noise gain. At that rate σ_f is still that. At another rate it scales as
+        the low-passed error does: sqrt(w²g² + m²), w the white part of σ_L (``noise.inductance_white_uh``),
+        m² = σ_L² − w² the model's error, which is slow, so the filter passes it whole. Without that, σ_f
+        shrank as 1/√rate while the model's error did not, and at 500 Hz the late-peak rig's band and line were
+        too narrow to see its passages (docs/observer.md, *The sample rate*). All white (w = σ_L, or a
+        parameter file without w): σ_f = σ_L·g at every rate, as before."""
+        g = _noise_gain(sos)
+        w2, m2 = self._white2, self._sig2 - self._white2
+        if m2 <= 0.0:
+            self._sig_f = math.sqrt(self._sig2) * g
+        else:
+            cfg = self.config
+            try:
+                g_ref = _noise_gain(design_lowpass_sos(cfg.cutoff_hz, cfg.passage_reference_rate_hz,
+                                                       cfg.filter_order))
+            except ValueError:  # the cutoff is above the reference rate's Nyquist: no filter there
+                g_ref = 1.0
+            self._sig_f = math.sqrt(self._sig2) * g_ref * math.sqrt((w2 * g * g + m2) / (w2 * g_ref * g_ref + m2))
         self._cp = math.nan  # recompute the band with the peak
 
     @property

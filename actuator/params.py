@@ -7,7 +7,8 @@ A versioned JSON document (``"format": "ptca-params"``, ``"version": 1``)::
       "units": {...},                                   # documentation for humans
       "inductance_model": {"p": [p1, ..., p10]},       # L(F,P), see actuator.model
       "dynamic_model": {"k_n_per_m": .., "x0_mm": .., "c_n_per_mpa": ..},
-      "noise": {"inductance_uh": .., "pressure_mpa": .., "force_process_n_per_s2": ..},
+      "noise": {"inductance_uh": .., "pressure_mpa": .., "force_process_n_per_s2": ..,
+                "inductance_white_uh": ..},                # the last one optional (older files lack it)
       "ranges": {"force_n": [lo, hi], "pressure_mpa": [lo, hi], "length_mm": [lo, hi]},
       "hysteresis": null | {"kind": "pi-length", ...},  # optional length model, see actuator.length
       "swing_gain": null | {"pressure_mpa": [..], "gain": [..], "offset_uh": [..]},  # optional g, o: model.SwingGain
@@ -63,15 +64,23 @@ class NoiseLevels:
     force_process_n_per_s2: std of the white force-acceleration driving the constant-velocity EKF
     (default 1 N/s²: what calibration derives on the paper's protocols, whose force accelerations are
     ≤ ~0.2 N/s²; see docs/observer.md for the measured effect of q).
+    inductance_white_uh: the white part of ``inductance_uh``: the reading's noise from one sample to the next
+    (µH per sample; calibration: the raw inductance's second differences). The rest, the model's error, is
+    slow, so the observer's low-pass filter does not average it away; the observer's σ_f follows that
+    (docs/observer.md, *The sample rate*). None (parameter files written before 2026-12-15, night): all of
+    ``inductance_uh`` is taken as white.
     """
 
     inductance_uh: float = 0.03
     pressure_mpa: float = 0.002
     force_process_n_per_s2: float = 1.0
+    inductance_white_uh: float | None = None
 
     def __post_init__(self) -> None:
         for k, v in asdict(self).items():
-            if not (math.isfinite(v) and v > 0):
+            if v is None and k == "inductance_white_uh":
+                continue
+            if isinstance(v, bool) or not isinstance(v, int | float) or not (math.isfinite(v) and v > 0):
                 raise ValueError(f"noise level {k} must be finite and > 0, got {v}")
 
 
@@ -124,7 +133,7 @@ class ActuatorParams:
                 "p": list(self.inductance.p),
             },
             "dynamic_model": asdict(self.dynamic),
-            "noise": asdict(self.noise),
+            "noise": {k: v for k, v in asdict(self.noise).items() if v is not None},
             "ranges": {k: list(v) for k, v in asdict(self.ranges).items()},
             "hysteresis": None if self.hysteresis is None else self.hysteresis.to_json_dict(),
             "swing_gain": None if self.swing_gain is None else {
@@ -182,7 +191,8 @@ class ActuatorParams:
             dm = section("dynamic_model")
             dynamic = DynamicModel(**{k: num(dm, k, "dynamic_model") for k in ("k_n_per_m", "x0_mm", "c_n_per_mpa")})
             nz = section("noise")
-            noise = NoiseLevels(**{k: num(nz, k, "noise") for k in NoiseLevels.__dataclass_fields__})
+            noise = NoiseLevels(**{k: num(nz, k, "noise") for k in NoiseLevels.__dataclass_fields__
+                                   if k != "inductance_white_uh" or nz.get(k) is not None})
             rg = section("ranges")
             rkw = {}
             for k in Ranges.__dataclass_fields__:

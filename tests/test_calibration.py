@@ -83,6 +83,46 @@ def test_dynamic_model_noise_levels_and_ranges(result, trace):
     assert rg.length_mm == pytest.approx((100.0, 170.0), abs=1e-6)
 
 
+def test_white_noise_is_measured_apart_from_the_models_error(result, tmp_path):
+    """``noise.inductance_white_uh``: the reading's sample-to-sample noise, from its second differences.  On the
+    synthetic trace the model is exact, so it is the whole residual; on the simulator the calibrated model also
+    misses the residual L–F hysteresis, so the fit's σ_L is larger than the LDC's white noise (0.009 µH), and the
+    white part is that noise, not σ_L (the observer's σ_f at other rates than 100 Hz needs the split:
+    docs/observer.md, *The sample rate*)."""
+    import warnings
+
+    from sim import datasets
+
+    nz = result.params.noise
+    assert nz.inductance_white_uh == pytest.approx(NOISE, rel=0.1) and nz.inductance_white_uh <= nz.inductance_uh
+    assert "second differences" in result.noise_sources["inductance_white_uh"]
+    path = tmp_path / "iso.csv"
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        datasets.write_csv(datasets.isobaric(rate_hz=50.0, seed=0, ldc={"noise_uh": 0.009, "drift_sigma_uh": 0.0},
+                                             model_form=0.0), path)
+        sim = calibrate([read_recording(path)]).params.noise
+    assert sim.inductance_white_uh == pytest.approx(0.009, rel=0.05)
+    assert sim.inductance_uh > 1.1 * sim.inductance_white_uh  # the model's error is there, and kept apart
+
+
+def test_parameter_files_without_the_white_noise_load_and_bad_values_are_named(tmp_path, result):
+    """Files written before 2026-12-15, night, have no ``noise.inductance_white_uh``: they load with None (the
+    observer then takes all of σ_L as white, as it did).  A bad value is one line naming the key."""
+    f = tmp_path / "p.json"
+    result.params.save(f)
+    assert ActuatorParams.load(f).noise == result.params.noise
+    doc = json.loads(f.read_text())
+    del doc["noise"]["inductance_white_uh"]
+    f.write_text(json.dumps(doc))
+    assert ActuatorParams.load(f).noise.inductance_white_uh is None
+    for bad in (-0.01, "0.01", 0.0):
+        doc["noise"]["inductance_white_uh"] = bad
+        f.write_text(json.dumps(doc))
+        with pytest.raises(InputError, match="inductance_white_uh"):
+            ActuatorParams.load(f)
+
+
 def test_result_does_not_depend_on_the_seed_of_the_starts(trace, result):
     rec_arrays = trace
     from actuator.recording import Recording

@@ -254,6 +254,9 @@ def test_config_validation():
         ObserverConfig(filter_order=0)
     with pytest.raises(ValueError):
         ObserverConfig(spike_nis_threshold=float("nan"))
+    for bad in (0.0, -100.0, math.inf):
+        with pytest.raises(ValueError, match="passage_reference_rate_hz"):
+            ObserverConfig(passage_reference_rate_hz=bad)
     with pytest.raises(ValueError):
         HybridObserver(demo_params(), sample_rate_hz=15.0)  # 10 Hz cutoff above Nyquist
     with pytest.raises(ValueError):
@@ -378,3 +381,31 @@ def test_peak_forces_n_is_the_scalar_peak_at_each_pressure():
     flat[[4, 5]] = 0.0  # λ3 = 0: no stationary point
     assert np.all(np.isinf(peak_forces_n(flat, [0.0, 0.3])))
     assert np.isnan(peak_forces_n(P_DEMO, [np.nan, 0.3])[0])
+
+
+def test_the_passage_bands_noise_keeps_the_models_error_at_every_rate():
+    """σ_f (the passage band's and the touch's noise) is σ_L·g at 100 Hz, the rate the band's factors were set at
+    (g: the low-pass filter's white-noise gain).  At another rate only the white part of σ_L is averaged by the
+    filter: σ_f scales as sqrt(w²g² + m²), m² = σ_L² − w² the model's slow error.  All white (no
+    ``inductance_white_uh``, or w = σ_L): σ_L·g at every rate, as before.  The band's half-width² is ∝ σ_f."""
+    def gain(fs):
+        imp = np.zeros(4096)
+        imp[0] = 1.0
+        return math.sqrt(np.sum(sosfilt(butter(3, 10.0, fs=fs, output="sos"), imp) ** 2))
+
+    def half_width2(params, fs):
+        return HybridObserver(params, sample_rate_hz=fs).passage_band(0.3)[1] ** 2
+
+    w = 0.6 * SIG_L
+    split, white, same = demo_params(inductance_white_uh=w), demo_params(), demo_params(inductance_white_uh=SIG_L)
+    m2 = SIG_L ** 2 - w ** 2
+    g_ref = gain(100.0)
+    assert half_width2(split, 100.0) == pytest.approx(half_width2(white, 100.0), rel=1e-12)
+    for fs in (50.0, 200.0, 500.0):
+        g = gain(fs)
+        assert half_width2(white, fs) / half_width2(white, 100.0) == pytest.approx(g / g_ref, rel=1e-9)
+        assert half_width2(same, fs) == pytest.approx(half_width2(white, fs), rel=1e-12)
+        want = g_ref * math.sqrt((w * w * g * g + m2) / (w * w * g_ref * g_ref + m2))
+        assert half_width2(split, fs) / half_width2(white, 100.0) == pytest.approx(want / g_ref, rel=1e-9)
+    assert half_width2(split, 500.0) > 1.5 * half_width2(white, 500.0)  # where the correction matters
+    assert half_width2(split, 50.0) < half_width2(white, 50.0)

@@ -206,10 +206,10 @@ def test_the_running_report_holds_its_side_late_in_the_window(tmp_path, monkeypa
     assert force < off[0], (on, off)
 
 
-def _rig_run(tmp_path, name: str, seed: int, **budget):
+def _rig_run(tmp_path, name: str, seed: int, rate_hz: float = 100.0, **budget):
     """A ``sim/data/rig_family.json`` actuator through the user's path: ``ptca sim dataset isobaric --rig NAME
     --rate-hz 50 --seed S`` (``budget``: ``ldc=`` / ``model_form=`` as ``--ldc`` / ``--model-form``) → ``ptca
-    calibrate`` defaults; → (params, the Fig. 7 columns of seed S + 10)."""
+    calibrate`` defaults; → (params, the Fig. 7 columns of seed S + 10, sampled at ``rate_hz``)."""
     from sim.physics import load_rig_family
 
     rig = load_rig_family()[name]
@@ -219,7 +219,7 @@ def _rig_run(tmp_path, name: str, seed: int, **budget):
         warnings.simplefilter("ignore", RuntimeWarning)
         datasets.write_csv(datasets.isobaric(rate_hz=50.0, seed=seed, **kw), path)
         params = calibrate([read_recording(path)]).params
-    return params, datasets.fig7(seed=seed + 10, **kw).columns
+    return params, datasets.fig7(seed=seed + 10, rate_hz=rate_hz, **kw).columns
 
 
 @pytest.mark.slow
@@ -286,3 +286,32 @@ def test_peak_touch_counts_a_reading_within_one_sigma_of_the_peak(tmp_path):
     there = (t > 36.0) & (t < 38.0)
     assert np.max(np.abs(est_half - f)[there]) > 3.0 and np.max(np.abs(est - f)[there]) < 1.5
     assert np.sqrt(np.mean((est - f) ** 2)) / np.ptp(f) < 0.05
+
+
+@pytest.mark.slow
+def test_at_500_hz_the_band_keeps_the_calibrated_models_error(tmp_path):
+    """The early-peak actuator (``sim/data/rig_family.json``), seed 1, the simulator's default budget, its Fig. 7
+    sampled at 500 Hz (the firmware's highest rate; the noise per sample unchanged).  With σ_f taken as all
+    white, as a parameter file without ``noise.inductance_white_uh`` has it, σ_f shrinks as 1/√rate while the
+    calibrated model's error does not: the band is too narrow, a passage is decided wrong and the estimate rides
+    the falling side (measured: 11.1 % force NRMSE, 2 decision episodes).  With the calibration's white part the
+    model's error stays in σ_f (1.16 %, none; the rig family at 500 Hz 2.73 → 1.81 %: docs/observer.md, *The
+    sample rate*)."""
+    import dataclasses
+
+    from actuator.evaluation import spans
+    from actuator.observer import run_observer
+
+    params, c = _rig_run(tmp_path, "early-peak", 1, rate_hz=500.0)
+    assert params.noise.inductance_white_uh < 0.9 * params.noise.inductance_uh
+    f, t = c["true_force_N"], c["t_s"]
+    old = dataclasses.replace(params, noise=dataclasses.replace(params.noise, inductance_white_uh=None))
+
+    def score(p):
+        est = run_observer(p, t, c["inductance_uH"], c["pressure_MPa"])["force_n"]
+        return (100.0 * np.sqrt(np.mean((est - f) ** 2)) / np.ptp(f),
+                len(spans(np.abs(est - f) > 1.0, t, min_s=0.1, merge_s=0.5)))
+
+    before, after = score(old), score(params)
+    assert before[1] >= 1, before  # the case the split is for
+    assert after[1] == 0 and after[0] < 2.0, (before, after)
