@@ -177,10 +177,10 @@ class ObserverConfig:
     passage_shape: at the end of a passage check, also fit a force trajectory quadratic in time to the raw
     readings from just before the band to the check's end, once ending on each hypothesis's side, and add
     the two fits' costs to the hypotheses' (:mod:`actuator.passage_shape`; beyond the paper).
-    passage_reference_rate_hz: the sample rate at which ``passage_band_factor`` and ``passage_touch_sigmas``
-    were set (Hz). At other rates σ_f scales as the low-passed error does, the model's error (slow, not
-    averaged by the filter) apart from the white noise (``noise.inductance_white_uh``; docs/observer.md,
-    *The sample rate*).
+    passage_reference_rate_hz: the sample rate at which ``passage_band_factor``, ``passage_touch_sigmas`` and
+    the shape test were set (Hz). At other rates σ_f scales as the low-passed error does, the model's error
+    (slow, not averaged by the filter) apart from the white noise (``noise.inductance_white_uh``), and above
+    it the shape test weighs each reading less (docs/observer.md, *The sample rate*).
     pressure_cache_mpa: the peak and band are recomputed when the filtered pressure moved by more
     than this (MPa; None → 0.1 % of the calibrated pressure range: F_peak moves by < 1e-3 N).
     manoeuvre_nis: manoeuvre-adaptive process noise: when the running NIS over ``manoeuvre_window_s``
@@ -837,9 +837,15 @@ class HybridObserver:
         m² = σ_L² − w² the model's error, which is slow, so the filter passes it whole. Without that, σ_f
         shrank as 1/√rate while the model's error did not, and at 500 Hz the late-peak rig's band and line were
         too narrow to see its passages (docs/observer.md, *The sample rate*). All white (w = σ_L, or a
-        parameter file without w): σ_f = σ_L·g at every rate, as before."""
+        parameter file without w): σ_f = σ_L·g at every rate, as before.
+
+        Also the shape test's misfit weight (:func:`actuator.passage_shape.shape_costs`), (σ_L·g/σ_f)², at most
+        1: it counts the readings as independent at σ_L, which at 100 Hz is what it was validated at; above it
+        the readings are more but their model's error is the same, so each carries less evidence (1 when all
+        white). Not above 1 below 100 Hz: measured, it made the 50 Hz runs worse."""
         g = _noise_gain(sos)
         w2, m2 = self._white2, self._sig2 - self._white2
+        self._shape_w = 1.0
         if m2 <= 0.0:
             self._sig_f = math.sqrt(self._sig2) * g
         else:
@@ -850,6 +856,7 @@ class HybridObserver:
             except ValueError:  # the cutoff is above the reference rate's Nyquist: no filter there
                 g_ref = 1.0
             self._sig_f = math.sqrt(self._sig2) * g_ref * math.sqrt((w2 * g * g + m2) / (w2 * g_ref * g_ref + m2))
+            self._shape_w = min(1.0, (math.sqrt(self._sig2) * g / self._sig_f) ** 2)
         self._cp = math.nan  # recompute the band with the peak
 
     @property

@@ -365,10 +365,10 @@ def _shape(obs, b, t: float, fpk: float) -> tuple[float, float]:
     starts = ((fs[0], mid, obs._F), (fs[0], mid, b._F))
     try:
         turn, cross = shape_costs(ts, ls, lam, entry, fpk, obs._lo, obs._hi, math.sqrt(obs._sig2), starts,
-                                  accel_std_n_per_s2=math.sqrt(obs._pc_qe2))
+                                  accel_std_n_per_s2=math.sqrt(obs._pc_qe2), misfit_weight=obs._shape_w)
     except (ValueError, FloatingPointError):
         return 0.0, 0.0
-    if not explained(min(turn, cross), ts.size):
+    if not explained(min(turn, cross), ts.size, obs._shape_w):
         return 0.0, 0.0
     primary_turned = (1 if obs._F < fpk else -1) == entry
     return (turn, cross) if primary_turned else (cross, turn)

@@ -28,6 +28,8 @@ against 3.3–3.5 ms on one 2.5 s span).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from actuator.model import inductance_and_slope
@@ -62,12 +64,13 @@ _COST_MEAN, _COST_VAR = _soft_l1_moments()
 _MISFIT_SIGMAS = 3.0
 
 
-def explained(cost_nats: float, n: int) -> bool:
+def explained(cost_nats: float, n: int, weight: float = 1.0) -> bool:
     """Whether the better fit's cost over ``n`` readings is what white noise of σ_L gives (within
-    ``_MISFIT_SIGMAS`` standard deviations).  Where it is not, the model does not reproduce these readings
-    and their shape says nothing reliable about the side: measured on the shipped simulator, the fits that
-    decided a passage the wrong way by 4–9 nats cost 0.57–0.86 nats per reading against 0.3–0.4 elsewhere."""
-    return cost_nats <= n * _COST_MEAN + _MISFIT_SIGMAS * np.sqrt(n * _COST_VAR)
+    ``_MISFIT_SIGMAS`` standard deviations; ``weight``: the misfit's weight in the cost, :func:`shape_costs`).
+    Where it is not, the model does not reproduce these readings and their shape says nothing reliable about the
+    side: measured on the shipped simulator, the fits that decided a passage the wrong way by 4–9 nats cost
+    0.57–0.86 nats per reading against 0.3–0.4 elsewhere."""
+    return cost_nats <= weight * (n * _COST_MEAN + _MISFIT_SIGMAS * np.sqrt(n * _COST_VAR))
 
 
 def _bounded_lm(resjac, x: np.ndarray, lb: np.ndarray, ub: np.ndarray, iters: int = 60) -> float:
@@ -117,7 +120,7 @@ def _basis(s: np.ndarray) -> np.ndarray:
 
 def shape_costs(t_s: np.ndarray, l_uh: np.ndarray, lam, entry_side: int, f_peak_n: float,
                 lo_n: float, hi_n: float, sigma_uh: float, starts: tuple[tuple[float, float, float], ...] = (),
-                accel_std_n_per_s2: float | None = None) -> tuple[float, float]:
+                accel_std_n_per_s2: float | None = None, misfit_weight: float = 1.0) -> tuple[float, float]:
     """Minimum costs (nats) of the turnaround and the crossing hypotheses over one span of readings.
 
     t_s, l_uh: (n,) times (s, increasing) and raw readings (µH) of the span.  lam: λ1..λ5 at the span's
@@ -127,6 +130,8 @@ def shape_costs(t_s: np.ndarray, l_uh: np.ndarray, lam, entry_side: int, f_peak_
     hypothesis's bounds.
     accel_std_n_per_s2: q_e, the std of the force's white acceleration: the trajectory's constant acceleration
     a costs ½ a² T / q_e² more (None: no prior).
+    misfit_weight: the readings' misfit enters the cost × this (the observer's ≤ 1 at rates above 100 Hz: the
+    readings then carry less independent evidence each, as the model's error is slow; docs/observer.md).
     Returns (cost_turn, cost_cross): the force ends on the entry side, or on the other one.
     """
     t = np.asarray(t_s, dtype=float)
@@ -137,6 +142,7 @@ def shape_costs(t_s: np.ndarray, l_uh: np.ndarray, lam, entry_side: int, f_peak_
     b = _basis((t - t[0]) / span)
     lam5 = tuple(float(v) for v in lam)
     inv = 1.0 / sigma_uh
+    sw = math.sqrt(misfit_weight)
 
     # the acceleration prior as one more residual: F'' = (4 f0 − 8 fm + 4 f1)/T² is constant over the span, and
     # white acceleration of std q_e costs ½ F''² T / q_e² over it
@@ -158,7 +164,8 @@ def shape_costs(t_s: np.ndarray, l_uh: np.ndarray, lam, entry_side: int, f_peak_
     def resjac(x):
         lv, d1 = inductance_and_slope(lam5, np.maximum(b @ x, _F_MIN))
         rt, d = robust((lv - y) * inv)
-        j = (d * d1 * inv)[:, None] * b
+        rt = rt * sw
+        j = (sw * d * d1 * inv)[:, None] * b
         if pri is None:
             return rt, j
         return np.append(rt, pri @ x), np.vstack([j, pri])

@@ -315,3 +315,34 @@ def test_at_500_hz_the_band_keeps_the_calibrated_models_error(tmp_path):
     before, after = score(old), score(params)
     assert before[1] >= 1, before  # the case the split is for
     assert after[1] == 0 and after[0] < 2.0, (before, after)
+
+
+@pytest.mark.slow
+def test_at_200_hz_the_shape_test_weighs_each_reading_as_the_rate_allows(tmp_path):
+    """The flat-top actuator (``sim/data/rig_family.json``), seed 0, the simulator's default budget, its Fig. 7 at
+    200 Hz, the firmware's own rate.  The shape test counts its readings as independent at σ_L; at twice the
+    rate it was validated at the readings are twice as many, but the model's error in them (the slow part of
+    σ_L) is the same, so a fit's evidence was counted about 1.6 × too high (``_shape_w``: 0.64 here).  With
+    the weight at 1 a passage at 80.9 s (0.15 MPa) is decided the wrong way and the next passage keeps it wrong
+    (measured: 7.03 % force NRMSE, 2 decision episodes); with the weight, 1.57 %, none (the rig family at 200 Hz
+    2.37 → 1.70 %: docs/observer.md, *The sample rate*).  The A/B sets the weight back to 1 on a second observer
+    for the "before" run: no part is replaced."""
+    from actuator.evaluation import spans
+    from actuator.observer import HybridObserver
+
+    params, c = _rig_run(tmp_path, "flat-top", 0, rate_hz=200.0)
+    f, t = c["true_force_N"], c["t_s"]
+    rows = list(zip(c["inductance_uH"].tolist(), c["pressure_MPa"].tolist(), t.tolist(), strict=True))
+
+    def score(obs):
+        est = np.array([obs.step(a, b, s).force_n for a, b, s in rows])
+        return (100.0 * np.sqrt(np.mean((est - f) ** 2)) / np.ptp(f),
+                len(spans(np.abs(est - f) > 1.0, t, min_s=0.1, merge_s=0.5)))
+
+    obs = HybridObserver(params, sample_rate_hz=200.0)
+    assert 0.5 < obs._shape_w < 0.8
+    old = HybridObserver(params, sample_rate_hz=200.0)
+    old._shape_w = 1.0
+    before, after = score(old), score(obs)
+    assert before[1] >= 1, before  # the case the weight is for
+    assert after[1] == 0 and after[0] < 2.0, (before, after)

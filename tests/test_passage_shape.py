@@ -171,6 +171,31 @@ def test_the_hand_written_solver_equals_scipy_least_squares(seed):
         np.testing.assert_allclose(got, ref, rtol=1e-6, atol=1e-4)
 
 
+@pytest.mark.parametrize("weight", [0.3, 1.0])
+def test_the_misfit_weight_scales_the_readings_part_only(weight):
+    """``misfit_weight`` w: the cost is w × the soft-L1 misfit + the acceleration prior.  Without the prior the
+    minimum is w × the unweighted one (the same minimiser); with it, against the brute-force reference with its
+    misfit × w.  ``explained`` scales its expectation by the same w."""
+    from actuator import passage_shape as ps
+
+    pres = 0.3
+    fpk = _peak(pres)
+    t = np.arange(300) * 0.01
+    tau = t - 1.5
+    lv = _readings(fpk + 0.5 * tau + 0.05 * tau ** 2, pres, seed=3)
+    lams = _lams(pres, t.size)
+    flat = shape_costs(t, lv, lams[0], 1, fpk, LO, HI, SIG)
+    got = shape_costs(t, lv, lams[0], 1, fpk, LO, HI, SIG, misfit_weight=weight)
+    np.testing.assert_allclose(got, weight * np.asarray(flat), rtol=1e-6)
+    pri = shape_costs(t, lv, lams[0], 1, fpk, LO, HI, SIG, accel_std_n_per_s2=Q, misfit_weight=weight)
+    # w·(misfit + ½a²T/(q√w)²) = w·misfit + ½a²T/q²: the reference with q·√w, times w
+    ref = [weight * c for c in _reference(t, lv, lams, 1, fpk, Q * np.sqrt(weight))]
+    for g, r in zip(pri, ref, strict=True):
+        assert r - 0.05 <= g <= r + 1e-3
+    m = 300 * ps._COST_MEAN
+    assert ps.explained(weight * m, 300, weight) and not ps.explained(weight * 300 * 0.8, 300, weight)
+
+
 def test_the_misfit_gate_uses_the_soft_l1_cost_moments():
     """``explained``'s mean and variance of one reading's cost under white noise (numpy Gauss–Hermite) equal
     scipy.integrate.quad's; a cost at the mean passes and one far above it does not."""
