@@ -1049,8 +1049,9 @@ def calibrate(recordings: Sequence[Recording], options: CalibrationOptions | Non
             n_w = n_ind
             noise_sources["inductance_white_uh"] += " (capped at inductance_uh: the residual is all white)"
     else:
+        why = "fewer than 50 samples" if math.isnan(n_w) else "no sample-to-sample noise in the reading"
         n_w = None
-        noise_sources["inductance_white_uh"] = "not measured (too few samples): inductance_uh taken as white"
+        noise_sources["inductance_white_uh"] = f"not measured ({why}): inductance_uh taken as white"
     noise = NoiseLevels(inductance_uh=float(n_ind), pressure_mpa=float(n_p),
                         force_process_n_per_s2=float(n_q),
                         inductance_white_uh=None if n_w is None else float(n_w))

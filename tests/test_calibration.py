@@ -106,6 +106,28 @@ def test_white_noise_is_measured_apart_from_the_models_error(result, tmp_path):
     assert sim.inductance_uh > 1.1 * sim.inductance_white_uh  # the model's error is there, and kept apart
 
 
+def test_white_noise_ignores_the_motion_steps_and_spikes(tmp_path):
+    """The second differences' MAD: a ramp plus pressure-like steps plus 1 % spikes under white noise of 0.01 µH
+    gives 0.01; a reading without sample-to-sample noise gives 0 (calibrate then takes σ_L as white and says
+    why in ``noise_sources``); fewer than 50 samples give NaN."""
+    from actuator.calibration import _inductance_white_noise
+    from actuator.recording import Recording
+
+    def rec(x):
+        n = x.size
+        return Recording(path=str(tmp_path / "r.csv"), t_s=np.arange(n) * 0.01, inductance_uh=x,
+                         pressure_mpa=np.zeros(n), force_n=np.full(n, np.nan), length_mm=np.full(n, np.nan),
+                         n_rows=n)
+
+    rng = np.random.default_rng(0)
+    n = 20000
+    x = 10.0 + 0.3 * np.linspace(0, 1, n) + 0.05 * (np.arange(n) // 2000) + rng.normal(0.0, 0.01, n)
+    x[rng.choice(n, n // 100, replace=False)] += 0.3
+    assert _inductance_white_noise([rec(x)]) == pytest.approx(0.01, rel=0.05)
+    assert _inductance_white_noise([rec(np.full(n, 10.0))]) == 0.0
+    assert np.isnan(_inductance_white_noise([rec(x[:40])]))
+
+
 def test_parameter_files_without_the_white_noise_load_and_bad_values_are_named(tmp_path, result):
     """Files written before 2026-12-15, night, have no ``noise.inductance_white_uh``: they load with None (the
     observer then takes all of σ_L as white, as it did).  A bad value is one line naming the key."""
