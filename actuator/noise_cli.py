@@ -95,6 +95,10 @@ def peak_depth(params, pressure_mpa: float, drift_uh: float) -> tuple[float, flo
     return fpk, kappa, math.sqrt(2.0 * max(drift_uh, 0.0) / kappa)
 
 
+#: the resting white noise and the calibration's agree when their ratio is within this factor either way (the
+#: second-difference estimate is within ±5 % on 20 000 samples; wiring or LDC settings change it by far more)
+_WHITE_SAME = 1.3
+
 def _cmd_noise(args: argparse.Namespace) -> int:
     from actuator.errors import InputError
     from actuator.noise import filtered_noise_uh, measure_noise
@@ -147,6 +151,14 @@ def _cmd_noise(args: argparse.Namespace) -> int:
                 "this reading is noisier than the one the file was calibrated on (re-calibrate with this wiring: "
                 "the observer's inductance noise comes from the calibration)")
         lines.append(f"  the parameter file's inductance noise (its calibration residual): {res:.4f} uH; {text}")
+        cal_w = params.noise.inductance_white_uh
+        if cal_w is not None:
+            k = nb.white_uh / cal_w
+            same = 1.0 / _WHITE_SAME <= k <= _WHITE_SAME
+            lines.append(f"  the calibration recording's own white noise: {cal_w:.4f} uH; this one's is {k:.2f} x that"
+                         + (" (the same wiring and LDC settings, as far as the noise tells)" if same else
+                            " (another wiring, LDC setting or rig than the calibration's? the observer's noise "
+                            "levels come from the calibration: re-calibrate on this set-up)"))
         ps = _spread(rec.pressure_mpa)
         p_at = ps[0] if ps is not None else 0.0
         fpk, kappa, depth = peak_depth(params, p_at, nb.drift_uh)

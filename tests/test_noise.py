@@ -145,6 +145,18 @@ def test_cli_measures_the_simulated_rig_and_feeds_the_simulator(tmp_path):
     m = re.search(r"uH low \(one drift sigma\) looks like a turnaround ([\d.]+) N below the peak", r.stdout)
     assert m and 0.05 < float(m[1]) < 1.0, r.stdout
     assert "calibration residual" in r.stdout
+    # the calibration's own white part against this rest recording's (0.015 µH)
+    cal_w = json.loads(params.read_text())["noise"]["inductance_white_uh"]
+    m = re.search(r"calibration recording's own white noise: ([\d.]+) uH; this one's is ([\d.]+) x that", r.stdout)
+    assert m and float(m[1]) == pytest.approx(cal_w, abs=1e-4), r.stdout
+    assert float(m[2]) == pytest.approx(ldc["noise_uh"] / cal_w, rel=0.01)
+    assert ("another wiring" in r.stdout) == (not 1 / 1.3 <= float(m[2]) <= 1.3)
+    same = json.loads(params.read_text())
+    same["noise"]["inductance_white_uh"] = ldc["noise_uh"]  # a calibration on this rig's wiring
+    (tmp_path / "same.json").write_text(json.dumps(same))
+    r = ptca("noise", rest, "--params", tmp_path / "same.json", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert "the same wiring and LDC settings" in r.stdout and "another wiring" not in r.stdout
     # a quieter rig: white 0.004, no drift, no spikes -> the simulator reads it, ptca noise finds it again
     ldc.update(noise_uh=0.004, drift_sigma_uh=0.0, spike_prob=0.0)
     budget.write_text(json.dumps(doc))
