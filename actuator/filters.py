@@ -37,6 +37,7 @@ __all__ = [
     "SampleClock",
     "StreamingLowPass",
     "sos_dc_group_delay_s",
+    "noise_gain",
 ]
 
 
@@ -57,6 +58,17 @@ def design_lowpass_sos(cutoff_hz: float, sample_rate_hz: float, order: int = 3) 
     if int(order) != order or order < 1:
         raise ValueError(f"filter order must be an integer >= 1, got {order}")
     return np.asarray(butter(int(order), cutoff_hz, btype="low", fs=sample_rate_hz, output="sos"), float)
+
+
+def noise_gain(sos: np.ndarray | None, n_samples: int = 4096) -> float:
+    """sqrt(Σ h²) over the first ``n_samples`` of the filter's impulse response: the σ of white noise after the
+    filter per σ before it (1 without a filter, ``sos`` None)."""
+    if sos is None:
+        return 1.0
+    from scipy.signal import sosfilt, unit_impulse
+
+    h = sosfilt(sos, unit_impulse(int(n_samples)))
+    return float(np.sqrt(np.sum(h * h)))
 
 
 def sos_dc_group_delay_s(sos: np.ndarray, sample_rate_hz: float) -> float:

@@ -151,14 +151,12 @@ def fit_allan(taus_s, adev_uh, tau0_s: float, duration_s: float, n_terms=None) -
 
 def filtered_noise_uh(white_uh: float, rate_hz: float, cutoff_hz: float = 10.0, order: int = 3) -> float:
     """The white noise left after the observer's Butterworth low-pass (µH rms): σ √(Σ h²)."""
-    from scipy.signal import sosfilt, unit_impulse
-
-    from actuator.filters import design_lowpass_sos
+    from actuator.filters import design_lowpass_sos, noise_gain
 
     if not cutoff_hz < rate_hz / 2.0:
         return white_uh
-    h = sosfilt(design_lowpass_sos(cutoff_hz, rate_hz, order), unit_impulse(int(50 * rate_hz / cutoff_hz) + 64))
-    return float(white_uh * math.sqrt(np.sum(h * h)))
+    sos = design_lowpass_sos(cutoff_hz, rate_hz, order)
+    return float(white_uh * noise_gain(sos, int(50 * rate_hz / cutoff_hz) + 64))
 
 
 def measure_noise(t_s, inductance_uh, spike_sigmas: float = SPIKE_SIGMAS) -> NoiseBudget:

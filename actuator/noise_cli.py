@@ -99,6 +99,7 @@ def peak_depth(params, pressure_mpa: float, drift_uh: float) -> tuple[float, flo
 #: second-difference estimate is within ±5 % on 20 000 samples; wiring or LDC settings change it by far more)
 _WHITE_SAME = 1.3
 
+
 def _cmd_noise(args: argparse.Namespace) -> int:
     from actuator.errors import InputError
     from actuator.noise import filtered_noise_uh, measure_noise

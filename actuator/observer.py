@@ -93,7 +93,7 @@ from typing import NamedTuple, Protocol
 
 import numpy as np
 
-from actuator.filters import SampleClock, SOSFilter, design_lowpass_sos, sos_dc_group_delay_s
+from actuator.filters import SampleClock, SOSFilter, design_lowpass_sos, noise_gain, sos_dc_group_delay_s
 from actuator.model import FORCE_FLOOR_N, peak_force_n  # noqa: F401  (peak_force_n: also this module's name)
 from actuator.offset import OffsetBounds
 from actuator.params import ActuatorParams
@@ -123,18 +123,6 @@ _SQRT2PI = math.sqrt(2.0 * math.pi)
 
 
 # ----------------------------------------------------------------------------------------- config
-def _noise_gain(sos) -> float:
-    """sqrt(Σ h²) of the filter's impulse response: σ of white noise after it, per σ before (1 without a
-    filter)."""
-    if sos is None:
-        return 1.0
-    from scipy.signal import sosfilt
-
-    imp = np.zeros(4096)
-    imp[0] = 1.0
-    return float(np.sqrt(np.sum(sosfilt(sos, imp) ** 2)))
-
-
 @dataclass(frozen=True)
 class ObserverConfig:
     """Observer settings.  ``None`` means *derive from the parameter file* (see the module docstring).
@@ -843,7 +831,7 @@ class HybridObserver:
         1: it counts the readings as independent at σ_L, which at 100 Hz is what it was validated at; above it
         the readings are more but their model's error is the same, so each carries less evidence (1 when all
         white). Not above 1 below 100 Hz: measured, it made the 50 Hz runs worse."""
-        g = _noise_gain(sos)
+        g = noise_gain(sos)
         w2, m2 = self._white2, self._sig2 - self._white2
         self._shape_w = 1.0
         if m2 <= 0.0:
@@ -851,7 +839,7 @@ class HybridObserver:
         else:
             cfg = self.config
             try:
-                g_ref = _noise_gain(design_lowpass_sos(cfg.cutoff_hz, cfg.passage_reference_rate_hz,
+                g_ref = noise_gain(design_lowpass_sos(cfg.cutoff_hz, cfg.passage_reference_rate_hz,
                                                        cfg.filter_order))
             except ValueError:  # the cutoff is above the reference rate's Nyquist: no filter there
                 g_ref = 1.0

@@ -33,8 +33,8 @@ __all__ = ["OutOfRange", "RangeCheck", "range_warnings", "sample_rate_warning", 
 #: the simulator run at 50–500 Hz; the LDC1614 converts at up to a few kHz)
 PLAUSIBLE_RATE_HZ = (5.0, 20000.0)
 #: below this rate (Hz; a little under 100 for a jittered clock) ``ptca estimate`` notes that passages through the peak
-#: of L(F) are decided wrong more often: on the simulated Fig. 7, 3 of 8 runs at 50 Hz against none of 16 at 100 or
-#: 200 Hz, the noise per sample the same (docs/observer.md, *The sample rate*)
+#: of L(F) are decided wrong more often: on the simulated Fig. 7, 1 of 8 runs at 50 Hz (2.46 % force NRMSE) against
+#: none of 16 at 100 or 200 Hz (1.49, 1.44 %), the noise per sample the same (docs/observer.md, *The sample rate*)
 PASSAGE_RATE_HZ = 95.0
 
 #: median inductance readings outside this range (µH) are named as a probable unit mistake: the paper's nickel
