@@ -75,6 +75,7 @@ _EXPORTS: dict[str, str] = {
     "BranchCheck": "actuator.evaluation",
     "peak_forces": "actuator.evaluation",
     "branch_flips": "actuator.evaluation",
+    "branch_flip_spans": "actuator.evaluation",
     # the sample against the parameter file's calibration (OUT_OF_RANGE, ptca estimate's warnings)
     "RangeCheck": "actuator.ranges",
     "OutOfRange": "actuator.ranges",
@@ -151,7 +152,14 @@ if TYPE_CHECKING:  # for type checkers and IDEs: the same names, eagerly
         make_trajectory,
     )
     from actuator.errors import InputError, PtcaError  # noqa: F401
-    from actuator.evaluation import BranchCheck, branch_check, branch_flips, peak_forces, tracking_metrics  # noqa: F401
+    from actuator.evaluation import (  # noqa: F401
+        BranchCheck,
+        branch_check,
+        branch_flip_spans,
+        branch_flips,
+        peak_forces,
+        tracking_metrics,
+    )
     from actuator.length import (  # noqa: F401
         LengthFit,
         LengthModelError,

@@ -26,7 +26,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["tracking_metrics", "spans", "span_mask", "peak_forces", "BranchCheck", "branch_check", "branch_flips"]
+__all__ = ["tracking_metrics", "spans", "span_mask", "peak_forces", "BranchCheck", "branch_check", "branch_flips",
+           "branch_flip_spans"]
 
 
 def tracking_metrics(estimate, measured) -> dict[str, float] | None:
@@ -151,13 +152,14 @@ def branch_check(t_s, force_est_n, force_meas_n, peak_force_n, *, margin_n: floa
                        wrong_s=float(sum(b - a for a, b in found)), inside=inside, margin_n=float(margin_n))
 
 
-def branch_flips(t_s, branch, true_force_n, true_peak_n, side_uncertain=None, *, min_s: float = 0.02,
-                 margin_n: float = 0.3) -> tuple[int, int]:
-    """Branch flips of an estimate against a known truth (a simulated run): runs of more than ``min_s`` (s; in
-    samples at the median sample interval of ``t_s``) with ``branch`` (+1 rising, −1 falling side, shape (n,))
-    on the other side of ``true_peak_n`` (N, per sample) than ``true_force_n`` (N) while the true force is more
-    than ``margin_n`` (N) from it.  Returns (flips, silent): *silent* counts the runs of those samples that
-    have ``side_uncertain`` (bool, shape (n,)) off — a wrong side reported as known (= flips without it)."""
+def branch_flip_spans(t_s, branch, true_force_n, true_peak_n, side_uncertain=None, *, min_s: float = 0.02,
+                      margin_n: float = 0.3) -> tuple[list[tuple[float, float]], list[tuple[float, float]]]:
+    """The runs that :func:`branch_flips` counts, as time spans: (flips, silent), each a list of
+    (first sample's t, last sample's t) in s.  ``flips``: runs of more than ``min_s`` (s; in samples at the median
+    sample interval of ``t_s``) with ``branch`` (+1 rising, −1 falling side, shape (n,)) on the other side of
+    ``true_peak_n`` (N, per sample) than ``true_force_n`` (N) while the true force is more than ``margin_n`` (N)
+    from it.  ``silent``: the same for the samples of those that have ``side_uncertain`` (bool, shape (n,)) off —
+    a wrong side reported as known (= ``flips`` without it)."""
     t = np.asarray(t_s, dtype=float).ravel()
     br = np.asarray(branch).ravel()
     f = np.asarray(true_force_n, dtype=float).ravel()
@@ -174,5 +176,19 @@ def branch_flips(t_s, branch, true_force_n, true_peak_n, side_uncertain=None, *,
     out = []
     for bad in (wrong, wrong & ~unc):
         d = np.diff(np.concatenate(([0], bad.view(np.int8), [0])))
-        out.append(int(np.count_nonzero(np.flatnonzero(d == -1) - np.flatnonzero(d == 1) > n)))
+        a, b = np.flatnonzero(d == 1), np.flatnonzero(d == -1)  # run = samples a .. b-1
+        out.append([(float(t[i]), float(t[j - 1])) for i, j in zip(a, b, strict=True) if j - i > n])
     return out[0], out[1]
+
+
+def branch_flips(t_s, branch, true_force_n, true_peak_n, side_uncertain=None, *, min_s: float = 0.02,
+                 margin_n: float = 0.3) -> tuple[int, int]:
+    """Branch flips of an estimate against a known truth (a simulated run): runs of more than ``min_s`` (s; in
+    samples at the median sample interval of ``t_s``) with ``branch`` (+1 rising, −1 falling side, shape (n,))
+    on the other side of ``true_peak_n`` (N, per sample) than ``true_force_n`` (N) while the true force is more
+    than ``margin_n`` (N) from it.  Returns (flips, silent): *silent* counts the runs of those samples that
+    have ``side_uncertain`` (bool, shape (n,)) off — a wrong side reported as known (= flips without it).
+    :func:`branch_flip_spans` gives the runs themselves."""
+    flips, silent = branch_flip_spans(t_s, branch, true_force_n, true_peak_n, side_uncertain, min_s=min_s,
+                                      margin_n=margin_n)
+    return len(flips), len(silent)

@@ -24,7 +24,10 @@ Per point and seed it prints the force NRMSE (% of the true range), the largest 
 reports 0.53 N on its rig for its Fig. 7, with an NRMSE of 3.79 %), the length NRMSE (the calibration's
 hysteresis-aware length model, as ``ptca estimate`` uses by default; paper 11.03 %), and the decision
 episodes (|error| > 1 N for ≥ 0.1 s: a passage through the peak of L(F) decided the wrong way).  A summary
-gives each observer's mean NRMSEs and the seeds without an episode.
+gives each observer's mean NRMSEs, the seeds without an episode and the branch flips (the strict count of
+issue 2: the estimate's side wrong for > 20 ms while the true force is > 0.3 N from the true peak) with the silent
+ones (``side_uncertain`` off), then the longest flip and the largest error in one; ``--list-flips`` lists ptca's
+flips one by one.
 
 Note: the simulator draws the drift's normals from the LDC's noise stream only when the drift is on, so a
 point with ``--drift 0`` sees another white-noise realisation than the points with drift (the drift values
@@ -33,7 +36,7 @@ point with ``--drift 0`` sees another white-noise realisation than the points wi
 Deterministic.  ~15-40 s per point and seed on one CPU of this 2-vCPU VM.
 
     .venv/bin/python bench/bench_observer_budget_map.py [--noise 0.008,0.015] [--drift 0,0.001,0.003,0.01]
-        [--shape 0,1] [--seeds 0,1,2,3] [--jobs 2]
+        [--shape 0,1] [--seeds 0,1,2,3] [--jobs 2] [--rate-hz 100] [--list-flips]
 """
 
 from __future__ import annotations
@@ -51,7 +54,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "bench"))
 
-from bench_observer_error_budget import _floats, budget_params, fig7_scores, run_parallel  # noqa: E402
+from bench_observer_error_budget import _floats, budget_params, fig7_scores, flip_list, run_parallel  # noqa: E402
 
 OBSERVERS = ("paper", "ptca", "gain", "gain+ob")
 
@@ -80,6 +83,7 @@ def _job(noise_uh: float, drift_uh: float, shape: float, seed: int, rate_hz: flo
         e = run_observer(fit.params, c["t_s"], c["inductance_uH"], c["pressure_MPa"], cfg,
                          length_estimator=estimator_for(fit.params))
         out[name] = fig7_scores(e, c)
+        out["flips " + name] = flip_list(e, c)
     return out
 
 
@@ -92,6 +96,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="scales of the model-form error (default 0,1; 1 = the pooled-fit amplitude)")
     ap.add_argument("--seeds", default="0,1,2,3", help="comma-separated seeds (default 0,1,2,3)")
     ap.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
+    ap.add_argument("--list-flips", action="store_true",
+                    help="also list each branch flip of ptca's observer: seed, start, duration, largest error, "
+                    "how far the true force was from the true peak, silent or flagged")
     ap.add_argument("--rate-hz", type=float, default=100.0,
                     help="the Fig. 7 run's sample rate, Hz (default 100; the calibration stays at 50: "
                     "docs/observer.md, 'The sample rate')")
@@ -134,6 +141,19 @@ def main(argv: list[str] | None = None) -> int:
                         f"{np.mean([r[o][3] for r in sel]):5.2f} {sum(r[o][4] for r in sel):3d}/"
                         f"{sum(r[o][5] for r in sel):<3d}" for o in OBSERVERS)
         print(f"{point[0]:8.3f} {point[1]:9.4f} {point[2]:6.2f}{cells}")
+    print("\nflips, longest (s) and largest |force error| in one (N):")
+    for point in dict.fromkeys(r["point"] for r in rows):
+        sel = [r for r in rows if r["point"] == point]
+        print(f"{point[0]:8.3f} {point[1]:9.4f} {point[2]:6.2f}" + "".join(
+            f"   {o} {max(r[o][6] for r in sel):.2f} s {max(r[o][7] for r in sel):.2f} N" for o in OBSERVERS))
+    if args.list_flips:
+        print("\nptca's branch flips: noise uH, drift uH, shape, seed, start s, duration s, largest |error| N, "
+              "the true force's farthest distance from the true peak N, silent")
+        for r in rows:
+            for a, d, e, far, silent in r["flips ptca"]:
+                n, dr, s = r["point"]
+                print(f"{n:8.3f} {dr:9.4f} {s:6.2f} {r['seed']:5d} {a:9.2f} {d:6.2f} {e:6.2f} {far:6.2f}  "
+                      f"{'silent' if silent else 'flagged'}")
     return 0
 
 

@@ -79,24 +79,51 @@ def run_parallel(job, jobs: list[tuple], workers: int) -> list:
     return rows
 
 
-def branch_flips(est: dict, cols: dict, inductance_p=None) -> tuple[int, int]:
+def branch_flips(est: dict, cols: dict, inductance_p=None) -> tuple[int, int, float, float]:
     """:func:`actuator.evaluation.branch_flips` of a run against a simulated Fig. 7's truth: the true peak of L(F)
     at the true pressure, from the simulated actuator's ``inductance_p`` (default the shipped one; the
-    model-form error scales the swing, so it does not move the peak).  Returns (flips, silent flips)."""
-    from actuator.evaluation import branch_flips as count
+    model-form error scales the swing, so it does not move the peak).  Returns (flips, silent flips, the longest
+    flip in s, the largest |force error| in a flip in N; 0 and 0 without a flip)."""
+    from actuator.evaluation import branch_flip_spans
     from actuator.model import peak_forces_n
     from sim.physics import load_params
 
     q = load_params().inductance.p if inductance_p is None else inductance_p
     fpk = peak_forces_n(q, cols["true_pressure_MPa"])
-    return count(cols["t_s"], est["branch"], cols["true_force_N"], fpk, est["side_uncertain"])
+    t = cols["t_s"]
+    flips, silent = branch_flip_spans(t, est["branch"], cols["true_force_N"], fpk, est["side_uncertain"])
+    err = np.abs(est["force_n"] - cols["true_force_N"])
+    longest = max((b - a for a, b in flips), default=0.0)
+    worst = max((float(err[(t >= a) & (t <= b)].max()) for a, b in flips), default=0.0)
+    return len(flips), len(silent), longest, worst
 
 
-def fig7_scores(est: dict, cols: dict, inductance_p=None) -> tuple[float, float, int, float, int, int]:
+def flip_list(est: dict, cols: dict, inductance_p=None) -> list[tuple[float, float, float, float, bool]]:
+    """Each branch flip of a run (as :func:`branch_flips` counts them): (start s, duration s, largest |force
+    error| in it N, the true force's farthest distance from the true peak in it N, silent: the flag off for a
+    run of its samples longer than 20 ms)."""
+    from actuator.evaluation import branch_flip_spans
+    from actuator.model import peak_forces_n
+    from sim.physics import load_params
+
+    q = load_params().inductance.p if inductance_p is None else inductance_p
+    fpk = peak_forces_n(q, cols["true_pressure_MPa"])
+    t, f = cols["t_s"], cols["true_force_N"]
+    flips, silent = branch_flip_spans(t, est["branch"], f, fpk, est["side_uncertain"])
+    out = []
+    for a, b in flips:
+        m = (t >= a) & (t <= b)
+        out.append((a, b - a, float(np.abs(est["force_n"][m] - f[m]).max()), float(np.abs(f[m] - fpk[m]).max()),
+                    any(a <= s0 <= b for s0, _ in silent)))
+    return out
+
+
+def fig7_scores(est: dict, cols: dict, inductance_p=None) -> tuple:
     """A run of the observer (``run_observer``'s columns) against a simulated Fig. 7's truth: force NRMSE (%),
-    largest |force error| (N), decision episodes, length NRMSE (%), branch flips and silent ones
-    (:func:`branch_flips`; ``inductance_p``: the simulated actuator's true L(F, P), default the shipped one)
-    (also used by ``bench_observer_budget_map.py`` and ``bench_observer_rigs.py``)."""
+    largest |force error| (N), decision episodes, length NRMSE (%), branch flips, silent ones, the longest flip
+    (s) and the largest |force error| in a flip (N) (:func:`branch_flips`; ``inductance_p``: the simulated
+    actuator's true L(F, P), default the shipped one) (also used by ``bench_observer_budget_map.py`` and
+    ``bench_observer_rigs.py``)."""
     err = est["force_n"] - cols["true_force_N"]
     return (_nrmse(est["force_n"], cols["true_force_N"]), float(np.max(np.abs(err))), episodes(err, cols["t_s"])[0],
             _nrmse(est["length_mm"], cols["true_length_mm"]), *branch_flips(est, cols, inductance_p))

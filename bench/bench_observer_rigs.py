@@ -153,7 +153,8 @@ def main(argv: list[str] | None = None) -> int:
         sel = [r for r in rows if r["budget"] == b]
         print(f"{b:8} flips in all: " + "   ".join(
             f"{o} {sum(r[o][4] for r in sel)} in {sum(r[o][4] > 0 for r in sel)} runs, {sum(r[o][5] for r in sel)} "
-            f"silent" for o in ("ptca", "gain")))
+            f"silent, the longest {max(r[o][6] for r in sel):.2f} s (largest error in one "
+            f"{max(r[o][7] for r in sel):.2f} N)" for o in ("ptca", "gain")))
     print("\nsummary per budget and rig: mean force NRMSE % (seeds without an episode / seeds), mean length NRMSE %")
     for b in budgets:
         for rig in rigs:

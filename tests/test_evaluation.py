@@ -7,7 +7,16 @@ import math
 import numpy as np
 import pytest
 
-from actuator.evaluation import BranchCheck, branch_check, branch_flips, peak_forces, span_mask, spans, tracking_metrics
+from actuator.evaluation import (
+    BranchCheck,
+    branch_check,
+    branch_flip_spans,
+    branch_flips,
+    peak_forces,
+    span_mask,
+    spans,
+    tracking_metrics,
+)
 from actuator.observer import lams_function, peak_force_n
 from tests.test_observer import demo_params
 
@@ -108,6 +117,8 @@ def test_branch_flips_count_wrong_runs_away_from_the_peak_and_the_silent_ones():
     assert branch_flips(t, br, f, pk, unc) == (1, 1)  # partly flagged: the rest is still a run > 20 ms
     unc[far] = True
     assert branch_flips(t, br, f, pk, unc) == (1, 0)
+    flips, silent = branch_flip_spans(t, br, f, pk, unc)
+    assert flips == [(t[far[0]], t[far[-1]])] and silent == []  # the run itself: its first and last sample
     assert branch_flips(t, br, f, pk, margin_n=2.0) == (0, 0)
     with pytest.raises(ValueError, match="same length"):
         branch_flips(t, br[:-1], f, pk)

@@ -288,14 +288,61 @@ def test_passage_check_cuts_the_error_on_fig7(fig7_noisy):
     assert nrmse(on["force_n"], tr.force_n) < 0.03
 
 
+def mirror_of(force, pres):
+    """The mirror trajectory of ``force`` (N, per sample at pressure ``pres``): where the force is beyond the peak
+    of L(F), the force on the rising side with the same inductance; elsewhere the force itself.  A crossing's
+    mirror turns round at the peak (its velocity reverses there) and comes back down the rising side."""
+    from scipy.optimize import brentq
+
+    fpk = peak_forces_n(P_DEMO, pres)
+    out = force.astype(float).copy()
+    ell = inductance_uh(P_DEMO, force, pres)
+
+    def gap(f, i):
+        return inductance_uh(P_DEMO, f, pres[i]) - ell[i]
+
+    for i in np.flatnonzero(force > fpk):
+        out[i] = brentq(gap, 0.0, fpk[i], args=(i,), xtol=1e-12)
+    return out
+
+
+@pytest.mark.parametrize("config", [None, ObserverConfig.paper_method()], ids=["ptca", "paper"])
+def test_a_crossing_and_its_mirror_give_the_same_readings(config):
+    """Why "zero branch flips" is a property of an estimator *and* a motion, not of an estimator alone (issue 2;
+    docs/observer.md, *Zero branch flips*).  A force that crosses the peak of L(F) by 0.8 N and comes back, and
+    its mirror, which turns round at the peak and goes down the rising side while the first goes up the falling
+    one, have the same inductance at every sample (to 1e-9 µH), both inside Ω_F: one and the same recording.  Any
+    causal or acausal estimator gives one output for it, so it is on the wrong side for one of the two truths for
+    as long as both are away from the peak.  ptca (and the paper's method) call it a crossing, the motion that
+    keeps its velocity, and so are right on the first and wrong on the mirror for seconds at a time, with the
+    side reported as known after the passage check (a confident call: the mirror's kink is improbable under the
+    motion prior, not under the readings)."""
+    tr = turnaround_trace(0.8, rate_hz=100.0, noise_uh=0.01, spike_prob=0.01, seed=0)
+    f_cross = tr.force_n
+    f_mirror = mirror_of(f_cross, tr.pressure_mpa)
+    l_cross = inductance_uh(P_DEMO, f_cross, tr.pressure_mpa)
+    np.testing.assert_allclose(inductance_uh(P_DEMO, f_mirror, tr.pressure_mpa), l_cross, rtol=0, atol=1e-9)
+    assert f_mirror.min() >= 0.0 and np.abs(f_mirror - f_cross).max() > 1.0  # two different, admissible motions
+    out = run_observer(demo_params(force_process_n_per_s2=1.0), tr.t_s, tr.inductance_uh, tr.pressure_mpa, config)
+    fpk = peak_forces_n(P_DEMO, tr.pressure_mpa)
+    both_judged = (np.abs(f_cross - fpk) > FLIP_MARGIN_N) & (np.abs(f_mirror - fpk) > FLIP_MARGIN_N)
+    wrong_cross = out["branch"] != np.where(f_cross < fpk, 1, -1)
+    wrong_mirror = out["branch"] != np.where(f_mirror < fpk, 1, -1)
+    assert np.all((wrong_cross ^ wrong_mirror)[both_judged & (f_cross > fpk)])  # exactly one of the two, always
+    assert branch_flips(out["branch"], f_cross, tr.pressure_mpa) == 0  # it calls the crossing ...
+    assert branch_flips(out["branch"], f_mirror, tr.pressure_mpa) >= len(set(tr.pressure_mpa))  # ... every time
+    assert silent_flips(out, f_mirror, tr.pressure_mpa) > 0  # reported as known on the mirror
+
+
 @pytest.fixture(scope="module")
 def fig7_noisy():
     return fig7_trace(rate_hz=RATE, noise_uh=0.01, spike_prob=0.01, seed=0)
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="issue 2 target not met yet: one passage still flips for < 1 s at 0.01 µH "
-                   "(NRMSE 1.1 %; docs/observer.md, Limits), with side_uncertain on throughout it (the test below)")
+@pytest.mark.xfail(strict=True, reason="the strict count at the information limit of the peak: one passage lags "
+                   "through the band for < 1 s at 0.01 µH (NRMSE 1.1 %), with side_uncertain on throughout it (the "
+                   "test below); docs/observer.md, Zero branch flips")
 def test_target_fig7_at_0p01_uh_no_flips(fig7_noisy):
     tr = fig7_noisy
     out = run_observer(demo_params(force_process_n_per_s2=1.0), tr.t_s, tr.inductance_uh, tr.pressure_mpa)
@@ -318,7 +365,9 @@ def test_every_flip_on_fig7_at_0p01_uh_is_flagged(fig7_noisy):
     assert silent_flips(paper, tr.force_n, tr.pressure_mpa) > 0
 
 
-@pytest.mark.xfail(strict=True, reason="issue 2 target not met yet: a turnaround 0.1 N below the peak flips")
+@pytest.mark.xfail(strict=True, reason="not met: a turnaround 0.1 N below the peak reads like a crossing but for a "
+                   "top 0.0005 uH flatter (a quarter of the low-passed noise), and ptca calls it a crossing (3 flips, "
+                   "all silent, NRMSE 47.5 %); docs/observer.md, Zero branch flips")
 def test_target_turnaround_0p1_below_the_peak_no_flips():
     tr = turnaround_trace(-0.1, noise_uh=0.01, spike_prob=0.01, seed=0)
     out = run_observer(demo_params(force_process_n_per_s2=1.0), tr.t_s, tr.inductance_uh, tr.pressure_mpa)

@@ -83,10 +83,10 @@ def _paper_budget_runs(tmp_path, seed: int, configs: dict, noise_uh: float | Non
     """The user's path at a paper-consistent budget (by default white noise 0.010 µH, no drift; no model-form
     error; ``noise_uh=None``: the simulator's default budget): ``ptca sim dataset isobaric --rate-hz 50`` of
     ``seed`` → ``ptca calibrate`` defaults → Fig. 7 of seed + 10 with each observer config → {name: (force
-    NRMSE %, length NRMSE %, decision episodes, branch flips, silent branch flips)}, the flips against the
-    simulator's true peak of L(F) at the true pressure (:func:`actuator.evaluation.branch_flips`); ``rate_hz``: the
-    Fig. 7 run's sample rate."""
-    from actuator.evaluation import branch_flips, spans
+    NRMSE %, length NRMSE %, decision episodes, branch flips, silent branch flips), name + " flips": the flips'
+    (start, end) in s}, the flips against the simulator's true peak of L(F) at the true pressure
+    (:func:`actuator.evaluation.branch_flip_spans`); ``rate_hz``: the Fig. 7 run's sample rate."""
+    from actuator.evaluation import branch_flip_spans, spans
     from actuator.length import estimator_for
     from actuator.model import peak_forces_n
     from actuator.observer import run_observer
@@ -106,10 +106,12 @@ def _paper_budget_runs(tmp_path, seed: int, configs: dict, noise_uh: float | Non
     for name, cfg in configs.items():
         out = run_observer(params, c["t_s"], c["inductance_uH"], c["pressure_MPa"], cfg,
                            length_estimator=estimator_for(params))
+        flips, silent = branch_flip_spans(c["t_s"], out["branch"], f, fpk, out["side_uncertain"])
         result[name] = (100.0 * np.sqrt(np.mean((out["force_n"] - f) ** 2)) / np.ptp(f),
                         100.0 * np.sqrt(np.mean((out["length_mm"] - x) ** 2)) / np.ptp(x),
                         spans(np.abs(out["force_n"] - f) > 1.0, c["t_s"], min_s=0.1, merge_s=0.5),
-                        *branch_flips(c["t_s"], out["branch"], f, fpk, out["side_uncertain"]))
+                        len(flips), len(silent))
+        result[name + " flips"] = flips
     return result
 
 
@@ -143,9 +145,10 @@ def test_fig7_targets_hold_on_the_default_simulator(tmp_path):
 
     Branch flips: ptca's ``branch`` is on the wrong side once here (0.18 s at 128.6 s, the estimate 0.05 N
     from the model's peak while the force has crossed it accelerating: lag through the band, where the reading
-    cannot tell the sides apart), and ``side_uncertain`` is on throughout it; no flip is *silent*.  (Seeds
-    0–15: 9 flips in 8 runs, none silent; docs/observer.md, *Which flips the flag covers*.)  The paper's method
-    flips silently: its side is reported as known outside the band while it is wrong."""
+    cannot tell the sides apart), and ``side_uncertain`` is on throughout it; no flip is *silent*, and it is over
+    well within a passage window.  (Seeds 0–15: 9 flips in 8 runs, none silent, the longest 0.49 s;
+    docs/observer.md, *Zero branch flips*.)  The paper's method flips silently: its side is reported as known
+    outside the band while it is wrong."""
     from actuator.observer import ObserverConfig
     from sim.physics import load_params
 
@@ -155,7 +158,9 @@ def test_fig7_targets_hold_on_the_default_simulator(tmp_path):
     assert result["paper"][2] and result["paper"][4] > 0, result["paper"]  # the case the passage check is for
     force, length, wrong, flips, silent = result["ptca"]
     assert force <= 2.0 and length <= 5.0 and not wrong, result
-    assert silent == 0, result
+    assert silent == 0, result  # what ptca holds itself to (docs/observer.md, *Zero branch flips*) ...
+    window_s = ObserverConfig().passage_window_s
+    assert all(b - a < window_s for a, b in result["ptca flips"]), result  # ... and each flip over within a window
 
 
 @pytest.mark.slow
