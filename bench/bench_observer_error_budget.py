@@ -79,43 +79,41 @@ def run_parallel(job, jobs: list[tuple], workers: int) -> list:
     return rows
 
 
-def branch_flips(est: dict, cols: dict, inductance_p=None) -> tuple[int, int, float, float]:
-    """:func:`actuator.evaluation.branch_flips` of a run against a simulated Fig. 7's truth: the true peak of L(F)
-    at the true pressure, from the simulated actuator's ``inductance_p`` (default the shipped one; the
-    model-form error scales the swing, so it does not move the peak).  Returns (flips, silent flips, the longest
-    flip in s, the largest |force error| in a flip in N; 0 and 0 without a flip)."""
+def _flip_spans(est: dict, cols: dict, inductance_p=None):
+    """:func:`actuator.evaluation.branch_flip_spans` of a run against a simulated Fig. 7's truth: the true peak of
+    L(F) at the true pressure, from the simulated actuator's ``inductance_p`` (default the shipped one; the
+    model-form error scales the swing, so it does not move the peak).  Returns (true peak per sample N, flips,
+    silent ones), the last two as (start s, end s) spans."""
     from actuator.evaluation import branch_flip_spans
     from actuator.model import peak_forces_n
     from sim.physics import load_params
 
     q = load_params().inductance.p if inductance_p is None else inductance_p
     fpk = peak_forces_n(q, cols["true_pressure_MPa"])
-    t = cols["t_s"]
-    flips, silent = branch_flip_spans(t, est["branch"], cols["true_force_N"], fpk, est["side_uncertain"])
-    err = np.abs(est["force_n"] - cols["true_force_N"])
-    longest = max((b - a for a, b in flips), default=0.0)
-    worst = max((float(err[(t >= a) & (t <= b)].max()) for a, b in flips), default=0.0)
-    return len(flips), len(silent), longest, worst
+    return (fpk, *branch_flip_spans(cols["t_s"], est["branch"], cols["true_force_N"], fpk, est["side_uncertain"]))
 
 
 def flip_list(est: dict, cols: dict, inductance_p=None) -> list[tuple[float, float, float, float, bool]]:
-    """Each branch flip of a run (as :func:`branch_flips` counts them): (start s, duration s, largest |force
-    error| in it N, the true force's farthest distance from the true peak in it N, silent: the flag off for a
-    run of its samples longer than 20 ms)."""
-    from actuator.evaluation import branch_flip_spans
-    from actuator.model import peak_forces_n
-    from sim.physics import load_params
-
-    q = load_params().inductance.p if inductance_p is None else inductance_p
-    fpk = peak_forces_n(q, cols["true_pressure_MPa"])
+    """Each branch flip of a run (:func:`_flip_spans`): (start s, duration s, largest |force error| in it N, the
+    true force's farthest distance from the true peak in it N, silent: the flag off for a run of its samples
+    longer than 20 ms)."""
+    fpk, flips, silent = _flip_spans(est, cols, inductance_p)
     t, f = cols["t_s"], cols["true_force_N"]
-    flips, silent = branch_flip_spans(t, est["branch"], f, fpk, est["side_uncertain"])
     out = []
     for a, b in flips:
         m = (t >= a) & (t <= b)
         out.append((a, b - a, float(np.abs(est["force_n"][m] - f[m]).max()), float(np.abs(f[m] - fpk[m]).max()),
                     any(a <= s0 <= b for s0, _ in silent)))
     return out
+
+
+def branch_flips(est: dict, cols: dict, inductance_p=None) -> tuple[int, int, float, float]:
+    """The branch flips of a run (:func:`_flip_spans`): (flips, silent flips, the longest flip in s, the largest
+    |force error| in a flip in N; 0 and 0 without a flip)."""
+    _, _, silent = _flip_spans(est, cols, inductance_p)
+    flips = flip_list(est, cols, inductance_p)
+    return (len(flips), len(silent), max((d for _, d, _, _, _ in flips), default=0.0),
+            max((e for _, _, e, _, _ in flips), default=0.0))
 
 
 def fig7_scores(est: dict, cols: dict, inductance_p=None) -> tuple:
