@@ -97,7 +97,10 @@ def flip_list(est: dict, cols: dict, inductance_p=None) -> list[tuple[float, flo
     """Each branch flip of a run (:func:`_flip_spans`): (start s, duration s, largest |force error| in it N, the
     true force's farthest distance from the true peak in it N, silent: the flag off for a run of its samples
     longer than 20 ms)."""
-    fpk, flips, silent = _flip_spans(est, cols, inductance_p)
+    return _flip_rows(est, cols, *_flip_spans(est, cols, inductance_p))
+
+
+def _flip_rows(est: dict, cols: dict, fpk, flips, silent) -> list[tuple[float, float, float, float, bool]]:
     t, f = cols["t_s"], cols["true_force_N"]
     out = []
     for a, b in flips:
@@ -110,10 +113,10 @@ def flip_list(est: dict, cols: dict, inductance_p=None) -> list[tuple[float, flo
 def branch_flips(est: dict, cols: dict, inductance_p=None) -> tuple[int, int, float, float]:
     """The branch flips of a run (:func:`_flip_spans`): (flips, silent flips, the longest flip in s, the largest
     |force error| in a flip in N; 0 and 0 without a flip)."""
-    _, _, silent = _flip_spans(est, cols, inductance_p)
-    flips = flip_list(est, cols, inductance_p)
-    return (len(flips), len(silent), max((d for _, d, _, _, _ in flips), default=0.0),
-            max((e for _, _, e, _, _ in flips), default=0.0))
+    fpk, flips, silent = _flip_spans(est, cols, inductance_p)
+    rows = _flip_rows(est, cols, fpk, flips, silent)
+    return (len(rows), len(silent), max((d for _, d, _, _, _ in rows), default=0.0),
+            max((e for _, _, e, _, _ in rows), default=0.0))
 
 
 def fig7_scores(est: dict, cols: dict, inductance_p=None) -> tuple:
